@@ -1,0 +1,49 @@
+# Shared helpers for the set-up scripts. Source it; do not run it.
+set -euo pipefail
+
+# ensure_packages PKG...: install the Debian packages that are missing when running as root,
+# otherwise print the exact apt-get line and stop.
+ensure_packages() {
+    if ! command -v dpkg-query >/dev/null 2>&1; then
+        echo "note: not a Debian system; make sure these are installed: $*" >&2
+        return 0
+    fi
+    local missing=() p
+    for p in "$@"; do
+        dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+    done
+    [ ${#missing[@]} -eq 0 ] && return 0
+    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+        echo "installing system packages: ${missing[*]}" >&2
+        apt-get update -qq
+        DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}" >/dev/null
+    else
+        echo "error: missing system packages: ${missing[*]}" >&2
+        echo "install them with:  sudo apt-get install -y ${missing[*]}" >&2
+        exit 1
+    fi
+}
+
+# ensure_rust COMPONENT...: check for cargo and add missing rustup components (rustfmt, clippy).
+ensure_rust() {
+    if ! command -v cargo >/dev/null 2>&1; then
+        echo "error: cargo not found: install a Rust toolchain (https://rustup.rs) first" >&2
+        exit 1
+    fi
+    local c
+    for c in "$@"; do
+        if ! cargo "${c/rustfmt/fmt}" --version >/dev/null 2>&1; then
+            if command -v rustup >/dev/null 2>&1; then
+                rustup component add "$c"
+            else
+                echo "error: cargo $c is missing and rustup is not available to add it" >&2
+                exit 1
+            fi
+        fi
+    done
+}
+
+# The system packages every build needs: a C toolchain (the linker, and `cc` for build scripts).
+BUILD_PACKAGES=(gcc libc6-dev)
+
+cd "$(dirname "${BASH_SOURCE[0]}")/.."

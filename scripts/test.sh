@@ -1,0 +1,11 @@
+#!/usr/bin/env bash
+# The whole test suite: formatting, lints (warnings are errors), every test and doctest, and
+# the docs build without warnings.
+source "$(dirname "$0")/common.sh"
+ensure_packages "${BUILD_PACKAGES[@]}"
+ensure_rust rustfmt clippy
+set -x
+cargo fmt --all -- --check
+cargo clippy --workspace --all-targets -- -D warnings
+cargo test --workspace
+RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps
