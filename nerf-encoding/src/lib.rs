@@ -1,8 +1,96 @@
 //! Input encodings for NeRF networks.
 //!
-//! This crate will own (issue "nerf-encoding and nerf-mlp"): the positional (Fourier)
-//! encoding of the original NeRF, `[p, sin(2^0 p), cos(2^0 p), ..., sin(2^(L-1) p),
-//! cos(2^(L-1) p)]`, and a small trait for encodings so that trainable ones (the
-//! multiresolution hash grid, with its own parameters and backward pass) sit beside it. It
-//! depends on no other nerf crate.
+//! An [`Encoding`] maps a batch of `N x d` inputs to `N x output_dim()` features and hands
+//! gradients back: to its inputs, and to its own parameters when it has any. Fixed encodings
+//! have no parameters; a trainable one (the multiresolution hash grid, a later issue)
+//! implements the same trait, so callers do not change.
+//!
+//! [`PositionalEncoding`] is the original NeRF's Fourier encoding, in its exact layout:
+//! `[p, sin(2^0 p), cos(2^0 p), ..., sin(2^(L-1) p), cos(2^(L-1) p)]`, each entry a vector of
+//! the input's dimension, no pi factor by default. `L = 0` without the raw input is rejected;
+//! `L = 0` with it is the identity (the "unencoded" model).
+//!
+//! ```
+//! use approx::assert_relative_eq;
+//! use ndarray::array;
+//! use nerf_encoding::{Encoding, PositionalEncoding};
+//!
+//! let pe = PositionalEncoding::nerf_position(); // L = 10 with the raw input: 3 -> 63
+//! assert_eq!(pe.output_dim(), 63);
+//! let x = array![[0.5_f32, -1.0, 2.0]];
+//! let y = pe.encode(&x.view()).unwrap();
+//! assert_relative_eq!(y[[0, 0]], 0.5);            // the raw input first
+//! assert_relative_eq!(y[[0, 3]], 0.5_f32.sin());  // then sin(2^0 p) for all three ...
+//! assert_relative_eq!(y[[0, 6]], 0.5_f32.cos());  // ... then cos(2^0 p)
+//! assert_relative_eq!(y[[0, 9]], 1.0_f32.sin());  // sin(2^1 p)
+//! ```
 #![deny(missing_docs)]
+
+mod error;
+mod positional;
+
+pub use error::EncodingError;
+pub use positional::PositionalEncoding;
+
+use ndarray::{Array2, ArrayView2, ArrayViewMut2};
+
+/// The floating-point types encodings run in (`f32`, `f64`).
+pub trait Float: num_traits::Float + Send + Sync + std::fmt::Debug + 'static {}
+impl Float for f32 {}
+impl Float for f64 {}
+
+/// An encoding of network inputs: a fixed function or one with trainable parameters.
+pub trait Encoding<T: Float>: Send + Sync {
+    /// The dimension of each input row.
+    fn input_dim(&self) -> usize;
+
+    /// The dimension of each encoded row.
+    fn output_dim(&self) -> usize;
+
+    /// Encodes `x` (`N x input_dim`) into `out` (`N x output_dim`).
+    ///
+    /// # Errors
+    /// [`EncodingError::Shape`] when the shapes do not match.
+    fn encode_into(
+        &self,
+        x: &ArrayView2<'_, T>,
+        out: &mut ArrayViewMut2<'_, T>,
+    ) -> Result<(), EncodingError>;
+
+    /// Encodes `x` into a new array.
+    ///
+    /// # Errors
+    /// [`EncodingError::Shape`] when `x` does not have `input_dim` columns.
+    fn encode(&self, x: &ArrayView2<'_, T>) -> Result<Array2<T>, EncodingError> {
+        let mut out = Array2::zeros((x.nrows(), self.output_dim()));
+        self.encode_into(x, &mut out.view_mut())?;
+        Ok(out)
+    }
+
+    /// Backward pass: given the inputs `x` and `d_out = dL/d(encoded)`, returns `dL/dx` and
+    /// adds `dL/d(parameters)` into `d_params` (of length [`Self::num_params`]).
+    ///
+    /// # Errors
+    /// [`EncodingError::Shape`] when the shapes do not match.
+    fn backward(
+        &self,
+        x: &ArrayView2<'_, T>,
+        d_out: &ArrayView2<'_, T>,
+        d_params: &mut [T],
+    ) -> Result<Array2<T>, EncodingError>;
+
+    /// The number of trainable parameters (0 for a fixed encoding).
+    fn num_params(&self) -> usize {
+        0
+    }
+
+    /// The trainable parameters, flat.
+    fn params(&self) -> &[T] {
+        &[]
+    }
+
+    /// The trainable parameters, flat and writable (for an optimizer).
+    fn params_mut(&mut self) -> &mut [T] {
+        &mut []
+    }
+}
