@@ -13,7 +13,19 @@ mod sealed {
 /// The floating-point types the network runs in: `f32` (the fast default) and `f64`
 /// (exact gradient checks).
 pub trait Scalar:
-    LinalgScalar + PartialEq + PartialOrd + Send + Sync + std::fmt::Debug + sealed::Sealed
+    LinalgScalar
+    + num_traits::Float
+    + std::ops::AddAssign
+    + std::ops::SubAssign
+    + std::ops::MulAssign
+    + ndarray::ScalarOperand
+    + npyz::Serialize
+    + npyz::Deserialize
+    + npyz::AutoSerialize
+    + Send
+    + Sync
+    + std::fmt::Debug
+    + sealed::Sealed
 {
 }
 impl Scalar for f32 {}
@@ -217,7 +229,7 @@ mod tests {
     fn shape_mismatch_is_an_error() {
         let a = Array2::<f32>::zeros((4, 5));
         let b = Array2::<f32>::zeros((6, 3));
-        assert_eq!(
+        assert!(matches!(
             matmul(&a.view(), &b.view()),
             Err(MlpError::ShapeMismatch {
                 op: "matmul",
@@ -225,7 +237,7 @@ mod tests {
                 rhs: (6, 3),
                 out: (4, 3)
             })
-        );
+        ));
         let b = Array2::<f32>::zeros((5, 3));
         let mut c = Array2::<f32>::zeros((4, 4));
         assert!(matmul_into(1.0, &a.view(), &b.view(), 0.0, &mut c.view_mut()).is_err());

@@ -1,0 +1,233 @@
+//! Adam, as TensorFlow/Keras implement it, and the original NeRF's learning-rate decay.
+
+use serde::{Deserialize, Serialize};
+
+use crate::{MlpError, Scalar};
+
+/// Adam's hyper-parameters. The defaults are the original NeRF's (learning rate `5e-4`,
+/// `beta1 = 0.9`, `beta2 = 0.999`, `epsilon = 1e-7`, TensorFlow's default).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct AdamConfig {
+    /// Base learning rate (a schedule may override it per step).
+    pub learning_rate: f64,
+    /// Decay of the first moment.
+    pub beta1: f64,
+    /// Decay of the second moment.
+    pub beta2: f64,
+    /// Added to `sqrt(v)` in the denominator.
+    pub epsilon: f64,
+}
+
+impl Default for AdamConfig {
+    fn default() -> Self {
+        Self {
+            learning_rate: 5e-4,
+            beta1: 0.9,
+            beta2: 0.999,
+            epsilon: 1e-7,
+        }
+    }
+}
+
+impl AdamConfig {
+    /// Checks the hyper-parameters.
+    ///
+    /// # Errors
+    /// [`MlpError::Config`] unless `0 <= beta < 1`, `epsilon > 0` and the learning rate is
+    /// finite and positive.
+    pub fn validate(&self) -> Result<(), MlpError> {
+        let ok_beta = |b: f64| (0.0..1.0).contains(&b);
+        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
+            return Err(MlpError::Config(format!(
+                "learning rate {} must be finite and positive",
+                self.learning_rate
+            )));
+        }
+        if !ok_beta(self.beta1) || !ok_beta(self.beta2) {
+            return Err(MlpError::Config(format!(
+                "Adam betas ({}, {}) must lie in [0, 1)",
+                self.beta1, self.beta2
+            )));
+        }
+        if !(self.epsilon.is_finite() && self.epsilon > 0.0) {
+            return Err(MlpError::Config(format!(
+                "Adam epsilon {} must be finite and positive",
+                self.epsilon
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Adam's state for one flat parameter buffer.
+///
+/// Each step, with `t` counted from 1 (TensorFlow's form, epsilon outside the bias correction):
+/// `m = b1 m + (1 - b1) g`, `v = b2 v + (1 - b2) g^2`,
+/// `p -= lr sqrt(1 - b2^t) / (1 - b1^t) * m / (sqrt(v) + eps)`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Adam<T> {
+    config: AdamConfig,
+    m: Vec<T>,
+    v: Vec<T>,
+    step: u64,
+}
+
+impl<T: Scalar> Adam<T> {
+    /// Fresh state for `num_params` parameters.
+    ///
+    /// # Errors
+    /// [`MlpError::Config`] for invalid hyper-parameters.
+    pub fn new(config: AdamConfig, num_params: usize) -> Result<Self, MlpError> {
+        config.validate()?;
+        Ok(Self {
+            config,
+            m: vec![T::zero(); num_params],
+            v: vec![T::zero(); num_params],
+            step: 0,
+        })
+    }
+
+    /// Restores saved state.
+    ///
+    /// # Errors
+    /// [`MlpError::Config`] for invalid hyper-parameters or moments of different lengths.
+    pub fn from_state(config: AdamConfig, m: Vec<T>, v: Vec<T>, step: u64) -> Result<Self, MlpError> {
+        config.validate()?;
+        if m.len() != v.len() {
+            return Err(MlpError::Config(format!(
+                "Adam moments differ in length: {} and {}",
+                m.len(),
+                v.len()
+            )));
+        }
+        Ok(Self { config, m, v, step })
+    }
+
+    /// The hyper-parameters.
+    pub fn config(&self) -> &AdamConfig {
+        &self.config
+    }
+
+    /// Steps taken so far.
+    pub fn step_count(&self) -> u64 {
+        self.step
+    }
+
+    /// The first and second moments.
+    pub fn moments(&self) -> (&[T], &[T]) {
+        (&self.m, &self.v)
+    }
+
+    /// One update of `params` with gradients `grads` at learning rate `learning_rate`.
+    /// Nothing changes when a gradient is not finite.
+    ///
+    /// # Errors
+    /// [`MlpError::Shape`] when the lengths differ, [`MlpError::NonFinite`] for a NaN or
+    /// infinite gradient.
+    pub fn step(&mut self, params: &mut [T], grads: &[T], learning_rate: f64) -> Result<(), MlpError> {
+        let n = self.m.len();
+        if params.len() != n || grads.len() != n {
+            return Err(MlpError::Shape {
+                what: "Adam parameters / gradients",
+                expected: (n, n),
+                got: (params.len(), grads.len()),
+            });
+        }
+        if let Some(index) = grads.iter().position(|g| !g.is_finite()) {
+            return Err(MlpError::NonFinite {
+                what: "gradient",
+                index,
+            });
+        }
+        self.step += 1;
+        let t = self.step as f64;
+        let c = &self.config;
+        let lr_t = learning_rate * (1.0 - c.beta2.powf(t)).sqrt() / (1.0 - c.beta1.powf(t));
+        let cast = |x: f64| T::from(x).unwrap_or_else(T::zero);
+        let (b1, b2, eps, lr_t) = (cast(c.beta1), cast(c.beta2), cast(c.epsilon), cast(lr_t));
+        let (one_b1, one_b2) = (T::one() - b1, T::one() - b2);
+        for (((p, &g), m), v) in params.iter_mut().zip(grads).zip(&mut self.m).zip(&mut self.v) {
+            *m = b1 * *m + one_b1 * g;
+            *v = b2 * *v + one_b2 * g * g;
+            *p = *p - lr_t * *m / (v.sqrt() + eps);
+        }
+        Ok(())
+    }
+}
+
+/// The original NeRF's schedule: `lr(step) = initial * rate^(step / decay_steps)`
+/// (rate 0.1, decay over 250k steps by default).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ExponentialDecay {
+    /// Learning rate at step 0.
+    pub initial: f64,
+    /// Factor per `decay_steps`.
+    pub rate: f64,
+    /// Steps over which the rate is applied once.
+    pub decay_steps: f64,
+}
+
+impl Default for ExponentialDecay {
+    fn default() -> Self {
+        Self {
+            initial: 5e-4,
+            rate: 0.1,
+            decay_steps: 250_000.0,
+        }
+    }
+}
+
+impl ExponentialDecay {
+    /// The learning rate at `step`.
+    pub fn learning_rate(&self, step: u64) -> f64 {
+        self.initial * self.rate.powf(step as f64 / self.decay_steps)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Two steps worked by hand for one parameter, p0 = 1, g1 = 0.5, g2 = -1, lr = 0.1:
+    /// t=1: m = 0.05, v = 0.00025, lr_t = 0.1 * sqrt(0.001) / 0.1 = sqrt(0.001) = 0.0316228,
+    ///      p = 1 - 0.0316228 * 0.05 / (0.0158114 + 1e-7) = 1 - 0.0999994 = 0.9000006
+    /// t=2: m = 0.045 - 0.1 = -0.055, v = 0.00024975 + 0.001 = 0.00124975,
+    ///      lr_t = 0.1 * sqrt(1 - 0.998001) / (1 - 0.81) = 0.1 * 0.0447102 / 0.19 = 0.0235317,
+    ///      p = 0.9000006 + 0.0235317 * 0.055 / (0.0353518 + 1e-7) = 0.9000006 + 0.0366104
+    #[test]
+    fn two_steps_match_hand_computation() {
+        let mut adam = Adam::<f64>::new(AdamConfig::default(), 1).unwrap();
+        let mut p = [1.0];
+        adam.step(&mut p, &[0.5], 0.1).unwrap();
+        let expected1 = 1.0 - 0.001_f64.sqrt() * 0.05 / (0.000_25_f64.sqrt() + 1e-7);
+        assert!((p[0] - expected1).abs() < 1e-15);
+        assert!((p[0] - 0.900_000_6).abs() < 1e-7);
+        adam.step(&mut p, &[-1.0], 0.1).unwrap();
+        let lr2 = 0.1 * (1.0 - 0.999_f64 * 0.999).sqrt() / (1.0 - 0.81);
+        let expected2 = expected1 + lr2 * 0.055 / (0.001_249_75_f64.sqrt() + 1e-7);
+        assert!((p[0] - expected2).abs() < 1e-15);
+        assert!((p[0] - 0.936_611).abs() < 1e-6);
+        assert_eq!(adam.step_count(), 2);
+    }
+
+    #[test]
+    fn non_finite_gradients_change_nothing() {
+        let mut adam = Adam::<f32>::new(AdamConfig::default(), 2).unwrap();
+        let mut p = [1.0, 2.0];
+        let err = adam.step(&mut p, &[0.1, f32::NAN], 0.1).unwrap_err();
+        assert!(matches!(err, MlpError::NonFinite { what: "gradient", index: 1 }));
+        assert_eq!(p, [1.0, 2.0]);
+        assert_eq!(adam.step_count(), 0);
+        assert!(adam.step(&mut p, &[0.1], 0.1).is_err());
+    }
+
+    #[test]
+    fn decay_follows_the_original_schedule() {
+        let d = ExponentialDecay::default();
+        assert!((d.learning_rate(0) - 5e-4).abs() < 1e-18);
+        assert!((d.learning_rate(250_000) - 5e-5).abs() < 1e-15);
+        assert!((d.learning_rate(125_000) - 5e-4 * 0.1_f64.sqrt()).abs() < 1e-15);
+        assert!(AdamConfig { beta1: 1.0, ..AdamConfig::default() }.validate().is_err());
+        assert!(AdamConfig { learning_rate: f64::NAN, ..AdamConfig::default() }.validate().is_err());
+    }
+}

@@ -1,0 +1,519 @@
+//! The network: parameters in one flat buffer, a forward pass that keeps what the backward
+//! pass needs, and the manual backward pass.
+
+use ndarray::{Array1, Array2, ArrayView1, ArrayView2, ArrayViewMut1, ArrayViewMut2, Axis, Zip, s};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::{Activation, Init, MlpConfig, MlpError, Scalar, matmul_into};
+
+/// One dense layer's place in the flat parameter buffer: the kernel (`fan_in x fan_out`,
+/// row-major, TensorFlow's `[in, out]` layout: `y = x K + b`) then the bias.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LayerSpec {
+    /// The layer's name (`dense0`..., `alpha`, `bottleneck`, `viewdirs`, `rgb`, or `output`),
+    /// as the original's weights name them.
+    pub name: String,
+    /// Input width.
+    pub fan_in: usize,
+    /// Output width.
+    pub fan_out: usize,
+    /// Offset of the kernel in the parameter buffer; the bias follows it.
+    pub offset: usize,
+}
+
+impl LayerSpec {
+    /// Number of parameters (kernel and bias).
+    pub fn len(&self) -> usize {
+        self.fan_in * self.fan_out + self.fan_out
+    }
+
+    /// Whether the layer has no parameters (never, for a valid network).
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// Indices of the head layers in [`Mlp::layers`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Heads {
+    /// Density from the trunk; colour from bottleneck + direction -> hidden -> rgb.
+    Split {
+        alpha: usize,
+        bottleneck: usize,
+        colour: usize,
+        rgb: usize,
+    },
+    /// One layer from the trunk to `[r, g, b, density]`.
+    Joint { output: usize },
+}
+
+/// The network's outputs for a batch: activated rgb (`N x 3`) and density (`N`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct MlpOutput<T> {
+    /// Colour per sample.
+    pub rgb: Array2<T>,
+    /// Density per sample (raw unless the config gives it an activation).
+    pub density: Array1<T>,
+}
+
+/// What the forward pass keeps for the backward pass.
+#[derive(Debug, Clone)]
+pub struct ForwardCache<T> {
+    /// `[0]`: the position input; `[l + 1]`: the output of trunk layer `l`, with the position
+    /// in front where layer `l` has a skip.
+    trunk: Vec<Array2<T>>,
+    /// `[bottleneck, direction]` and the colour branch's hidden output.
+    branch: Option<(Array2<T>, Array2<T>)>,
+    /// The joint output layer's activated `[rgb, density]` or, split, rgb and density.
+    rgb: Array2<T>,
+    density: Array1<T>,
+}
+
+/// Gradients of the loss with respect to the network's inputs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct InputGradients<T> {
+    /// `dL / d(encoded position)`, `N x position_dim`.
+    pub position: Array2<T>,
+    /// `dL / d(encoded direction)`, `N x direction_dim`, for networks with view directions.
+    pub direction: Option<Array2<T>>,
+}
+
+/// A NeRF MLP (see [`MlpConfig`]) with its parameters.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Mlp<T> {
+    config: MlpConfig,
+    layers: Vec<LayerSpec>,
+    heads: Heads,
+    params: Vec<T>,
+}
+
+fn shape_err(what: &'static str, expected: (usize, usize), got: (usize, usize)) -> MlpError {
+    MlpError::Shape {
+        what,
+        expected,
+        got,
+    }
+}
+
+impl<T: Scalar> Mlp<T> {
+    /// The layer layout of `config`, with zeroed parameters.
+    ///
+    /// # Errors
+    /// [`MlpError::Config`] for an invalid config.
+    pub fn zeros(config: MlpConfig) -> Result<Self, MlpError> {
+        config.validate()?;
+        let mut layers = Vec::new();
+        let mut offset = 0;
+        let mut push = |name: String, fan_in: usize, fan_out: usize| {
+            layers.push(LayerSpec {
+                name,
+                fan_in,
+                fan_out,
+                offset,
+            });
+            offset += fan_in * fan_out + fan_out;
+            layers.len() - 1
+        };
+        for l in 0..config.depth {
+            push(format!("dense{l}"), config.trunk_input_dim(l), config.width);
+        }
+        let trunk = config.trunk_output_dim();
+        let heads = if config.uses_directions() {
+            Heads::Split {
+                alpha: push("alpha".into(), trunk, 1),
+                bottleneck: push("bottleneck".into(), trunk, config.width),
+                colour: push(
+                    "viewdirs".into(),
+                    config.width + config.direction_dim,
+                    config.colour_width,
+                ),
+                rgb: push("rgb".into(), config.colour_width, 3),
+            }
+        } else {
+            Heads::Joint {
+                output: push("output".into(), trunk, 4),
+            }
+        };
+        Ok(Self {
+            config,
+            layers,
+            heads,
+            params: vec![T::zero(); offset],
+        })
+    }
+
+    /// A freshly initialised network (weights per `config.init`, zero biases), deterministic
+    /// for a given `seed`.
+    ///
+    /// # Errors
+    /// [`MlpError::Config`] for an invalid config.
+    pub fn new(config: MlpConfig, seed: u64) -> Result<Self, MlpError> {
+        let mut mlp = Self::zeros(config)?;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        for layer in &mlp.layers {
+            let limit = match mlp.config.init {
+                Init::GlorotUniform => (6.0 / (layer.fan_in + layer.fan_out) as f64).sqrt(),
+                Init::HeUniform => (6.0 / layer.fan_in as f64).sqrt(),
+            };
+            let kernel = &mut mlp.params[layer.offset..layer.offset + layer.fan_in * layer.fan_out];
+            for w in kernel {
+                *w = T::from(rng.random_range(-limit..limit)).unwrap_or_else(T::zero);
+            }
+        }
+        Ok(mlp)
+    }
+
+    /// The architecture.
+    pub fn config(&self) -> &MlpConfig {
+        &self.config
+    }
+
+    /// The dense layers in parameter order.
+    pub fn layers(&self) -> &[LayerSpec] {
+        &self.layers
+    }
+
+    /// All parameters, flat (kernels and biases in layer order).
+    pub fn params(&self) -> &[T] {
+        &self.params
+    }
+
+    /// All parameters, writable (for an optimizer).
+    pub fn params_mut(&mut self) -> &mut [T] {
+        &mut self.params
+    }
+
+    /// The number of parameters.
+    pub fn num_params(&self) -> usize {
+        self.params.len()
+    }
+
+    /// Multiply-adds per sample of one forward pass (two FLOPs each).
+    pub fn macs_per_sample(&self) -> usize {
+        self.layers.iter().map(|l| l.fan_in * l.fan_out).sum()
+    }
+
+    /// The kernel and bias of a layer.
+    pub fn layer_params(&self, layer: &LayerSpec) -> (ArrayView2<'_, T>, ArrayView1<'_, T>) {
+        let k = layer.fan_in * layer.fan_out;
+        let kernel = &self.params[layer.offset..layer.offset + k];
+        let bias = &self.params[layer.offset + k..layer.offset + layer.len()];
+        (
+            ArrayView2::from_shape((layer.fan_in, layer.fan_out), kernel)
+                .unwrap_or_else(|_| unreachable!("layer layout is consistent")),
+            ArrayView1::from(bias),
+        )
+    }
+
+    /// The kernel and bias of a layer, writable.
+    pub fn layer_params_mut(
+        &mut self,
+        index: usize,
+    ) -> (ArrayViewMut2<'_, T>, ArrayViewMut1<'_, T>) {
+        let layer = &self.layers[index];
+        split_layer_mut(&mut self.params, layer)
+    }
+
+    fn check_inputs(
+        &self,
+        position: &ArrayView2<'_, T>,
+        direction: Option<&ArrayView2<'_, T>>,
+    ) -> Result<(), MlpError> {
+        let n = position.nrows();
+        if position.ncols() != self.config.position_dim {
+            return Err(shape_err(
+                "position input",
+                (n, self.config.position_dim),
+                position.dim(),
+            ));
+        }
+        match (direction, self.config.uses_directions()) {
+            (Some(d), true) if d.dim() == (n, self.config.direction_dim) => Ok(()),
+            (Some(d), true) => Err(shape_err(
+                "direction input",
+                (n, self.config.direction_dim),
+                d.dim(),
+            )),
+            (None, true) => Err(shape_err("direction input", (n, self.config.direction_dim), (0, 0))),
+            (Some(d), false) => Err(shape_err("direction input (network has none)", (n, 0), d.dim())),
+            (None, false) => Ok(()),
+        }
+    }
+
+    /// `out = act(x K + b)`.
+    fn dense(
+        &self,
+        index: usize,
+        x: &ArrayView2<'_, T>,
+        out: &mut ArrayViewMut2<'_, T>,
+        act: Activation,
+    ) -> Result<(), MlpError> {
+        let (kernel, bias) = self.layer_params(&self.layers[index]);
+        for mut row in out.rows_mut() {
+            row.assign(&bias);
+        }
+        matmul_into(T::one(), x, &kernel, T::one(), out)?;
+        if act != Activation::Identity {
+            out.mapv_inplace(|v| act.apply(v));
+        }
+        Ok(())
+    }
+
+    /// Inference: the outputs for a batch, keeping nothing for a backward pass.
+    ///
+    /// # Errors
+    /// [`MlpError::Shape`] when the inputs do not match the config (`direction` must be given
+    /// exactly when the network uses view directions).
+    pub fn forward(
+        &self,
+        position: &ArrayView2<'_, T>,
+        direction: Option<&ArrayView2<'_, T>>,
+    ) -> Result<MlpOutput<T>, MlpError> {
+        let cache = self.run(position, direction, false)?;
+        Ok(MlpOutput {
+            rgb: cache.rgb,
+            density: cache.density,
+        })
+    }
+
+    /// Training: the outputs and the cache [`Mlp::backward`] needs.
+    ///
+    /// # Errors
+    /// As [`Mlp::forward`].
+    pub fn forward_train(
+        &self,
+        position: &ArrayView2<'_, T>,
+        direction: Option<&ArrayView2<'_, T>>,
+    ) -> Result<(MlpOutput<T>, ForwardCache<T>), MlpError> {
+        let cache = self.run(position, direction, true)?;
+        let out = MlpOutput {
+            rgb: cache.rgb.clone(),
+            density: cache.density.clone(),
+        };
+        Ok((out, cache))
+    }
+
+    fn run(
+        &self,
+        position: &ArrayView2<'_, T>,
+        direction: Option<&ArrayView2<'_, T>>,
+        keep: bool,
+    ) -> Result<ForwardCache<T>, MlpError> {
+        self.check_inputs(position, direction)?;
+        let n = position.nrows();
+        let c = &self.config;
+        let p = c.position_dim;
+        let mut trunk: Vec<Array2<T>> = vec![position.to_owned()];
+        for l in 0..c.depth {
+            let extra = c.skip_extra(l);
+            let mut out = Array2::zeros((n, extra + c.width));
+            if extra > 0 {
+                out.slice_mut(s![.., ..p]).assign(position);
+            }
+            let last = trunk.last().map(|a| a.view()).unwrap_or_else(|| unreachable!());
+            self.dense(l, &last, &mut out.slice_mut(s![.., extra..]), Activation::Relu)?;
+            if !keep {
+                trunk.clear();
+            }
+            trunk.push(out);
+        }
+        let features = trunk.last().map(|a| a.view()).unwrap_or_else(|| unreachable!());
+        let (rgb, density, branch) = match self.heads {
+            Heads::Split {
+                alpha,
+                bottleneck,
+                colour,
+                rgb,
+            } => {
+                let mut dens = Array2::zeros((n, 1));
+                self.dense(alpha, &features, &mut dens.view_mut(), c.density_activation)?;
+                let mut concat = Array2::zeros((n, c.width + c.direction_dim));
+                self.dense(
+                    bottleneck,
+                    &features,
+                    &mut concat.slice_mut(s![.., ..c.width]),
+                    Activation::Identity,
+                )?;
+                if let Some(d) = direction {
+                    concat.slice_mut(s![.., c.width..]).assign(d);
+                }
+                let mut hidden = Array2::zeros((n, c.colour_width));
+                self.dense(colour, &concat.view(), &mut hidden.view_mut(), Activation::Relu)?;
+                let mut out_rgb = Array2::zeros((n, 3));
+                self.dense(rgb, &hidden.view(), &mut out_rgb.view_mut(), c.rgb_activation)?;
+                let branch = keep.then_some((concat, hidden));
+                (out_rgb, dens.column(0).to_owned(), branch)
+            }
+            Heads::Joint { output } => {
+                let mut out = Array2::zeros((n, 4));
+                self.dense(output, &features, &mut out.view_mut(), Activation::Identity)?;
+                let mut out_rgb = out.slice(s![.., ..3]).to_owned();
+                out_rgb.mapv_inplace(|v| c.rgb_activation.apply(v));
+                let dens = out.column(3).mapv(|v| c.density_activation.apply(v));
+                (out_rgb, dens, None)
+            }
+        };
+        if !keep {
+            trunk.clear();
+        }
+        Ok(ForwardCache {
+            trunk,
+            branch,
+            rgb,
+            density,
+        })
+    }
+
+    /// Backward pass. Given the cache of [`Mlp::forward_train`] and the loss gradients with
+    /// respect to the outputs (`d_rgb`: `N x 3`, `d_density`: `N`), adds the gradient of every
+    /// parameter into `grads` (same layout as [`Mlp::params`]) and returns the gradients with
+    /// respect to the inputs.
+    ///
+    /// # Errors
+    /// [`MlpError::Shape`] when the gradients or `grads` do not match, or when `cache` comes from
+    /// inference ([`Mlp::forward`] keeps nothing).
+    pub fn backward(
+        &self,
+        cache: &ForwardCache<T>,
+        d_rgb: &ArrayView2<'_, T>,
+        d_density: &ArrayView1<'_, T>,
+        grads: &mut [T],
+    ) -> Result<InputGradients<T>, MlpError> {
+        let c = &self.config;
+        let n = cache.rgb.nrows();
+        if grads.len() != self.params.len() {
+            return Err(shape_err("parameter gradients", (self.params.len(), 1), (grads.len(), 1)));
+        }
+        if d_rgb.dim() != (n, 3) {
+            return Err(shape_err("rgb gradient", (n, 3), d_rgb.dim()));
+        }
+        if d_density.len() != n {
+            return Err(shape_err("density gradient", (n, 1), (d_density.len(), 1)));
+        }
+        if cache.trunk.len() != c.depth + 1 {
+            return Err(shape_err(
+                "forward cache (use forward_train)",
+                (c.depth + 1, 1),
+                (cache.trunk.len(), 1),
+            ));
+        }
+        let features = cache.trunk[c.depth].view();
+        let g_rgb = scale_by_derivative(d_rgb, &cache.rgb.view(), c.rgb_activation);
+        let g_density = scale_by_derivative(
+            &d_density.view().insert_axis(Axis(1)),
+            &cache.density.view().insert_axis(Axis(1)),
+            c.density_activation,
+        );
+        let (mut d_features, d_direction) = match self.heads {
+            Heads::Split {
+                alpha,
+                bottleneck,
+                colour,
+                rgb,
+            } => {
+                let Some((concat, hidden)) = &cache.branch else {
+                    return Err(shape_err("forward cache colour branch", (n, 1), (0, 0)));
+                };
+                let mut d_hidden = self.dense_backward(rgb, &hidden.view(), &g_rgb.view(), grads)?;
+                relu_backward(&mut d_hidden, &hidden.view());
+                let d_concat = self.dense_backward(colour, &concat.view(), &d_hidden.view(), grads)?;
+                let d_bottleneck = d_concat.slice(s![.., ..c.width]);
+                let d_direction = d_concat.slice(s![.., c.width..]).to_owned();
+                let mut d_features = self.dense_backward(bottleneck, &features, &d_bottleneck, grads)?;
+                let (alpha_kernel, _) = self.layer_params(&self.layers[alpha]);
+                self.accumulate_param_grads(alpha, &features, &g_density.view(), grads)?;
+                matmul_into(T::one(), &g_density.view(), &alpha_kernel.t(), T::one(), &mut d_features.view_mut())?;
+                (d_features, Some(d_direction))
+            }
+            Heads::Joint { output } => {
+                let mut g = Array2::zeros((n, 4));
+                g.slice_mut(s![.., ..3]).assign(&g_rgb);
+                g.slice_mut(s![.., 3..]).assign(&g_density);
+                (self.dense_backward(output, &features, &g.view(), grads)?, None)
+            }
+        };
+        let p = c.position_dim;
+        let mut d_position = Array2::zeros((n, p));
+        for l in (0..c.depth).rev() {
+            let extra = c.skip_extra(l);
+            if extra > 0 {
+                d_position += &d_features.slice(s![.., ..p]);
+            }
+            let mut d_out = d_features.slice(s![.., extra..]).to_owned();
+            relu_backward(&mut d_out, &cache.trunk[l + 1].slice(s![.., extra..]));
+            d_features = self.dense_backward(l, &cache.trunk[l].view(), &d_out.view(), grads)?;
+        }
+        d_position += &d_features;
+        Ok(InputGradients {
+            position: d_position,
+            direction: d_direction,
+        })
+    }
+
+    /// `dK += x^T dy`, `db += sum_rows dy`.
+    fn accumulate_param_grads(
+        &self,
+        index: usize,
+        x: &ArrayView2<'_, T>,
+        dy: &ArrayView2<'_, T>,
+        grads: &mut [T],
+    ) -> Result<(), MlpError> {
+        let (mut gk, mut gb) = split_layer_mut(grads, &self.layers[index]);
+        matmul_into(T::one(), &x.t(), dy, T::one(), &mut gk)?;
+        gb += &dy.sum_axis(Axis(0));
+        Ok(())
+    }
+
+    /// Parameter gradients of a dense layer, and `dx = dy K^T`.
+    fn dense_backward(
+        &self,
+        index: usize,
+        x: &ArrayView2<'_, T>,
+        dy: &ArrayView2<'_, T>,
+        grads: &mut [T],
+    ) -> Result<Array2<T>, MlpError> {
+        self.accumulate_param_grads(index, x, dy, grads)?;
+        let (kernel, _) = self.layer_params(&self.layers[index]);
+        let mut dx = Array2::zeros((dy.nrows(), kernel.nrows()));
+        matmul_into(T::one(), dy, &kernel.t(), T::zero(), &mut dx.view_mut())?;
+        Ok(dx)
+    }
+}
+
+fn split_layer_mut<'a, T>(
+    buffer: &'a mut [T],
+    layer: &LayerSpec,
+) -> (ArrayViewMut2<'a, T>, ArrayViewMut1<'a, T>) {
+    let k = layer.fan_in * layer.fan_out;
+    let (kernel, bias) = buffer[layer.offset..layer.offset + layer.len()].split_at_mut(k);
+    (
+        ArrayViewMut2::from_shape((layer.fan_in, layer.fan_out), kernel)
+            .unwrap_or_else(|_| unreachable!("layer layout is consistent")),
+        ArrayViewMut1::from(bias),
+    )
+}
+
+/// `d_in = d_out * f'(y)`.
+fn scale_by_derivative<T: Scalar>(
+    d_out: &ArrayView2<'_, T>,
+    y: &ArrayView2<'_, T>,
+    act: Activation,
+) -> Array2<T> {
+    let mut g = d_out.to_owned();
+    if act != Activation::Identity {
+        Zip::from(&mut g)
+            .and(y)
+            .for_each(|g, &y| *g = *g * act.derivative_from_output(y));
+    }
+    g
+}
+
+/// Zeroes the gradient where the ReLU output was zero.
+fn relu_backward<T: Scalar>(d: &mut Array2<T>, y: &ArrayView2<'_, T>) {
+    Zip::from(d).and(y).for_each(|d, &y| {
+        if y <= T::zero() {
+            *d = T::zero();
+        }
+    });
+}
