@@ -91,7 +91,12 @@ impl<T: Scalar> Adam<T> {
     ///
     /// # Errors
     /// [`MlpError::Config`] for invalid hyper-parameters or moments of different lengths.
-    pub fn from_state(config: AdamConfig, m: Vec<T>, v: Vec<T>, step: u64) -> Result<Self, MlpError> {
+    pub fn from_state(
+        config: AdamConfig,
+        m: Vec<T>,
+        v: Vec<T>,
+        step: u64,
+    ) -> Result<Self, MlpError> {
         config.validate()?;
         if m.len() != v.len() {
             return Err(MlpError::Config(format!(
@@ -124,7 +129,12 @@ impl<T: Scalar> Adam<T> {
     /// # Errors
     /// [`MlpError::Shape`] when the lengths differ, [`MlpError::NonFinite`] for a NaN or
     /// infinite gradient.
-    pub fn step(&mut self, params: &mut [T], grads: &[T], learning_rate: f64) -> Result<(), MlpError> {
+    pub fn step(
+        &mut self,
+        params: &mut [T],
+        grads: &[T],
+        learning_rate: f64,
+    ) -> Result<(), MlpError> {
         let n = self.m.len();
         if params.len() != n || grads.len() != n {
             return Err(MlpError::Shape {
@@ -146,10 +156,15 @@ impl<T: Scalar> Adam<T> {
         let cast = |x: f64| T::from(x).unwrap_or_else(T::zero);
         let (b1, b2, eps, lr_t) = (cast(c.beta1), cast(c.beta2), cast(c.epsilon), cast(lr_t));
         let (one_b1, one_b2) = (T::one() - b1, T::one() - b2);
-        for (((p, &g), m), v) in params.iter_mut().zip(grads).zip(&mut self.m).zip(&mut self.v) {
+        for (((p, &g), m), v) in params
+            .iter_mut()
+            .zip(grads)
+            .zip(&mut self.m)
+            .zip(&mut self.v)
+        {
             *m = b1 * *m + one_b1 * g;
             *v = b2 * *v + one_b2 * g * g;
-            *p = *p - lr_t * *m / (v.sqrt() + eps);
+            *p -= lr_t * *m / (v.sqrt() + eps);
         }
         Ok(())
     }
@@ -215,7 +230,13 @@ mod tests {
         let mut adam = Adam::<f32>::new(AdamConfig::default(), 2).unwrap();
         let mut p = [1.0, 2.0];
         let err = adam.step(&mut p, &[0.1, f32::NAN], 0.1).unwrap_err();
-        assert!(matches!(err, MlpError::NonFinite { what: "gradient", index: 1 }));
+        assert!(matches!(
+            err,
+            MlpError::NonFinite {
+                what: "gradient",
+                index: 1
+            }
+        ));
         assert_eq!(p, [1.0, 2.0]);
         assert_eq!(adam.step_count(), 0);
         assert!(adam.step(&mut p, &[0.1], 0.1).is_err());
@@ -227,7 +248,21 @@ mod tests {
         assert!((d.learning_rate(0) - 5e-4).abs() < 1e-18);
         assert!((d.learning_rate(250_000) - 5e-5).abs() < 1e-15);
         assert!((d.learning_rate(125_000) - 5e-4 * 0.1_f64.sqrt()).abs() < 1e-15);
-        assert!(AdamConfig { beta1: 1.0, ..AdamConfig::default() }.validate().is_err());
-        assert!(AdamConfig { learning_rate: f64::NAN, ..AdamConfig::default() }.validate().is_err());
+        assert!(
+            AdamConfig {
+                beta1: 1.0,
+                ..AdamConfig::default()
+            }
+            .validate()
+            .is_err()
+        );
+        assert!(
+            AdamConfig {
+                learning_rate: f64::NAN,
+                ..AdamConfig::default()
+            }
+            .validate()
+            .is_err()
+        );
     }
 }

@@ -102,7 +102,8 @@ pub fn save_checkpoint<T: Scalar>(path: &Path, checkpoint: &Checkpoint<T>) -> Re
             .collect(),
         metadata: checkpoint.metadata.clone(),
     };
-    let json = serde_json::to_vec(&header).map_err(|e| MlpError::io(path, std::io::Error::other(e)))?;
+    let json =
+        serde_json::to_vec(&header).map_err(|e| MlpError::io(path, std::io::Error::other(e)))?;
     let mut w = NpzWriter::new(Cursor::new(Vec::new()));
     let write = |w: &mut NpzWriter<Cursor<Vec<u8>>>| -> std::io::Result<()> {
         put(w, "header", &[json.len() as u64], &json)?;
@@ -110,8 +111,18 @@ pub fn save_checkpoint<T: Scalar>(path: &Path, checkpoint: &Checkpoint<T>) -> Re
             for layer in net.mlp.layers() {
                 let (kernel, bias) = net.mlp.layer_params(layer);
                 let k: Vec<T> = kernel.iter().copied().collect();
-                put(w, &format!("{}.{}_kernel", net.name, layer.name), &[layer.fan_in as u64, layer.fan_out as u64], &k)?;
-                put(w, &format!("{}.{}_bias", net.name, layer.name), &[layer.fan_out as u64], &bias.to_vec())?;
+                put(
+                    w,
+                    &format!("{}.{}_kernel", net.name, layer.name),
+                    &[layer.fan_in as u64, layer.fan_out as u64],
+                    &k,
+                )?;
+                put(
+                    w,
+                    &format!("{}.{}_bias", net.name, layer.name),
+                    &[layer.fan_out as u64],
+                    &bias.to_vec(),
+                )?;
             }
             if let Some(adam) = &net.adam {
                 let (m, v) = adam.moments();
@@ -167,7 +178,10 @@ fn read_array<T: npyz::Deserialize, R: std::io::Read + std::io::Seek>(
     if file.shape() != shape {
         return Err(MlpError::bad_file(
             path,
-            format!("array {name} has shape {:?}, the recorded architecture needs {shape:?}", file.shape()),
+            format!(
+                "array {name} has shape {:?}, the recorded architecture needs {shape:?}",
+                file.shape()
+            ),
         ));
     }
     file.into_vec::<T>()
@@ -182,8 +196,12 @@ fn read_array<T: npyz::Deserialize, R: std::io::Read + std::io::Seek>(
 /// scalar type, or holds an array whose shape does not match the recorded architecture.
 pub fn load_checkpoint<T: Scalar>(path: &Path) -> Result<Checkpoint<T>, MlpError> {
     let file = std::fs::File::open(path).map_err(|e| MlpError::io(path, e))?;
-    let mut archive = NpzArchive::new(std::io::BufReader::new(file))
-        .map_err(|e| MlpError::bad_file(path, format!("not a readable npz archive (truncated?): {e}")))?;
+    let mut archive = NpzArchive::new(std::io::BufReader::new(file)).map_err(|e| {
+        MlpError::bad_file(
+            path,
+            format!("not a readable npz archive (truncated?): {e}"),
+        )
+    })?;
     let header_file = archive
         .by_name("header")
         .map_err(|e| MlpError::bad_file(path, format!("header: {e}")))?
@@ -196,13 +214,20 @@ pub fn load_checkpoint<T: Scalar>(path: &Path) -> Result<Checkpoint<T>, MlpError
     if header.format != FORMAT || header.version != VERSION {
         return Err(MlpError::bad_file(
             path,
-            format!("format {:?} version {}, expected {FORMAT:?} version {VERSION}", header.format, header.version),
+            format!(
+                "format {:?} version {}, expected {FORMAT:?} version {VERSION}",
+                header.format, header.version
+            ),
         ));
     }
     if header.dtype != dtype_name::<T>() {
         return Err(MlpError::bad_file(
             path,
-            format!("written with {} parameters, read as {}", header.dtype, dtype_name::<T>()),
+            format!(
+                "written with {} parameters, read as {}",
+                header.dtype,
+                dtype_name::<T>()
+            ),
         ));
     }
     let mut networks = Vec::new();
@@ -211,8 +236,18 @@ pub fn load_checkpoint<T: Scalar>(path: &Path) -> Result<Checkpoint<T>, MlpError
             .map_err(|e| MlpError::bad_file(path, format!("network {}: {e}", net.name)))?;
         for index in 0..mlp.layers().len() {
             let layer = mlp.layers()[index].clone();
-            let k: Vec<T> = read_array(&mut archive, path, &format!("{}.{}_kernel", net.name, layer.name), &[layer.fan_in as u64, layer.fan_out as u64])?;
-            let b: Vec<T> = read_array(&mut archive, path, &format!("{}.{}_bias", net.name, layer.name), &[layer.fan_out as u64])?;
+            let k: Vec<T> = read_array(
+                &mut archive,
+                path,
+                &format!("{}.{}_kernel", net.name, layer.name),
+                &[layer.fan_in as u64, layer.fan_out as u64],
+            )?;
+            let b: Vec<T> = read_array(
+                &mut archive,
+                path,
+                &format!("{}.{}_bias", net.name, layer.name),
+                &[layer.fan_out as u64],
+            )?;
             let (mut kernel, mut bias) = mlp.layer_params_mut(index);
             kernel.iter_mut().zip(k).for_each(|(d, s)| *d = s);
             bias.iter_mut().zip(b).for_each(|(d, s)| *d = s);
@@ -222,7 +257,10 @@ pub fn load_checkpoint<T: Scalar>(path: &Path) -> Result<Checkpoint<T>, MlpError
                 let n = [mlp.num_params() as u64];
                 let m = read_array(&mut archive, path, &format!("{}.adam_m", net.name), &n)?;
                 let v = read_array(&mut archive, path, &format!("{}.adam_v", net.name), &n)?;
-                Some(Adam::from_state(a.config, m, v, a.step).map_err(|e| MlpError::bad_file(path, e.to_string()))?)
+                Some(
+                    Adam::from_state(a.config, m, v, a.step)
+                        .map_err(|e| MlpError::bad_file(path, e.to_string()))?,
+                )
             }
             None => None,
         };

@@ -235,8 +235,16 @@ impl<T: Scalar> Mlp<T> {
                 (n, self.config.direction_dim),
                 d.dim(),
             )),
-            (None, true) => Err(shape_err("direction input", (n, self.config.direction_dim), (0, 0))),
-            (Some(d), false) => Err(shape_err("direction input (network has none)", (n, 0), d.dim())),
+            (None, true) => Err(shape_err(
+                "direction input",
+                (n, self.config.direction_dim),
+                (0, 0),
+            )),
+            (Some(d), false) => Err(shape_err(
+                "direction input (network has none)",
+                (n, 0),
+                d.dim(),
+            )),
             (None, false) => Ok(()),
         }
     }
@@ -311,14 +319,25 @@ impl<T: Scalar> Mlp<T> {
             if extra > 0 {
                 out.slice_mut(s![.., ..p]).assign(position);
             }
-            let last = trunk.last().map(|a| a.view()).unwrap_or_else(|| unreachable!());
-            self.dense(l, &last, &mut out.slice_mut(s![.., extra..]), Activation::Relu)?;
+            let last = trunk
+                .last()
+                .map(|a| a.view())
+                .unwrap_or_else(|| unreachable!());
+            self.dense(
+                l,
+                &last,
+                &mut out.slice_mut(s![.., extra..]),
+                Activation::Relu,
+            )?;
             if !keep {
                 trunk.clear();
             }
             trunk.push(out);
         }
-        let features = trunk.last().map(|a| a.view()).unwrap_or_else(|| unreachable!());
+        let features = trunk
+            .last()
+            .map(|a| a.view())
+            .unwrap_or_else(|| unreachable!());
         let (rgb, density, branch) = match self.heads {
             Heads::Split {
                 alpha,
@@ -339,9 +358,19 @@ impl<T: Scalar> Mlp<T> {
                     concat.slice_mut(s![.., c.width..]).assign(d);
                 }
                 let mut hidden = Array2::zeros((n, c.colour_width));
-                self.dense(colour, &concat.view(), &mut hidden.view_mut(), Activation::Relu)?;
+                self.dense(
+                    colour,
+                    &concat.view(),
+                    &mut hidden.view_mut(),
+                    Activation::Relu,
+                )?;
                 let mut out_rgb = Array2::zeros((n, 3));
-                self.dense(rgb, &hidden.view(), &mut out_rgb.view_mut(), c.rgb_activation)?;
+                self.dense(
+                    rgb,
+                    &hidden.view(),
+                    &mut out_rgb.view_mut(),
+                    c.rgb_activation,
+                )?;
                 let branch = keep.then_some((concat, hidden));
                 (out_rgb, dens.column(0).to_owned(), branch)
             }
@@ -383,7 +412,11 @@ impl<T: Scalar> Mlp<T> {
         let c = &self.config;
         let n = cache.rgb.nrows();
         if grads.len() != self.params.len() {
-            return Err(shape_err("parameter gradients", (self.params.len(), 1), (grads.len(), 1)));
+            return Err(shape_err(
+                "parameter gradients",
+                (self.params.len(), 1),
+                (grads.len(), 1),
+            ));
         }
         if d_rgb.dim() != (n, 3) {
             return Err(shape_err("rgb gradient", (n, 3), d_rgb.dim()));
@@ -415,22 +448,34 @@ impl<T: Scalar> Mlp<T> {
                 let Some((concat, hidden)) = &cache.branch else {
                     return Err(shape_err("forward cache colour branch", (n, 1), (0, 0)));
                 };
-                let mut d_hidden = self.dense_backward(rgb, &hidden.view(), &g_rgb.view(), grads)?;
+                let mut d_hidden =
+                    self.dense_backward(rgb, &hidden.view(), &g_rgb.view(), grads)?;
                 relu_backward(&mut d_hidden, &hidden.view());
-                let d_concat = self.dense_backward(colour, &concat.view(), &d_hidden.view(), grads)?;
+                let d_concat =
+                    self.dense_backward(colour, &concat.view(), &d_hidden.view(), grads)?;
                 let d_bottleneck = d_concat.slice(s![.., ..c.width]);
                 let d_direction = d_concat.slice(s![.., c.width..]).to_owned();
-                let mut d_features = self.dense_backward(bottleneck, &features, &d_bottleneck, grads)?;
+                let mut d_features =
+                    self.dense_backward(bottleneck, &features, &d_bottleneck, grads)?;
                 let (alpha_kernel, _) = self.layer_params(&self.layers[alpha]);
                 self.accumulate_param_grads(alpha, &features, &g_density.view(), grads)?;
-                matmul_into(T::one(), &g_density.view(), &alpha_kernel.t(), T::one(), &mut d_features.view_mut())?;
+                matmul_into(
+                    T::one(),
+                    &g_density.view(),
+                    &alpha_kernel.t(),
+                    T::one(),
+                    &mut d_features.view_mut(),
+                )?;
                 (d_features, Some(d_direction))
             }
             Heads::Joint { output } => {
                 let mut g = Array2::zeros((n, 4));
                 g.slice_mut(s![.., ..3]).assign(&g_rgb);
                 g.slice_mut(s![.., 3..]).assign(&g_density);
-                (self.dense_backward(output, &features, &g.view(), grads)?, None)
+                (
+                    self.dense_backward(output, &features, &g.view(), grads)?,
+                    None,
+                )
             }
         };
         let p = c.position_dim;
@@ -504,7 +549,7 @@ fn scale_by_derivative<T: Scalar>(
     if act != Activation::Identity {
         Zip::from(&mut g)
             .and(y)
-            .for_each(|g, &y| *g = *g * act.derivative_from_output(y));
+            .for_each(|g, &y| *g *= act.derivative_from_output(y));
     }
     g
 }

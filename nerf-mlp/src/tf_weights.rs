@@ -34,7 +34,11 @@ fn read_f32(path: &Path, len: usize) -> Result<Vec<f32>, MlpError> {
     if bytes.len() != 4 * len {
         return Err(MlpError::bad_file(
             path,
-            format!("{} bytes, expected {} for {len} f32 values", bytes.len(), 4 * len),
+            format!(
+                "{} bytes, expected {} for {len} f32 values",
+                bytes.len(),
+                4 * len
+            ),
         ));
     }
     Ok(bytes
@@ -57,29 +61,45 @@ impl<T: Scalar> Mlp<T> {
         let tensors = read_shapes(dir)?;
         let shapes_path = dir.join("shapes.txt");
         let bad = |m: String| MlpError::bad_file(&shapes_path, m);
-        let shape_of = |name: &str| tensors.iter().find(|t| t.name == name).map(|t| t.shape.clone());
+        let shape_of = |name: &str| {
+            tensors
+                .iter()
+                .find(|t| t.name == name)
+                .map(|t| t.shape.clone())
+        };
         let kernel = |name: &str| -> Result<(usize, usize), MlpError> {
             match shape_of(&format!("{name}_kernel")).as_deref() {
                 Some(&[i, o]) => Ok((i, o)),
-                Some(s) => Err(bad(format!("{name}_kernel has shape {s:?}, expected [in, out]"))),
+                Some(s) => Err(bad(format!(
+                    "{name}_kernel has shape {s:?}, expected [in, out]"
+                ))),
                 None => Err(bad(format!("no tensor {name}_kernel"))),
             }
         };
         let (position_dim, width) = kernel("dense0")?;
-        let depth = (0..).take_while(|i| shape_of(&format!("dense{i}_kernel")).is_some()).count();
+        let depth = (0..)
+            .take_while(|i| shape_of(&format!("dense{i}_kernel")).is_some())
+            .count();
         let mut skips = Vec::new();
         for l in 1..depth {
             let (fan_in, _) = kernel(&format!("dense{l}"))?;
             if fan_in == width + position_dim {
                 skips.push(l - 1);
             } else if fan_in != width {
-                return Err(bad(format!("dense{l} takes {fan_in} inputs: neither {width} nor {width} + {position_dim}")));
+                return Err(bad(format!(
+                    "dense{l} takes {fan_in} inputs: neither {width} nor {width} + {position_dim}"
+                )));
             }
         }
         let (direction_dim, colour_width) = if shape_of("viewdirs_kernel").is_some() {
             let (fan_in, colour_width) = kernel("viewdirs")?;
             let (_, bottleneck) = kernel("bottleneck")?;
-            (fan_in.checked_sub(bottleneck).ok_or_else(|| bad("viewdirs is narrower than the bottleneck".into()))?, colour_width)
+            (
+                fan_in
+                    .checked_sub(bottleneck)
+                    .ok_or_else(|| bad("viewdirs is narrower than the bottleneck".into()))?,
+                colour_width,
+            )
         } else {
             (0, width / 2)
         };
@@ -102,13 +122,18 @@ impl<T: Scalar> Mlp<T> {
                 let name = format!("{}_{suffix}", layer.name);
                 let got = shape_of(&name).ok_or_else(|| bad(format!("no tensor {name}")))?;
                 if got != want {
-                    return Err(bad(format!("{name} has shape {got:?}, the architecture needs {want:?}")));
+                    return Err(bad(format!(
+                        "{name} has shape {got:?}, the architecture needs {want:?}"
+                    )));
                 }
                 let values = read_f32(&dir.join(format!("{name}.bin")), want.iter().product())?;
                 let (mut kernel, mut bias) = mlp.layer_params_mut(index);
                 let cast = |v: f32| T::from(v).unwrap_or_else(T::zero);
                 if *suffix == "kernel" {
-                    kernel.iter_mut().zip(values).for_each(|(d, s)| *d = cast(s));
+                    kernel
+                        .iter_mut()
+                        .zip(values)
+                        .for_each(|(d, s)| *d = cast(s));
                 } else {
                     bias.iter_mut().zip(values).for_each(|(d, s)| *d = cast(s));
                 }

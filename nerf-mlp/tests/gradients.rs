@@ -5,6 +5,7 @@
 //! Loss: `L = sum(rgb * A) + sum(density * b)` for fixed random `A`, `b`, so that
 //! `dL/d rgb = A` and `dL/d density = b`. Each parameter and input is checked by central
 //! differences, `|numeric - analytic| <= 1e-7 + 1e-5 * max(|numeric|, |analytic|)`.
+#![allow(clippy::unwrap_used)]
 
 use ndarray::{Array1, Array2};
 use nerf_mlp::{Activation, Init, Mlp, MlpConfig};
@@ -22,7 +23,9 @@ fn loss(
     a: &Array2<f64>,
     b: &Array1<f64>,
 ) -> f64 {
-    let out = mlp.forward(&pos.view(), dir.map(|d| d.view()).as_ref()).unwrap();
+    let out = mlp
+        .forward(&pos.view(), dir.map(|d| d.view()).as_ref())
+        .unwrap();
     (&out.rgb * a).sum() + (&out.density * b).sum()
 }
 
@@ -39,26 +42,33 @@ fn check(config: MlpConfig, seed: u64) {
     }
     let n = 7;
     let pos = random2(n, config.position_dim, &mut rng);
-    let dir = config.uses_directions().then(|| random2(n, config.direction_dim, &mut rng));
+    let dir = config
+        .uses_directions()
+        .then(|| random2(n, config.direction_dim, &mut rng));
     let a = random2(n, 3, &mut rng);
     let b = Array1::from_shape_simple_fn(n, || rng.random_range(-1.0..1.0));
 
-    let (_, cache) = mlp.forward_train(&pos.view(), dir.as_ref().map(|d| d.view()).as_ref()).unwrap();
+    let (_, cache) = mlp
+        .forward_train(&pos.view(), dir.as_ref().map(|d| d.view()).as_ref())
+        .unwrap();
     let mut grads = vec![0.0; mlp.num_params()];
-    let input_grads = mlp.backward(&cache, &a.view(), &b.view(), &mut grads).unwrap();
+    let input_grads = mlp
+        .backward(&cache, &a.view(), &b.view(), &mut grads)
+        .unwrap();
 
     let h = 1e-6;
-    for i in 0..mlp.num_params() {
+    for (i, &analytic) in grads.iter().enumerate() {
         let (mut plus, mut minus) = (mlp.clone(), mlp.clone());
         plus.params_mut()[i] += h;
         minus.params_mut()[i] -= h;
-        let numeric = (loss(&plus, &pos, dir.as_ref(), &a, &b) - loss(&minus, &pos, dir.as_ref(), &a, &b)) / (2.0 * h);
+        let numeric = (loss(&plus, &pos, dir.as_ref(), &a, &b)
+            - loss(&minus, &pos, dir.as_ref(), &a, &b))
+            / (2.0 * h);
         let layer = mlp.layers().iter().rfind(|l| l.offset <= i).unwrap();
         assert!(
-            close(numeric, grads[i]),
-            "{config:?}: parameter {i} ({}): numeric {numeric}, analytic {}",
-            layer.name,
-            grads[i]
+            close(numeric, analytic),
+            "{config:?}: parameter {i} ({}): numeric {numeric}, analytic {analytic}",
+            layer.name
         );
     }
     for r in 0..n {
@@ -66,9 +76,14 @@ fn check(config: MlpConfig, seed: u64) {
             let (mut p, mut m) = (pos.clone(), pos.clone());
             p[[r, c]] += h;
             m[[r, c]] -= h;
-            let numeric = (loss(&mlp, &p, dir.as_ref(), &a, &b) - loss(&mlp, &m, dir.as_ref(), &a, &b)) / (2.0 * h);
+            let numeric = (loss(&mlp, &p, dir.as_ref(), &a, &b)
+                - loss(&mlp, &m, dir.as_ref(), &a, &b))
+                / (2.0 * h);
             let analytic = input_grads.position[[r, c]];
-            assert!(close(numeric, analytic), "position ({r},{c}): {numeric} vs {analytic}");
+            assert!(
+                close(numeric, analytic),
+                "position ({r},{c}): {numeric} vs {analytic}"
+            );
         }
     }
     match (&dir, &input_grads.direction) {
@@ -78,9 +93,14 @@ fn check(config: MlpConfig, seed: u64) {
                     let (mut p, mut m) = (dir.clone(), dir.clone());
                     p[[r, c]] += h;
                     m[[r, c]] -= h;
-                    let numeric = (loss(&mlp, &pos, Some(&p), &a, &b) - loss(&mlp, &pos, Some(&m), &a, &b)) / (2.0 * h);
+                    let numeric = (loss(&mlp, &pos, Some(&p), &a, &b)
+                        - loss(&mlp, &pos, Some(&m), &a, &b))
+                        / (2.0 * h);
                     let analytic = d_dir[[r, c]];
-                    assert!(close(numeric, analytic), "direction ({r},{c}): {numeric} vs {analytic}");
+                    assert!(
+                        close(numeric, analytic),
+                        "direction ({r},{c}): {numeric} vs {analytic}"
+                    );
                 }
             }
         }
@@ -110,13 +130,31 @@ fn split_heads_with_a_skip_in_the_middle() {
 
 #[test]
 fn skip_after_the_last_trunk_layer_and_after_the_first() {
-    check(MlpConfig { skips: vec![0, 2], ..base(4) }, 2);
-    check(MlpConfig { skips: vec![0, 2], ..base(0) }, 3);
+    check(
+        MlpConfig {
+            skips: vec![0, 2],
+            ..base(4)
+        },
+        2,
+    );
+    check(
+        MlpConfig {
+            skips: vec![0, 2],
+            ..base(0)
+        },
+        3,
+    );
 }
 
 #[test]
 fn joint_head_without_view_directions() {
-    check(MlpConfig { skips: vec![], ..base(0) }, 4);
+    check(
+        MlpConfig {
+            skips: vec![],
+            ..base(0)
+        },
+        4,
+    );
 }
 
 #[test]
@@ -130,15 +168,45 @@ fn every_output_activation() {
     ];
     for (k, &act) in all.iter().enumerate() {
         let other = all[(k + 2) % all.len()];
-        check(MlpConfig { rgb_activation: act, density_activation: other, ..base(4) }, 10 + k as u64);
-        check(MlpConfig { rgb_activation: other, density_activation: act, init: Init::HeUniform, ..base(0) }, 20 + k as u64);
+        check(
+            MlpConfig {
+                rgb_activation: act,
+                density_activation: other,
+                ..base(4)
+            },
+            10 + k as u64,
+        );
+        check(
+            MlpConfig {
+                rgb_activation: other,
+                density_activation: act,
+                init: Init::HeUniform,
+                ..base(0)
+            },
+            20 + k as u64,
+        );
     }
 }
 
 #[test]
 fn deeper_and_wider_single_layer_trunk() {
-    check(MlpConfig { depth: 1, skips: vec![0], width: 9, ..base(3) }, 30);
-    check(MlpConfig { depth: 5, skips: vec![1, 3], ..base(2) }, 31);
+    check(
+        MlpConfig {
+            depth: 1,
+            skips: vec![0],
+            width: 9,
+            ..base(3)
+        },
+        30,
+    );
+    check(
+        MlpConfig {
+            depth: 5,
+            skips: vec![1, 3],
+            ..base(2)
+        },
+        31,
+    );
 }
 
 #[test]
@@ -152,17 +220,29 @@ fn gradients_accumulate_across_calls() {
     let b = Array1::from_elem(3, 0.5);
     let (_, cache) = mlp.forward_train(&pos.view(), Some(&dir.view())).unwrap();
     let mut once = vec![0.0; mlp.num_params()];
-    mlp.backward(&cache, &a.view(), &b.view(), &mut once).unwrap();
+    mlp.backward(&cache, &a.view(), &b.view(), &mut once)
+        .unwrap();
     let mut twice = vec![0.0; mlp.num_params()];
-    mlp.backward(&cache, &a.view(), &b.view(), &mut twice).unwrap();
-    mlp.backward(&cache, &a.view(), &b.view(), &mut twice).unwrap();
+    mlp.backward(&cache, &a.view(), &b.view(), &mut twice)
+        .unwrap();
+    mlp.backward(&cache, &a.view(), &b.view(), &mut twice)
+        .unwrap();
     for (o, t) in once.iter().zip(&twice) {
         assert!((2.0 * o - t).abs() <= 1e-12 * (1.0 + o.abs()));
     }
     // A cache from inference cannot be used for backward, and shapes are checked.
     let mut grads = vec![0.0; mlp.num_params()];
-    assert!(mlp.backward(&cache, &a.view(), &Array1::zeros(2).view(), &mut grads).is_err());
-    assert!(mlp.backward(&cache, &a.view(), &b.view(), &mut grads[1..]).is_err());
+    assert!(
+        mlp.backward(&cache, &a.view(), &Array1::zeros(2).view(), &mut grads)
+            .is_err()
+    );
+    assert!(
+        mlp.backward(&cache, &a.view(), &b.view(), &mut grads[1..])
+            .is_err()
+    );
     assert!(mlp.forward(&pos.view(), None).is_err());
-    assert!(mlp.forward(&random2(3, 4, &mut rng).view(), Some(&dir.view())).is_err());
+    assert!(
+        mlp.forward(&random2(3, 4, &mut rng).view(), Some(&dir.view()))
+            .is_err()
+    );
 }

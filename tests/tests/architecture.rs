@@ -1,4 +1,5 @@
 //! The crate graph of ARCHITECTURE.md, checked against the manifests.
+#![allow(clippy::unwrap_used)]
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;

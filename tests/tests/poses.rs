@@ -1,5 +1,6 @@
 //! Property tests of rigid poses, axis conventions, camera paths, pose statistics, Umeyama
 //! alignment and the fly-through controller (nerf-pose).
+#![allow(clippy::unwrap_used)]
 
 use approx::assert_relative_eq;
 use nalgebra::{Matrix4, Point3, UnitQuaternion, Vector3};

@@ -1,4 +1,5 @@
 //! Property tests of quaternions and rotation matrices (nerf-pose).
+#![allow(clippy::unwrap_used)]
 
 use approx::assert_relative_eq;
 use nalgebra::{Matrix3, Rotation3, Unit, UnitQuaternion, Vector3};

@@ -1,0 +1,168 @@
+//! Checkpoints: save -> load gives bit-identical outputs and optimizer state; damaged or
+//! mismatched files are clear errors naming the file.
+#![allow(clippy::unwrap_used)]
+
+use ndarray::Array2;
+use nerf_mlp::{
+    Adam, AdamConfig, Checkpoint, Mlp, MlpConfig, MlpError, NetworkState, load_checkpoint,
+    save_checkpoint,
+};
+use npyz::WriterBuilder;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn trained_state(seed: u64) -> (NetworkState<f32>, Array2<f32>, Array2<f32>) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut mlp = Mlp::<f32>::new(MlpConfig::small(9, 6), seed).unwrap();
+    let mut adam = Adam::new(AdamConfig::default(), mlp.num_params()).unwrap();
+    let pos = Array2::from_shape_simple_fn((16, 9), || rng.random_range(-1.0..1.0));
+    let dir = Array2::from_shape_simple_fn((16, 6), || rng.random_range(-1.0..1.0));
+    for _ in 0..3 {
+        let (out, cache) = mlp.forward_train(&pos.view(), Some(&dir.view())).unwrap();
+        let mut grads = vec![0.0; mlp.num_params()];
+        mlp.backward(&cache, &out.rgb.view(), &out.density.view(), &mut grads)
+            .unwrap();
+        adam.step(mlp.params_mut(), &grads, 1e-3).unwrap();
+    }
+    let state = NetworkState {
+        name: "coarse".into(),
+        mlp,
+        adam: Some(adam),
+    };
+    (state, pos, dir)
+}
+
+#[test]
+fn save_load_is_bit_identical() {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("ckpt.npz");
+    let (state, pos, dir) = trained_state(1);
+    let tiny = NetworkState {
+        name: "fine".into(),
+        mlp: Mlp::<f32>::new(MlpConfig::tiny(9), 2).unwrap(),
+        adam: None,
+    };
+    let ckpt = Checkpoint {
+        networks: vec![state.clone(), tiny.clone()],
+        metadata: r#"{"step": 3}"#.into(),
+    };
+    save_checkpoint(&path, &ckpt).unwrap();
+    let loaded = load_checkpoint::<f32>(&path).unwrap();
+    assert_eq!(loaded, ckpt);
+    let a = state.mlp.forward(&pos.view(), Some(&dir.view())).unwrap();
+    let b = loaded.networks[0]
+        .mlp
+        .forward(&pos.view(), Some(&dir.view()))
+        .unwrap();
+    let bits = |x: &Array2<f32>| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&a.rgb), bits(&b.rgb));
+    assert_eq!(
+        a.density.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+        b.density.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+    );
+    // Overwriting goes through a temporary file: no stray files remain.
+    save_checkpoint(&path, &ckpt).unwrap();
+    let names: Vec<_> = std::fs::read_dir(tmp.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(names.len(), 1, "{names:?}");
+}
+
+#[test]
+fn damaged_files_are_errors_naming_the_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("ckpt.npz");
+    let (state, _, _) = trained_state(3);
+    save_checkpoint(
+        &path,
+        &Checkpoint {
+            networks: vec![state],
+            metadata: String::new(),
+        },
+    )
+    .unwrap();
+    let bytes = std::fs::read(&path).unwrap();
+
+    let truncated = tmp.path().join("truncated.npz");
+    std::fs::write(&truncated, &bytes[..bytes.len() / 2]).unwrap();
+    let err = load_checkpoint::<f32>(&truncated).unwrap_err();
+    assert!(matches!(err, MlpError::BadFile { .. }), "{err}");
+    assert!(err.to_string().contains("truncated.npz"), "{err}");
+
+    let err = load_checkpoint::<f64>(&path).unwrap_err().to_string();
+    assert!(err.contains("written with f32"), "{err}");
+
+    let missing = tmp.path().join("missing.npz");
+    assert!(matches!(
+        load_checkpoint::<f32>(&missing),
+        Err(MlpError::Io { .. })
+    ));
+
+    let garbage = tmp.path().join("garbage.npz");
+    std::fs::write(&garbage, b"not a zip at all").unwrap();
+    assert!(
+        load_checkpoint::<f32>(&garbage)
+            .unwrap_err()
+            .to_string()
+            .contains("garbage.npz")
+    );
+}
+
+/// A checkpoint whose header records another architecture than its arrays hold.
+#[test]
+fn architecture_mismatch_is_an_error() {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("ckpt.npz");
+    let (state, _, _) = trained_state(4);
+    save_checkpoint(
+        &path,
+        &Checkpoint {
+            networks: vec![state],
+            metadata: String::new(),
+        },
+    )
+    .unwrap();
+
+    // Copy every array, but record a wider network in the header.
+    let mut archive = npyz::npz::NpzArchive::open(&path).unwrap();
+    let names: Vec<String> = archive.array_names().map(str::to_owned).collect();
+    let header: Vec<u8> = archive
+        .by_name("header")
+        .unwrap()
+        .unwrap()
+        .into_vec()
+        .unwrap();
+    let mut json: serde_json::Value = serde_json::from_slice(&header).unwrap();
+    json["networks"][0]["config"]["width"] = serde_json::json!(129);
+    let header = serde_json::to_vec(&json).unwrap();
+    let forged = tmp.path().join("forged.npz");
+    let mut w = npyz::npz::NpzWriter::create(&forged).unwrap();
+    let opts = npyz::zip::write::FileOptions::default();
+    let mut a = w
+        .array::<u8>("header", opts)
+        .unwrap()
+        .default_dtype()
+        .shape(&[header.len() as u64])
+        .begin_nd()
+        .unwrap();
+    a.extend(header.iter().copied()).unwrap();
+    a.finish().unwrap();
+    for name in names.iter().filter(|n| *n != "header") {
+        let file = archive.by_name(name).unwrap().unwrap();
+        let shape = file.shape().to_vec();
+        let data: Vec<f32> = file.into_vec().unwrap();
+        let mut a = w
+            .array::<f32>(name, opts)
+            .unwrap()
+            .default_dtype()
+            .shape(&shape)
+            .begin_nd()
+            .unwrap();
+        a.extend(data).unwrap();
+        a.finish().unwrap();
+    }
+    drop(w);
+    let err = load_checkpoint::<f32>(&forged).unwrap_err().to_string();
+    assert!(err.contains("forged.npz") && err.contains("shape"), "{err}");
+}
