@@ -57,17 +57,79 @@ pub struct MlpOutput<T> {
     pub density: Array1<T>,
 }
 
-/// What the forward pass keeps for the backward pass.
+/// What the forward pass keeps for the backward pass, and the backward pass's scratch
+/// buffers. Reuse one across training steps ([`Mlp::forward_train_into`]) to avoid
+/// allocating (and page-faulting) hundreds of MiB per step.
 #[derive(Debug, Clone)]
 pub struct ForwardCache<T> {
     /// `[0]`: the position input; `[l + 1]`: the output of trunk layer `l`, with the position
     /// in front where layer `l` has a skip.
     trunk: Vec<Array2<T>>,
-    /// `[bottleneck, direction]` and the colour branch's hidden output.
-    branch: Option<(Array2<T>, Array2<T>)>,
-    /// The joint output layer's activated `[rgb, density]` or, split, rgb and density.
+    /// Whether `trunk` holds every layer (a training pass).
+    keeps_trunk: bool,
+    /// `[bottleneck, direction]`.
+    concat: Array2<T>,
+    /// The colour branch's hidden output.
+    hidden: Array2<T>,
+    /// The density head's raw output, or the joint layer's `[r, g, b, density]`.
+    joint: Array2<T>,
+    /// Activated rgb (`N x 3`) and density (`N`).
     rgb: Array2<T>,
     density: Array1<T>,
+    /// Backward scratch: trunk-level gradients (ping-pong) and the colour branch's.
+    scratch: [Array2<T>; 2],
+    d_concat: Array2<T>,
+    d_hidden: Array2<T>,
+}
+
+impl<T> Default for ForwardCache<T> {
+    fn default() -> Self {
+        let empty =
+            || Array2::from_shape_vec((0, 0), Vec::new()).unwrap_or_else(|_| unreachable!());
+        Self {
+            trunk: Vec::new(),
+            keeps_trunk: false,
+            concat: empty(),
+            hidden: empty(),
+            joint: empty(),
+            rgb: empty(),
+            density: Array1::from_vec(Vec::new()),
+            scratch: [empty(), empty()],
+            d_concat: empty(),
+            d_hidden: empty(),
+        }
+    }
+}
+
+impl<T> ForwardCache<T> {
+    /// The activated rgb of the last forward pass (`N x 3`).
+    pub fn rgb(&self) -> ArrayView2<'_, T> {
+        self.rgb.view()
+    }
+
+    /// The density of the last forward pass (`N`).
+    pub fn density(&self) -> ArrayView1<'_, T> {
+        self.density.view()
+    }
+}
+
+/// `slot`, reallocated (zeroed) only when its shape differs from `shape`.
+fn ensure<T: Scalar>(slot: &mut Array2<T>, shape: (usize, usize)) -> &mut Array2<T> {
+    if slot.dim() != shape {
+        *slot = Array2::zeros(shape);
+    }
+    slot
+}
+
+/// Disjoint references to two different elements of `v`.
+fn two_slots<A>(v: &mut [A], read: usize, write: usize) -> (&A, &mut A) {
+    if read < write {
+        let (a, b) = v.split_at_mut(write);
+        (&a[read], &mut b[0])
+    } else {
+        let (a, b) = v.split_at_mut(read);
+        (&b[0], &mut a[write])
+    }
 }
 
 /// Gradients of the loss with respect to the network's inputs.
@@ -258,12 +320,18 @@ impl<T: Scalar> Mlp<T> {
         act: Activation,
     ) -> Result<(), MlpError> {
         let (kernel, bias) = self.layer_params(&self.layers[index]);
+        matmul_into(T::one(), x, &kernel, T::zero(), out)?;
+        // Bias and activation in one pass over the output (the hot ReLU case specialised).
         for mut row in out.rows_mut() {
-            row.assign(&bias);
-        }
-        matmul_into(T::one(), x, &kernel, T::one(), out)?;
-        if act != Activation::Identity {
-            out.mapv_inplace(|v| act.apply(v));
+            match act {
+                Activation::Relu => Zip::from(&mut row)
+                    .and(&bias)
+                    .for_each(|v, &b| *v = (*v + b).max(T::zero())),
+                Activation::Identity => Zip::from(&mut row).and(&bias).for_each(|v, &b| *v += b),
+                _ => Zip::from(&mut row)
+                    .and(&bias)
+                    .for_each(|v, &b| *v = act.apply(*v + b)),
+            }
         }
         Ok(())
     }
@@ -278,7 +346,8 @@ impl<T: Scalar> Mlp<T> {
         position: &ArrayView2<'_, T>,
         direction: Option<&ArrayView2<'_, T>>,
     ) -> Result<MlpOutput<T>, MlpError> {
-        let cache = self.run(position, direction, false)?;
+        let mut cache = ForwardCache::default();
+        self.run(position, direction, &mut cache, false)?;
         Ok(MlpOutput {
             rgb: cache.rgb,
             density: cache.density,
@@ -294,7 +363,8 @@ impl<T: Scalar> Mlp<T> {
         position: &ArrayView2<'_, T>,
         direction: Option<&ArrayView2<'_, T>>,
     ) -> Result<(MlpOutput<T>, ForwardCache<T>), MlpError> {
-        let cache = self.run(position, direction, true)?;
+        let mut cache = ForwardCache::default();
+        self.forward_train_into(position, direction, &mut cache)?;
         let out = MlpOutput {
             rgb: cache.rgb.clone(),
             density: cache.density.clone(),
@@ -302,52 +372,65 @@ impl<T: Scalar> Mlp<T> {
         Ok((out, cache))
     }
 
+    /// Training, reusing the buffers of `cache` from an earlier step (no allocation when the
+    /// batch size is unchanged). The outputs are [`ForwardCache::rgb`] and
+    /// [`ForwardCache::density`].
+    ///
+    /// # Errors
+    /// As [`Mlp::forward`].
+    pub fn forward_train_into(
+        &self,
+        position: &ArrayView2<'_, T>,
+        direction: Option<&ArrayView2<'_, T>>,
+        cache: &mut ForwardCache<T>,
+    ) -> Result<(), MlpError> {
+        self.run(position, direction, cache, true)
+    }
+
+    /// The forward pass into `cache`. With `keep`, every trunk output stays (slot `l + 1`);
+    /// without, two slots alternate.
     fn run(
         &self,
         position: &ArrayView2<'_, T>,
         direction: Option<&ArrayView2<'_, T>>,
+        cache: &mut ForwardCache<T>,
         keep: bool,
-    ) -> Result<ForwardCache<T>, MlpError> {
+    ) -> Result<(), MlpError> {
         self.check_inputs(position, direction)?;
         let n = position.nrows();
         let c = &self.config;
         let p = c.position_dim;
-        let mut trunk: Vec<Array2<T>> = vec![position.to_owned()];
+        let slot = |i: usize| if keep { i } else { i % 2 };
+        let slots = if keep { c.depth + 1 } else { 2 };
+        cache.trunk.resize_with(slots, || Array2::zeros((0, 0)));
+        cache.trunk.truncate(slots);
+        cache.keeps_trunk = keep;
+        ensure(&mut cache.trunk[0], (n, p)).assign(position);
         for l in 0..c.depth {
             let extra = c.skip_extra(l);
-            let mut out = Array2::zeros((n, extra + c.width));
+            let (input, output) = two_slots(&mut cache.trunk, slot(l), slot(l + 1));
+            let out = ensure(output, (n, extra + c.width));
             if extra > 0 {
                 out.slice_mut(s![.., ..p]).assign(position);
             }
-            let last = trunk
-                .last()
-                .map(|a| a.view())
-                .unwrap_or_else(|| unreachable!());
             self.dense(
                 l,
-                &last,
+                &input.view(),
                 &mut out.slice_mut(s![.., extra..]),
                 Activation::Relu,
             )?;
-            if !keep {
-                trunk.clear();
-            }
-            trunk.push(out);
         }
-        let features = trunk
-            .last()
-            .map(|a| a.view())
-            .unwrap_or_else(|| unreachable!());
-        let (rgb, density, branch) = match self.heads {
+        let features = cache.trunk[slot(c.depth)].view();
+        match self.heads {
             Heads::Split {
                 alpha,
                 bottleneck,
                 colour,
                 rgb,
             } => {
-                let mut dens = Array2::zeros((n, 1));
+                let dens = ensure(&mut cache.joint, (n, 1));
                 self.dense(alpha, &features, &mut dens.view_mut(), c.density_activation)?;
-                let mut concat = Array2::zeros((n, c.width + c.direction_dim));
+                let concat = ensure(&mut cache.concat, (n, c.width + c.direction_dim));
                 self.dense(
                     bottleneck,
                     &features,
@@ -357,54 +440,53 @@ impl<T: Scalar> Mlp<T> {
                 if let Some(d) = direction {
                     concat.slice_mut(s![.., c.width..]).assign(d);
                 }
-                let mut hidden = Array2::zeros((n, c.colour_width));
+                let hidden = ensure(&mut cache.hidden, (n, c.colour_width));
                 self.dense(
                     colour,
-                    &concat.view(),
+                    &cache.concat.view(),
                     &mut hidden.view_mut(),
                     Activation::Relu,
                 )?;
-                let mut out_rgb = Array2::zeros((n, 3));
+                let out_rgb = ensure(&mut cache.rgb, (n, 3));
                 self.dense(
                     rgb,
-                    &hidden.view(),
+                    &cache.hidden.view(),
                     &mut out_rgb.view_mut(),
                     c.rgb_activation,
                 )?;
-                let branch = keep.then_some((concat, hidden));
-                (out_rgb, dens.column(0).to_owned(), branch)
+                cache.density = cache.joint.column(0).to_owned();
             }
             Heads::Joint { output } => {
-                let mut out = Array2::zeros((n, 4));
+                let out = ensure(&mut cache.joint, (n, 4));
                 self.dense(output, &features, &mut out.view_mut(), Activation::Identity)?;
-                let mut out_rgb = out.slice(s![.., ..3]).to_owned();
-                out_rgb.mapv_inplace(|v| c.rgb_activation.apply(v));
-                let dens = out.column(3).mapv(|v| c.density_activation.apply(v));
-                (out_rgb, dens, None)
+                cache.rgb = cache
+                    .joint
+                    .slice(s![.., ..3])
+                    .mapv(|v| c.rgb_activation.apply(v));
+                cache.density = cache
+                    .joint
+                    .column(3)
+                    .mapv(|v| c.density_activation.apply(v));
             }
-        };
-        if !keep {
-            trunk.clear();
         }
-        Ok(ForwardCache {
-            trunk,
-            branch,
-            rgb,
-            density,
-        })
+        if !keep {
+            cache.trunk.clear();
+        }
+        Ok(())
     }
 
-    /// Backward pass. Given the cache of [`Mlp::forward_train`] and the loss gradients with
-    /// respect to the outputs (`d_rgb`: `N x 3`, `d_density`: `N`), adds the gradient of every
-    /// parameter into `grads` (same layout as [`Mlp::params`]) and returns the gradients with
-    /// respect to the inputs.
+    /// Backward pass. Given the cache of [`Mlp::forward_train`] (or
+    /// [`Mlp::forward_train_into`]) and the loss gradients with respect to the outputs
+    /// (`d_rgb`: `N x 3`, `d_density`: `N`), adds the gradient of every parameter into `grads`
+    /// (same layout as [`Mlp::params`]) and returns the gradients with respect to the inputs.
+    /// The cache also holds the backward pass's scratch buffers, reused from call to call.
     ///
     /// # Errors
-    /// [`MlpError::Shape`] when the gradients or `grads` do not match, or when `cache` comes from
-    /// inference ([`Mlp::forward`] keeps nothing).
+    /// [`MlpError::Shape`] when the gradients or `grads` do not match, or when `cache` does not
+    /// come from a training forward pass of this network.
     pub fn backward(
         &self,
-        cache: &ForwardCache<T>,
+        cache: &mut ForwardCache<T>,
         d_rgb: &ArrayView2<'_, T>,
         d_density: &ArrayView1<'_, T>,
         grads: &mut [T],
@@ -424,39 +506,74 @@ impl<T: Scalar> Mlp<T> {
         if d_density.len() != n {
             return Err(shape_err("density gradient", (n, 1), (d_density.len(), 1)));
         }
-        if cache.trunk.len() != c.depth + 1 {
+        if !cache.keeps_trunk
+            || cache.trunk.len() != c.depth + 1
+            || cache.trunk[0].dim() != (n, c.position_dim)
+        {
             return Err(shape_err(
-                "forward cache (use forward_train)",
-                (c.depth + 1, 1),
-                (cache.trunk.len(), 1),
+                "forward cache (use forward_train with this network)",
+                (n, c.depth + 1),
+                (
+                    cache.trunk.first().map_or(0, |a| a.nrows()),
+                    cache.trunk.len(),
+                ),
             ));
         }
-        let features = cache.trunk[c.depth].view();
         let g_rgb = scale_by_derivative(d_rgb, &cache.rgb.view(), c.rgb_activation);
         let g_density = scale_by_derivative(
             &d_density.view().insert_axis(Axis(1)),
             &cache.density.view().insert_axis(Axis(1)),
             c.density_activation,
         );
-        let (mut d_features, d_direction) = match self.heads {
+        // Two ping-pong buffers wide enough for every trunk-level gradient.
+        let widest = self
+            .layers
+            .iter()
+            .map(|l| l.fan_in)
+            .max()
+            .unwrap_or(0)
+            .max(c.trunk_output_dim());
+        let ForwardCache {
+            trunk,
+            concat,
+            hidden,
+            scratch,
+            d_concat,
+            d_hidden,
+            ..
+        } = cache;
+        ensure(&mut scratch[0], (n, widest));
+        ensure(&mut scratch[1], (n, widest));
+        let [front, back] = scratch;
+        let features = trunk[c.depth].view();
+        let trunk_out = c.trunk_output_dim();
+        let mut d_features = front.slice_mut(s![.., ..trunk_out]);
+        let d_direction = match self.heads {
             Heads::Split {
                 alpha,
                 bottleneck,
                 colour,
                 rgb,
             } => {
-                let Some((concat, hidden)) = &cache.branch else {
-                    return Err(shape_err("forward cache colour branch", (n, 1), (0, 0)));
-                };
-                let mut d_hidden =
-                    self.dense_backward(rgb, &hidden.view(), &g_rgb.view(), grads)?;
-                relu_backward(&mut d_hidden, &hidden.view());
-                let d_concat =
-                    self.dense_backward(colour, &concat.view(), &d_hidden.view(), grads)?;
+                let d_hidden = ensure(d_hidden, (n, c.colour_width));
+                self.dense_backward(
+                    rgb,
+                    &hidden.view(),
+                    &g_rgb.view(),
+                    grads,
+                    &mut d_hidden.view_mut(),
+                )?;
+                relu_backward(d_hidden, &hidden.view());
+                let d_concat = ensure(d_concat, (n, c.width + c.direction_dim));
+                self.dense_backward(
+                    colour,
+                    &concat.view(),
+                    &d_hidden.view(),
+                    grads,
+                    &mut d_concat.view_mut(),
+                )?;
                 let d_bottleneck = d_concat.slice(s![.., ..c.width]);
-                let d_direction = d_concat.slice(s![.., c.width..]).to_owned();
-                let mut d_features =
-                    self.dense_backward(bottleneck, &features, &d_bottleneck, grads)?;
+                self.dense_backward(bottleneck, &features, &d_bottleneck, grads, &mut d_features)?;
                 let (alpha_kernel, _) = self.layer_params(&self.layers[alpha]);
                 self.accumulate_param_grads(alpha, &features, &g_density.view(), grads)?;
                 matmul_into(
@@ -464,32 +581,37 @@ impl<T: Scalar> Mlp<T> {
                     &g_density.view(),
                     &alpha_kernel.t(),
                     T::one(),
-                    &mut d_features.view_mut(),
+                    &mut d_features,
                 )?;
-                (d_features, Some(d_direction))
+                Some(d_concat.slice(s![.., c.width..]).to_owned())
             }
             Heads::Joint { output } => {
                 let mut g = Array2::zeros((n, 4));
                 g.slice_mut(s![.., ..3]).assign(&g_rgb);
                 g.slice_mut(s![.., 3..]).assign(&g_density);
-                (
-                    self.dense_backward(output, &features, &g.view(), grads)?,
-                    None,
-                )
+                self.dense_backward(output, &features, &g.view(), grads, &mut d_features)?;
+                None
             }
         };
         let p = c.position_dim;
         let mut d_position = Array2::zeros((n, p));
+        let (mut current, mut other) = (front, back);
         for l in (0..c.depth).rev() {
             let extra = c.skip_extra(l);
+            let width = extra + c.width;
             if extra > 0 {
-                d_position += &d_features.slice(s![.., ..p]);
+                d_position += &current.slice(s![.., ..p]);
             }
-            let mut d_out = d_features.slice(s![.., extra..]).to_owned();
-            relu_backward(&mut d_out, &cache.trunk[l + 1].slice(s![.., extra..]));
-            d_features = self.dense_backward(l, &cache.trunk[l].view(), &d_out.view(), grads)?;
+            let mut d_out = current.slice_mut(s![.., extra..width]);
+            let (mut gk, mut gb) = split_layer_mut(grads, &self.layers[l]);
+            relu_backward_with_bias_grad(&mut d_out, &trunk[l + 1].slice(s![.., extra..]), &mut gb);
+            matmul_into(T::one(), &trunk[l].t(), &d_out.view(), T::one(), &mut gk)?;
+            let (kernel, _) = self.layer_params(&self.layers[l]);
+            let mut dx = other.slice_mut(s![.., ..kernel.nrows()]);
+            matmul_into(T::one(), &d_out.view(), &kernel.t(), T::zero(), &mut dx)?;
+            std::mem::swap(&mut current, &mut other);
         }
-        d_position += &d_features;
+        d_position += &current.slice(s![.., ..p]);
         Ok(InputGradients {
             position: d_position,
             direction: d_direction,
@@ -510,19 +632,18 @@ impl<T: Scalar> Mlp<T> {
         Ok(())
     }
 
-    /// Parameter gradients of a dense layer, and `dx = dy K^T`.
+    /// Parameter gradients of a dense layer, and `dx = dy K^T` into `dx`.
     fn dense_backward(
         &self,
         index: usize,
         x: &ArrayView2<'_, T>,
         dy: &ArrayView2<'_, T>,
         grads: &mut [T],
-    ) -> Result<Array2<T>, MlpError> {
+        dx: &mut ArrayViewMut2<'_, T>,
+    ) -> Result<(), MlpError> {
         self.accumulate_param_grads(index, x, dy, grads)?;
         let (kernel, _) = self.layer_params(&self.layers[index]);
-        let mut dx = Array2::zeros((dy.nrows(), kernel.nrows()));
-        matmul_into(T::one(), dy, &kernel.t(), T::zero(), &mut dx.view_mut())?;
-        Ok(dx)
+        matmul_into(T::one(), dy, &kernel.t(), T::zero(), dx)
     }
 }
 
@@ -561,4 +682,23 @@ fn relu_backward<T: Scalar>(d: &mut Array2<T>, y: &ArrayView2<'_, T>) {
             *d = T::zero();
         }
     });
+}
+
+/// [`relu_backward`] and the bias gradient (`db += sum_rows d`) in one pass.
+fn relu_backward_with_bias_grad<T: Scalar>(
+    d: &mut ArrayViewMut2<'_, T>,
+    y: &ArrayView2<'_, T>,
+    bias_grad: &mut ArrayViewMut1<'_, T>,
+) {
+    for (mut d_row, y_row) in d.rows_mut().into_iter().zip(y.rows()) {
+        Zip::from(&mut d_row)
+            .and(&y_row)
+            .and(&mut *bias_grad)
+            .for_each(|d, &y, g| {
+                if y <= T::zero() {
+                    *d = T::zero();
+                }
+                *g += *d;
+            });
+    }
 }

@@ -48,12 +48,12 @@ fn check(config: MlpConfig, seed: u64) {
     let a = random2(n, 3, &mut rng);
     let b = Array1::from_shape_simple_fn(n, || rng.random_range(-1.0..1.0));
 
-    let (_, cache) = mlp
+    let (_, mut cache) = mlp
         .forward_train(&pos.view(), dir.as_ref().map(|d| d.view()).as_ref())
         .unwrap();
     let mut grads = vec![0.0; mlp.num_params()];
     let input_grads = mlp
-        .backward(&cache, &a.view(), &b.view(), &mut grads)
+        .backward(&mut cache, &a.view(), &b.view(), &mut grads)
         .unwrap();
 
     let h = 1e-6;
@@ -218,14 +218,14 @@ fn gradients_accumulate_across_calls() {
     let dir = random2(3, 4, &mut rng);
     let a = random2(3, 3, &mut rng);
     let b = Array1::from_elem(3, 0.5);
-    let (_, cache) = mlp.forward_train(&pos.view(), Some(&dir.view())).unwrap();
+    let (_, mut cache) = mlp.forward_train(&pos.view(), Some(&dir.view())).unwrap();
     let mut once = vec![0.0; mlp.num_params()];
-    mlp.backward(&cache, &a.view(), &b.view(), &mut once)
+    mlp.backward(&mut cache, &a.view(), &b.view(), &mut once)
         .unwrap();
     let mut twice = vec![0.0; mlp.num_params()];
-    mlp.backward(&cache, &a.view(), &b.view(), &mut twice)
+    mlp.backward(&mut cache, &a.view(), &b.view(), &mut twice)
         .unwrap();
-    mlp.backward(&cache, &a.view(), &b.view(), &mut twice)
+    mlp.backward(&mut cache, &a.view(), &b.view(), &mut twice)
         .unwrap();
     for (o, t) in once.iter().zip(&twice) {
         assert!((2.0 * o - t).abs() <= 1e-12 * (1.0 + o.abs()));
@@ -233,16 +233,62 @@ fn gradients_accumulate_across_calls() {
     // A cache from inference cannot be used for backward, and shapes are checked.
     let mut grads = vec![0.0; mlp.num_params()];
     assert!(
-        mlp.backward(&cache, &a.view(), &Array1::zeros(2).view(), &mut grads)
+        mlp.backward(&mut cache, &a.view(), &Array1::zeros(2).view(), &mut grads)
             .is_err()
     );
     assert!(
-        mlp.backward(&cache, &a.view(), &b.view(), &mut grads[1..])
+        mlp.backward(&mut cache, &a.view(), &b.view(), &mut grads[1..])
             .is_err()
     );
     assert!(mlp.forward(&pos.view(), None).is_err());
     assert!(
         mlp.forward(&random2(3, 4, &mut rng).view(), Some(&dir.view()))
+            .is_err()
+    );
+}
+
+#[test]
+fn a_reused_cache_gives_the_same_results() {
+    let config = base(4);
+    let mlp = Mlp::<f64>::new(config.clone(), 8).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let mut cache = nerf_mlp::ForwardCache::default();
+    for rows in [5, 9, 5] {
+        let pos = random2(rows, 5, &mut rng);
+        let dir = random2(rows, 4, &mut rng);
+        let a = random2(rows, 3, &mut rng);
+        let b = Array1::from_elem(rows, -0.25);
+        mlp.forward_train_into(&pos.view(), Some(&dir.view()), &mut cache)
+            .unwrap();
+        let (fresh_out, mut fresh) = mlp.forward_train(&pos.view(), Some(&dir.view())).unwrap();
+        assert_eq!(cache.rgb(), fresh_out.rgb.view());
+        assert_eq!(cache.density(), fresh_out.density.view());
+        let mut g1 = vec![0.0; mlp.num_params()];
+        let mut g2 = vec![0.0; mlp.num_params()];
+        let i1 = mlp
+            .backward(&mut cache, &a.view(), &b.view(), &mut g1)
+            .unwrap();
+        let i2 = mlp
+            .backward(&mut fresh, &a.view(), &b.view(), &mut g2)
+            .unwrap();
+        assert_eq!(g1, g2);
+        assert_eq!(i1, i2);
+    }
+    // A cache from a network of another depth is refused.
+    let other = Mlp::<f64>::new(
+        MlpConfig {
+            depth: 2,
+            skips: vec![],
+            ..config
+        },
+        8,
+    )
+    .unwrap();
+    let a = random2(5, 3, &mut rng);
+    let mut grads = vec![0.0; other.num_params()];
+    assert!(
+        other
+            .backward(&mut cache, &a.view(), &Array1::zeros(5).view(), &mut grads)
             .is_err()
     );
 }

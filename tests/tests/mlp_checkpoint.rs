@@ -18,9 +18,9 @@ fn trained_state(seed: u64) -> (NetworkState<f32>, Array2<f32>, Array2<f32>) {
     let pos = Array2::from_shape_simple_fn((16, 9), || rng.random_range(-1.0..1.0));
     let dir = Array2::from_shape_simple_fn((16, 6), || rng.random_range(-1.0..1.0));
     for _ in 0..3 {
-        let (out, cache) = mlp.forward_train(&pos.view(), Some(&dir.view())).unwrap();
+        let (out, mut cache) = mlp.forward_train(&pos.view(), Some(&dir.view())).unwrap();
         let mut grads = vec![0.0; mlp.num_params()];
-        mlp.backward(&cache, &out.rgb.view(), &out.density.view(), &mut grads)
+        mlp.backward(&mut cache, &out.rgb.view(), &out.density.view(), &mut grads)
             .unwrap();
         adam.step(mlp.params_mut(), &grads, 1e-3).unwrap();
     }

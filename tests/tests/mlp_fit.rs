@@ -49,11 +49,11 @@ fn fit(
     };
     let initial = mse(mlp);
     for _ in 0..steps {
-        let (out, cache) = mlp.forward_train(&input.view(), None).unwrap();
+        let (out, mut cache) = mlp.forward_train(&input.view(), None).unwrap();
         // d/d rgb of mean((rgb - target)^2) over all 3n entries.
         let d_rgb = (&out.rgb - target) * (2.0 / (3 * n) as f32);
         let mut grads = vec![0.0; mlp.num_params()];
-        mlp.backward(&cache, &d_rgb.view(), &zero_density.view(), &mut grads)
+        mlp.backward(&mut cache, &d_rgb.view(), &zero_density.view(), &mut grads)
             .unwrap();
         adam.step(mlp.params_mut(), &grads, lr).unwrap();
     }
