@@ -2,7 +2,7 @@
 //! network with view directions and the seed blog's 2x128, in f32 and f64, next to the plain
 //! GEMM of one 256-wide layer on the same run. Throughput is in FLOPs (two per multiply-add of
 //! the dense layers; forward + backward counts three times the forward), so `Gelem/s` reads
-//! as GFLOP/s; samples/s = GFLOP/s / (GFLOP per sample, printed at start).
+//! as GFLOP/s; samples/s = FLOP/s / (FLOP per sample, printed at start).
 //!
 //! Also printed: the peak heap of one 65,536-sample forward + backward of the 8x256 network
 //! (a counting allocator), and a two-thread variant (rayon over four batch chunks, each on a
@@ -99,8 +99,8 @@ fn bench_network<T: Scalar>(
     let mlp = Mlp::<T>::new(config, 1).unwrap();
     let forward_flops = (2 * mlp.macs_per_sample() * N) as u64;
     eprintln!(
-        "{name}: {:.4} GFLOP per sample forward, {} parameters",
-        2.0 * mlp.macs_per_sample() as f64 / 1e9,
+        "{name}: {:.4} MFLOP per sample forward, {} parameters",
+        2.0 * mlp.macs_per_sample() as f64 / 1e6,
         mlp.num_params()
     );
     let mut group = crit.benchmark_group(format!("mlp_{N}_samples"));

@@ -292,3 +292,52 @@ fn a_reused_cache_gives_the_same_results() {
             .is_err()
     );
 }
+
+/// The presets' layer shapes, counted by hand from the original's `init_nerf_model`:
+/// 63x256, 3 x 256x256, 256x256, (63+256)x256 after the skip, 2 x 256x256, alpha 256x1,
+/// bottleneck 256x256, viewdirs (256+27)x128, rgb 128x3.
+#[test]
+fn preset_layer_shapes() {
+    let original = Mlp::<f32>::zeros(MlpConfig::original(63, 27)).unwrap();
+    let shapes: Vec<(usize, usize)> = original
+        .layers()
+        .iter()
+        .map(|l| (l.fan_in, l.fan_out))
+        .collect();
+    let mut expected = vec![
+        (63, 256),
+        (256, 256),
+        (256, 256),
+        (256, 256),
+        (256, 256),
+        (319, 256),
+        (256, 256),
+        (256, 256),
+    ];
+    expected.extend([(256, 1), (256, 256), (283, 128), (128, 3)]);
+    assert_eq!(shapes, expected);
+    assert_eq!(original.macs_per_sample(), 593_408);
+    let small = Mlp::<f32>::zeros(MlpConfig::small(63, 27)).unwrap();
+    assert_eq!(
+        small.macs_per_sample(),
+        63 * 128 + 128 * 128 + 128 + 128 * 128 + 155 * 64 + 64 * 3
+    );
+    let tiny = Mlp::<f32>::zeros(MlpConfig::tiny(63)).unwrap();
+    let names: Vec<&str> = tiny.layers().iter().map(|l| l.name.as_str()).collect();
+    assert_eq!(names, ["dense0", "dense1", "output"]);
+    assert!(
+        MlpConfig {
+            skips: vec![8],
+            ..MlpConfig::original(63, 27)
+        }
+        .validate()
+        .is_err()
+    );
+    assert!(
+        Mlp::<f32>::zeros(MlpConfig {
+            position_dim: 0,
+            ..MlpConfig::tiny(63)
+        })
+        .is_err()
+    );
+}
