@@ -105,17 +105,25 @@ impl PositionalEncoding {
         }
     }
 
+    /// Checks `x` (`N x input_dim`) and its companion `other` (`N x output_dim`).
     fn check(
         &self,
-        what: &'static str,
-        got: (usize, usize),
-        cols: usize,
+        x: (usize, usize),
+        other: (usize, usize),
+        other_name: &'static str,
     ) -> Result<(), EncodingError> {
-        if got.1 != cols {
+        if x.1 != self.input_dim {
             return Err(EncodingError::Shape {
-                what,
-                expected: (got.0, cols),
-                got,
+                what: "positional encoding input",
+                expected: (x.0, self.input_dim),
+                got: x,
+            });
+        }
+        if other != (x.0, self.output_dim()) {
+            return Err(EncodingError::Shape {
+                what: other_name,
+                expected: (x.0, self.output_dim()),
+                got: other,
             });
         }
         Ok(())
@@ -141,15 +149,7 @@ impl<T: Float> Encoding<T> for PositionalEncoding {
         x: &ArrayView2<'_, T>,
         out: &mut ArrayViewMut2<'_, T>,
     ) -> Result<(), EncodingError> {
-        self.check("positional encoding input", x.dim(), self.input_dim)?;
-        let cols = self.output_dim();
-        if out.dim() != (x.nrows(), cols) {
-            return Err(EncodingError::Shape {
-                what: "positional encoding output",
-                expected: (x.nrows(), cols),
-                got: out.dim(),
-            });
-        }
+        self.check(x.dim(), out.dim(), "positional encoding output")?;
         let d = self.input_dim;
         let raw = self.raw_width();
         let factors: Vec<T> = (0..self.frequencies).map(|k| self.factor(k)).collect();
@@ -175,15 +175,7 @@ impl<T: Float> Encoding<T> for PositionalEncoding {
         d_out: &ArrayView2<'_, T>,
         _d_params: &mut [T],
     ) -> Result<Array2<T>, EncodingError> {
-        self.check("positional encoding input", x.dim(), self.input_dim)?;
-        let cols = self.output_dim();
-        if d_out.dim() != (x.nrows(), cols) {
-            return Err(EncodingError::Shape {
-                what: "positional encoding output gradient",
-                expected: (x.nrows(), cols),
-                got: d_out.dim(),
-            });
-        }
+        self.check(x.dim(), d_out.dim(), "positional encoding output gradient")?;
         let d = self.input_dim;
         let raw = self.raw_width();
         let factors: Vec<T> = (0..self.frequencies).map(|k| self.factor(k)).collect();

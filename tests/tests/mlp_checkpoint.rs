@@ -32,6 +32,14 @@ fn trained_state(seed: u64) -> (NetworkState<f32>, Array2<f32>, Array2<f32>) {
     (state, pos, dir)
 }
 
+fn save_single(path: &std::path::Path, state: NetworkState<f32>) {
+    let ckpt = Checkpoint {
+        networks: vec![state],
+        metadata: String::new(),
+    };
+    save_checkpoint(path, &ckpt).unwrap();
+}
+
 #[test]
 fn save_load_is_bit_identical() {
     let tmp = tempfile::tempdir().unwrap();
@@ -74,14 +82,7 @@ fn damaged_files_are_errors_naming_the_file() {
     let tmp = tempfile::tempdir().unwrap();
     let path = tmp.path().join("ckpt.npz");
     let (state, _, _) = trained_state(3);
-    save_checkpoint(
-        &path,
-        &Checkpoint {
-            networks: vec![state],
-            metadata: String::new(),
-        },
-    )
-    .unwrap();
+    save_single(&path, state);
     let bytes = std::fs::read(&path).unwrap();
 
     let truncated = tmp.path().join("truncated.npz");
@@ -115,14 +116,7 @@ fn architecture_mismatch_is_an_error() {
     let tmp = tempfile::tempdir().unwrap();
     let path = tmp.path().join("ckpt.npz");
     let (state, _, _) = trained_state(4);
-    save_checkpoint(
-        &path,
-        &Checkpoint {
-            networks: vec![state],
-            metadata: String::new(),
-        },
-    )
-    .unwrap();
+    save_single(&path, state);
 
     // Copy every array, but record a wider network in the header.
     let mut archive = npyz::npz::NpzArchive::open(&path).unwrap();
