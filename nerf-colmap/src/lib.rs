@@ -1,9 +1,40 @@
 //! COLMAP models and the NeRF dataset formats.
 //!
-//! This crate will own (issue "nerf-colmap"): reading and writing COLMAP's
-//! `cameras`/`images`/`points3D` models in text and binary as COLMAP 3.8 writes them, with
-//! typed errors naming the file and line or byte offset; converting a COLMAP model into a NeRF
-//! dataset (`transforms.json` as instant-ngp and nerfstudio read it, and the tiny NeRF's
-//! `images, poses, focal` npz); and loading every dataset format nerf-rs trains on (Blender
-//! `transforms_*.json` scenes, LLFF `poses_bounds.npy`). Pose math comes from `nerf-pose`.
+//! Today: COLMAP 3.8's sparse models, text and binary, read and written exactly
+//! ([`Reconstruction`], with [`read_cameras_text`], [`read_images_binary`] and friends).
+//! Bad input is a typed [`ColmapError`] naming the file and the line (text) or byte offset
+//! (binary): truncation, counts larger than the file can hold (checked before allocating),
+//! unknown models, wrong parameter counts, non-finite numbers, zero quaternions, images that
+//! reference missing cameras, duplicate ids.
+//!
+//! Still to come (issue "nerf-colmap"): COLMAP -> NeRF conversion (`transforms.json`, the
+//! tiny NeRF npz) and loaders for every dataset format nerf-rs trains on. Pose math comes
+//! from `nerf-pose`.
+//!
+//! ```
+//! use nerf_colmap::{Camera, CameraModel, Reconstruction};
+//! let dir = tempfile::tempdir().unwrap();
+//! let mut model = Reconstruction::default();
+//! model.cameras.insert(1, Camera {
+//!     id: 1,
+//!     model: CameraModel::Pinhole,
+//!     width: 800,
+//!     height: 800,
+//!     params: vec![1111.1, 1111.1, 400.0, 400.0],
+//! });
+//! model.write_binary(dir.path()).unwrap();
+//! assert_eq!(Reconstruction::read(dir.path()).unwrap(), model);
+//! ```
 #![deny(missing_docs)]
+
+mod error;
+mod io;
+mod model;
+
+pub use error::ColmapError;
+pub use model::{
+    Camera, CameraModel, Image, Point2D, Point3D, Reconstruction, TrackElement,
+    read_cameras_binary, read_cameras_text, read_images_binary, read_images_text,
+    read_points3d_binary, read_points3d_text, write_cameras_binary, write_cameras_text,
+    write_images_binary, write_images_text, write_points3d_binary, write_points3d_text,
+};

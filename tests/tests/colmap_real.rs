@@ -1,0 +1,145 @@
+//! COLMAP models from real captures: the lego reconstruction made by COLMAP 3.8 (binary, with
+//! COLMAP's own text conversion beside it) and the statue capture (PINHOLE per image, and
+//! its original SIMPLE_RADIAL model).
+#![allow(clippy::unwrap_used)]
+
+use nerf_colmap::{CameraModel, Reconstruction};
+use nerf_tests::data_dir;
+
+fn close(a: f64, b: f64) -> bool {
+    (a - b).abs() <= 1e-12 * (1.0 + a.abs().max(b.abs()))
+}
+
+/// Equal ids, names, references and integers; floats within a relative 1e-12.
+fn assert_models_match(ours: &Reconstruction, theirs: &Reconstruction) {
+    assert_eq!(ours.cameras.len(), theirs.cameras.len());
+    for (id, a) in &ours.cameras {
+        let b = &theirs.cameras[id];
+        assert_eq!(
+            (a.model, a.width, a.height),
+            (b.model, b.width, b.height),
+            "camera {id}"
+        );
+        assert!(
+            a.params.iter().zip(&b.params).all(|(x, y)| close(*x, *y)),
+            "camera {id}"
+        );
+    }
+    assert_eq!(ours.images.len(), theirs.images.len());
+    for (id, a) in &ours.images {
+        let b = &theirs.images[id];
+        assert_eq!(
+            (&a.name, a.camera_id, a.points2d.len()),
+            (&b.name, b.camera_id, b.points2d.len()),
+            "image {id}"
+        );
+        assert!(
+            a.qvec.iter().zip(&b.qvec).all(|(x, y)| close(*x, *y)),
+            "image {id} qvec"
+        );
+        assert!(
+            a.tvec.iter().zip(&b.tvec).all(|(x, y)| close(*x, *y)),
+            "image {id} tvec"
+        );
+        for (p, q) in a.points2d.iter().zip(&b.points2d) {
+            assert!(
+                close(p.x, q.x) && close(p.y, q.y) && p.point3d_id == q.point3d_id,
+                "image {id} point"
+            );
+        }
+    }
+    assert_eq!(ours.points3d.len(), theirs.points3d.len());
+    for (id, a) in &ours.points3d {
+        let b = &theirs.points3d[id];
+        assert_eq!((a.rgb, &a.track), (b.rgb, &b.track), "point {id}");
+        assert!(
+            a.xyz.iter().zip(&b.xyz).all(|(x, y)| close(*x, *y)) && close(a.error, b.error),
+            "point {id}"
+        );
+    }
+}
+
+#[test]
+fn lego_binary_matches_colmaps_own_text_conversion() {
+    let Some(dir) = data_dir("lego_colmap") else {
+        return;
+    };
+    let binary = Reconstruction::read_binary(&dir.join("sparse/0")).unwrap();
+    let colmap_text = Reconstruction::read_text(&dir.join("sparse_txt")).unwrap();
+    // The numbers PROVENANCE.md gives for this reconstruction.
+    assert_eq!(
+        (
+            binary.cameras.len(),
+            binary.images.len(),
+            binary.points3d.len()
+        ),
+        (1, 100, 13_588)
+    );
+    let cam = &binary.cameras[&1];
+    assert_eq!(
+        (cam.model, cam.width, cam.height),
+        (CameraModel::Pinhole, 800, 800)
+    );
+    assert!(close(cam.params[0], 1101.1967186006577) && close(cam.params[1], 1101.5529704762096));
+    let observations: usize = binary.points3d.values().map(|p| p.track.len()).sum();
+    assert_eq!(observations, 60_142);
+    assert_models_match(&binary, &colmap_text);
+
+    // Our binary -> text conversion, read back, matches COLMAP's text and the binary exactly.
+    let tmp = tempfile::tempdir().unwrap();
+    binary.write_text(tmp.path()).unwrap();
+    let ours = Reconstruction::read_text(tmp.path()).unwrap();
+    assert_models_match(&ours, &colmap_text);
+    assert_eq!(ours, binary);
+    binary.write_binary(tmp.path()).unwrap();
+    assert_eq!(Reconstruction::read_binary(tmp.path()).unwrap(), binary);
+    // Every pose is a valid rotation.
+    assert!(binary.images.values().all(|i| i.world_to_camera().is_ok()));
+}
+
+#[test]
+fn statue_models_parse_with_their_per_image_cameras() {
+    let Some(dir) = data_dir("colmap_statue") else {
+        return;
+    };
+    let model = Reconstruction::read(&dir.join("sparse/0")).unwrap();
+    assert_eq!(
+        (
+            model.cameras.len(),
+            model.images.len(),
+            model.points3d.len()
+        ),
+        (23, 23, 1_443)
+    );
+    assert!(
+        model
+            .cameras
+            .values()
+            .all(|c| c.model == CameraModel::Pinhole && c.width == 1000)
+    );
+    for image in model.images.values() {
+        let cam = &model.cameras[&image.camera_id];
+        let file = image::ImageReader::open(dir.join("images").join(&image.name)).unwrap();
+        let (w, h) = file.into_dimensions().unwrap();
+        assert_eq!(
+            (u64::from(w), u64::from(h)),
+            (cam.width, cam.height),
+            "{}",
+            image.name
+        );
+    }
+    let original = Reconstruction::read(&dir.join("original_sparse/0")).unwrap();
+    assert!(
+        original
+            .cameras
+            .values()
+            .all(|c| c.model == CameraModel::SimpleRadial && (c.width, c.height) == (3031, 2006))
+    );
+    // Same images, names and poses; only the cameras differ.
+    assert_eq!(original.images.len(), 23);
+    for (id, a) in &model.images {
+        let b = &original.images[id];
+        assert_eq!(a.name, b.name);
+        assert!(a.qvec.iter().zip(&b.qvec).all(|(x, y)| close(*x, *y)));
+    }
+}
