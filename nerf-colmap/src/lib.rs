@@ -7,9 +7,14 @@
 //! unknown models, wrong parameter counts, non-finite numbers, zero quaternions, images that
 //! reference missing cameras, duplicate ids.
 //!
-//! Still to come (issue "nerf-colmap"): COLMAP -> NeRF conversion (`transforms.json`, the
-//! tiny NeRF npz) and loaders for every dataset format nerf-rs trains on. Pose math comes
-//! from `nerf-pose`.
+//! [`colmap_to_nerf`] turns a model into NeRF cameras (camera-to-world, OpenGL axes,
+//! recentred, up along `+z`, rescaled, per-image near/far from the points it sees) and
+//! [`TransformsJson`] reads and writes `transforms.json` as instant-ngp and nerfstudio use it.
+//! Distortion (SIMPLE_RADIAL, RADIAL, OPENCV) is kept as `k1, k2, p1, p2`, not undistorted
+//! at import.
+//!
+//! Still to come (issue "nerf-colmap"): the tiny NeRF npz, and loaders for every dataset
+//! format nerf-rs trains on. Pose math comes from `nerf-pose`.
 //!
 //! ```
 //! use nerf_colmap::{Camera, CameraModel, Reconstruction};
@@ -27,9 +32,16 @@
 //! ```
 #![deny(missing_docs)]
 
+mod alignment;
+mod convert;
 mod error;
 mod io;
 mod model;
+mod transforms;
+
+pub use alignment::{AlignmentReport, ImageError, compare_to_ground_truth};
+pub use convert::{ConvertOptions, Intrinsics, NerfFrame, NerfScene, Recentre, colmap_to_nerf};
+pub use transforms::{CameraFields, TransformsFrame, TransformsJson};
 
 pub use error::ColmapError;
 pub use model::{

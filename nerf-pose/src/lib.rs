@@ -53,7 +53,7 @@ pub use quaternion::{
     colmap_quaternion, nearest_rotation, orthonormality_error, rotation_from_matrix,
     unit_quaternion_from_colmap,
 };
-pub use similarity::{Similarity, umeyama};
+pub use similarity::{RobustFit, Similarity, umeyama, umeyama_robust};
 pub use stats::{
     average_pose, centre_of_attention, mean_camera_centre, mean_up, rotation_aligning,
     scale_to_mean_radius,

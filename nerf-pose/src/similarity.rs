@@ -186,3 +186,61 @@ pub fn umeyama(source: &[Point3<f64>], target: &[Point3<f64>]) -> Result<Similar
         translation,
     })
 }
+
+/// A similarity fitted with outliers set aside, and which pairs were kept.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobustFit {
+    /// The similarity fitted to the inliers.
+    pub similarity: Similarity,
+    /// `inliers[i]` says whether pair `i` was used in the final fit.
+    pub inliers: Vec<bool>,
+}
+
+/// [`umeyama`] made robust to gross outliers (a mis-registered camera): fit all pairs, then
+/// repeatedly refit on the pairs whose residual is at most `factor` times the median
+/// residual (and at least `min_residual`), until the inlier set stops changing.
+///
+/// # Errors
+/// As [`umeyama`]; [`PoseError::TooFew`] when fewer than 3 inliers remain.
+pub fn umeyama_robust(
+    source: &[Point3<f64>],
+    target: &[Point3<f64>],
+    factor: f64,
+    min_residual: f64,
+) -> Result<RobustFit, PoseError> {
+    let mut inliers = vec![true; source.len()];
+    let mut fit = umeyama(source, target)?;
+    for _ in 0..20 {
+        let residuals: Vec<f64> = source
+            .iter()
+            .zip(target)
+            .map(|(s, t)| (fit.apply_point(s) - t).norm())
+            .collect();
+        let mut kept: Vec<f64> = residuals
+            .iter()
+            .zip(&inliers)
+            .filter(|(_, keep)| **keep)
+            .map(|(r, _)| *r)
+            .collect();
+        kept.sort_by(f64::total_cmp);
+        let median = kept.get(kept.len() / 2).copied().unwrap_or(0.0);
+        let limit = (factor * median).max(min_residual);
+        let next: Vec<bool> = residuals.iter().map(|r| *r <= limit).collect();
+        if next == inliers {
+            break;
+        }
+        inliers = next;
+        let (s, t): (Vec<_>, Vec<_>) = source
+            .iter()
+            .zip(target)
+            .zip(&inliers)
+            .filter(|(_, keep)| **keep)
+            .map(|((s, t), _)| (*s, *t))
+            .unzip();
+        fit = umeyama(&s, &t)?;
+    }
+    Ok(RobustFit {
+        similarity: fit,
+        inliers,
+    })
+}

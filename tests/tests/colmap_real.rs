@@ -143,3 +143,85 @@ fn statue_models_parse_with_their_per_image_cameras() {
         assert!(a.qvec.iter().zip(&b.qvec).all(|(x, y)| close(*x, *y)));
     }
 }
+
+/// The lego reconstruction converted for NeRF and aligned onto the true poses: COLMAP's
+/// mis-registered r_25 is the one outlier; every other camera is within the bounds.
+#[test]
+fn lego_conversion_matches_the_ground_truth_poses() {
+    let Some(dir) = data_dir("lego_colmap") else {
+        return;
+    };
+    let model = Reconstruction::read_binary(&dir.join("sparse/0")).unwrap();
+    let scene =
+        nerf_colmap::colmap_to_nerf(&model, &nerf_colmap::ConvertOptions::default(), &dir).unwrap();
+    assert_eq!(scene.frames.len(), 100);
+    // The normalised scene: mean camera distance 4, cameras above the object (up = +z).
+    let mean_r = scene
+        .frames
+        .iter()
+        .map(|f| f.c2w.position().coords.norm())
+        .sum::<f64>()
+        / 100.0;
+    assert!((mean_r - 4.0).abs() < 1e-9, "{mean_r}");
+    assert!(
+        scene
+            .frames
+            .iter()
+            .all(|f| f.near.unwrap() > 0.0 && f.far.unwrap() > f.near.unwrap())
+    );
+    let gt_path = dir.join("gt_transforms_train.json");
+    let gt = nerf_colmap::TransformsJson::read(&gt_path).unwrap();
+    let report = nerf_colmap::compare_to_ground_truth(&scene, &gt, &gt_path).unwrap();
+    let outliers: Vec<&str> = report
+        .images
+        .iter()
+        .filter(|e| !e.inlier)
+        .map(|e| e.name.as_str())
+        .collect();
+
+    assert_eq!(outliers, ["r_25.jpg"]);
+    let r25 = report.images.iter().find(|e| e.name == "r_25.jpg").unwrap();
+    assert!(
+        r25.rotation_deg > 150.0,
+        "r_25 turned by only {}",
+        r25.rotation_deg
+    );
+    assert!(
+        report.max_rotation_deg <= 1.0,
+        "max rotation error {}",
+        report.max_rotation_deg
+    );
+    assert!(
+        report.median_rotation_deg <= 0.25,
+        "median rotation error {}",
+        report.median_rotation_deg
+    );
+    assert!(
+        report.max_centre_fraction <= 0.015,
+        "max centre error {}",
+        report.max_centre_fraction
+    );
+    let focal = report.focal_error.unwrap();
+    assert!(focal.abs() <= 0.015, "focal error {focal}");
+    eprintln!(
+        "lego_colmap: rotation max {:.3} median {:.3} deg, centre max {:.3}% of radius {:.3}, focal {:+.2}%",
+        report.max_rotation_deg,
+        report.median_rotation_deg,
+        100.0 * report.max_centre_fraction,
+        report.gt_radius,
+        100.0 * focal
+    );
+    // The converted transforms.json reads back to the same poses.
+    let tmp = tempfile::tempdir().unwrap();
+    let json = nerf_colmap::TransformsJson::from_scene(&scene, "images");
+    let path = tmp.path().join("transforms.json");
+    json.write(&path).unwrap();
+    let back = nerf_colmap::TransformsJson::read(&path).unwrap();
+    assert_eq!(back.frames.len(), 100);
+    assert_eq!(back.camera.fl_x, Some(1101.1967186006577));
+    for (f, t) in scene.frames.iter().zip(&back.frames) {
+        let p = t.pose(&path).unwrap();
+        assert!((p.to_matrix() - f.c2w.to_matrix()).amax() < 1e-12);
+        assert_eq!(t.file_path, format!("images/{}", f.name));
+    }
+}

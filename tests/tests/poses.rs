@@ -490,3 +490,30 @@ fn colmap_to_nerf_worked_example() {
     .unwrap();
     assert_relative_eq!(c2w.to_matrix(), expected.to_matrix(), epsilon = 1e-12);
 }
+
+#[test]
+fn robust_umeyama_sets_a_gross_outlier_aside() {
+    let truth = Similarity {
+        scale: 0.7,
+        rotation: UnitQuaternion::from_euler_angles(0.3, -0.2, 2.0),
+        translation: Vector3::new(0.5, 1.0, -2.0),
+    };
+    let src: Vec<_> = (0..30)
+        .map(|i| {
+            let a = i as f64 * 0.7;
+            Point3::new(4.0 * a.cos(), 4.0 * a.sin(), (i % 5) as f64 - 2.0)
+        })
+        .collect();
+    let mut dst: Vec<_> = src.iter().map(|p| truth.apply_point(p)).collect();
+    dst[7] += Vector3::new(5.0, -3.0, 1.0);
+    let plain = umeyama(&src, &dst).unwrap();
+    assert!(
+        (plain.scale - truth.scale).abs() > 1e-3,
+        "the outlier should spoil a plain fit"
+    );
+    let fit = nerf_pose::umeyama_robust(&src, &dst, 3.0, 1e-9).unwrap();
+    assert_eq!(fit.inliers.iter().filter(|k| !**k).count(), 1);
+    assert!(!fit.inliers[7]);
+    assert!((fit.similarity.scale - truth.scale).abs() < 1e-9);
+    assert!(fit.similarity.rotation.angle_to(&truth.rotation) < 1e-9);
+}
