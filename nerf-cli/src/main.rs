@@ -2,6 +2,8 @@
 //! together, prints, and reads the environment.
 #![allow(clippy::print_stdout, clippy::print_stderr)]
 
+mod colmap2nerf;
+
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
@@ -17,13 +19,39 @@ struct Cli {
 enum Command {
     /// Print the build and the compute backend this machine runs (matrix kernels, threads).
     Info,
+    /// Convert a COLMAP model into a NeRF dataset (transforms.json).
+    Colmap2nerf(colmap2nerf::Args),
 }
 
-fn main() -> Result<()> {
+fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    match cli.command {
+    let result = match cli.command {
         Command::Info => info(),
+        Command::Colmap2nerf(args) => colmap2nerf::run(&args),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {}", error_chain(&e));
+            std::process::ExitCode::FAILURE
+        }
     }
+}
+
+/// The error and its causes, each cause shown once: library errors already include their
+/// cause in their message.
+fn error_chain(e: &anyhow::Error) -> String {
+    let mut out = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if !out.contains(&text) {
+            if !out.is_empty() {
+                out.push_str(": ");
+            }
+            out.push_str(&text);
+        }
+    }
+    out
 }
 
 fn info() -> Result<()> {

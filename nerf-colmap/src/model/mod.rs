@@ -142,12 +142,18 @@ impl Reconstruction {
     /// Reads the binary model in `dir` if `cameras.bin` is there, else the text model.
     ///
     /// # Errors
-    /// As [`Reconstruction::read_binary`] or [`Reconstruction::read_text`].
+    /// As [`Reconstruction::read_binary`] or [`Reconstruction::read_text`];
+    /// [`ColmapError::Model`] when `dir` holds neither.
     pub fn read(dir: &Path) -> Result<Self, ColmapError> {
         if dir.join("cameras.bin").is_file() {
             Self::read_binary(dir)
-        } else {
+        } else if dir.join("cameras.txt").is_file() {
             Self::read_text(dir)
+        } else {
+            Err(ColmapError::Model {
+                path: dir.to_path_buf(),
+                message: "no COLMAP model here: neither cameras.bin nor cameras.txt".into(),
+            })
         }
     }
 

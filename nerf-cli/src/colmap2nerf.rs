@@ -1,0 +1,137 @@
+//! `nerf colmap2nerf`: a COLMAP model and its images -> `transforms.json`, optionally with an
+//! alignment report against ground-truth poses.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use nerf_colmap::{ConvertOptions, Recentre, Reconstruction, TransformsJson};
+
+/// Where to centre the scene.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum RecentreArg {
+    /// The point closest to all optical axes (mean camera centre if they are parallel).
+    Attention,
+    /// The mean camera centre.
+    Mean,
+    /// Keep COLMAP's origin.
+    None,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The COLMAP model folder (e.g. DIR/sparse/0), binary or text.
+    #[arg(long)]
+    model: PathBuf,
+    /// The folder of the images the model was made from.
+    #[arg(long)]
+    images: PathBuf,
+    /// Output folder; transforms.json is written there.
+    #[arg(long)]
+    out: PathBuf,
+    /// Where to centre the scene.
+    #[arg(long, value_enum, default_value_t = RecentreArg::Attention)]
+    recentre: RecentreArg,
+    /// Do not rotate the mean camera up vector onto +z.
+    #[arg(long)]
+    no_align_up: bool,
+    /// Mean camera distance after rescaling (instant-ngp uses 4).
+    #[arg(long, default_value_t = 4.0, conflicts_with = "keep_scale")]
+    radius: f64,
+    /// Keep COLMAP's scale.
+    #[arg(long)]
+    keep_scale: bool,
+    /// Ground-truth transforms.json to align the result onto and report errors against.
+    #[arg(long)]
+    compare: Option<PathBuf>,
+}
+
+pub fn run(args: &Args) -> Result<()> {
+    let model = Reconstruction::read(&args.model)?;
+    let options = ConvertOptions {
+        recentre: match args.recentre {
+            RecentreArg::Attention => Recentre::CentreOfAttention,
+            RecentreArg::Mean => Recentre::MeanCameraCentre,
+            RecentreArg::None => Recentre::None,
+        },
+        align_up: !args.no_align_up,
+        radius: (!args.keep_scale).then_some(args.radius),
+        ..ConvertOptions::default()
+    };
+    let scene = nerf_colmap::colmap_to_nerf(&model, &options, &args.model)?;
+    for frame in &scene.frames {
+        let path = args.images.join(&frame.name);
+        if !path.is_file() {
+            bail!(
+                "{}: image of COLMAP image {} is missing",
+                path.display(),
+                frame.image_id
+            );
+        }
+    }
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("{}: cannot create", args.out.display()))?;
+    let images = std::path::absolute(&args.images)?;
+    let out = std::path::absolute(&args.out)?;
+    let relative = pathdiff::diff_paths(&images, &out).unwrap_or(images);
+    let json = TransformsJson::from_scene(&scene, &relative.to_string_lossy());
+    let path = args.out.join("transforms.json");
+    json.write(&path)?;
+    let distorted = scene
+        .frames
+        .iter()
+        .filter(|f| f.intrinsics.is_distorted())
+        .count();
+    println!(
+        "wrote {} ({} frames, {} with distortion coefficients kept)",
+        path.display(),
+        scene.frames.len(),
+        distorted
+    );
+    if let Some(gt_path) = &args.compare {
+        let gt = TransformsJson::read(gt_path)?;
+        let report = nerf_colmap::compare_to_ground_truth(&scene, &gt, gt_path)?;
+        let outliers: Vec<String> = report
+            .images
+            .iter()
+            .filter(|e| !e.inlier)
+            .map(|e| {
+                format!(
+                    "{} ({:.1} deg, {:.3} units off)",
+                    e.name, e.rotation_deg, e.centre
+                )
+            })
+            .collect();
+        println!(
+            "alignment onto {}: scale {:.6}, {} of {} images inliers",
+            gt_path.display(),
+            report.scale,
+            report.images.len() - outliers.len(),
+            report.images.len()
+        );
+        println!(
+            "  rotation error: max {:.3} deg, median {:.3} deg; centre error: max {:.3}% of the camera radius {:.3}",
+            report.max_rotation_deg,
+            report.median_rotation_deg,
+            100.0 * report.max_centre_fraction,
+            report.gt_radius
+        );
+        if let Some(f) = report.focal_error {
+            println!(
+                "  focal length: {:+.2}% against the ground truth",
+                100.0 * f
+            );
+        }
+        if !outliers.is_empty() {
+            println!(
+                "  outliers (probably mis-registered by COLMAP): {}",
+                outliers.join(", ")
+            );
+        }
+        let report_path = args.out.join("alignment.json");
+        let text = serde_json::to_string_pretty(&report)?;
+        std::fs::write(&report_path, text)
+            .with_context(|| format!("{}: cannot write", report_path.display()))?;
+        println!("  per-image errors: {}", report_path.display());
+    }
+    Ok(())
+}
