@@ -34,6 +34,7 @@
 
 mod alignment;
 mod convert;
+mod dataset;
 mod error;
 mod io;
 mod model;
@@ -41,6 +42,10 @@ mod transforms;
 
 pub use alignment::{AlignmentReport, ImageError, compare_to_ground_truth};
 pub use convert::{ConvertOptions, Intrinsics, NerfFrame, NerfScene, Recentre, colmap_to_nerf};
+pub use dataset::{
+    Dataset, Format, LoadOptions, View, detect, downscale_image, downscale_intrinsics, load,
+    load_blender, load_colmap, load_llff, load_npz, load_transforms, read_image,
+};
 pub use transforms::{CameraFields, TransformsFrame, TransformsJson};
 
 pub use error::ColmapError;

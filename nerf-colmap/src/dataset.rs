@@ -1,0 +1,764 @@
+//! One `Dataset` type for every format nerf-rs trains on: images as linear f32 RGB
+//! (`H x W x 3`, RGBA composited on a background), per-view intrinsics and camera-to-world
+//! poses (OpenGL axes), named splits and near/far bounds.
+//!
+//! Loaders: Blender scenes (`transforms_{train,val,test}.json`), any `transforms.json`
+//! (instant-ngp, nerfstudio, ours), the tiny NeRF's npz (`images`, `poses`, `focal`), LLFF
+//! (`poses_bounds.npy` + `images_N/`) and a COLMAP model with its images. [`detect`] picks
+//! the loader from what a path holds. Images are decoded in parallel (rayon).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use ndarray::{Array3, ArrayView3};
+use nerf_pose::nalgebra::{Matrix3, Matrix4, UnitQuaternion, Vector3};
+use nerf_pose::{CameraToWorld, DEFAULT_RIGID_TOLERANCE};
+use rayon::prelude::*;
+
+use crate::{
+    ColmapError, ConvertOptions, Intrinsics, Reconstruction, TransformsJson, colmap_to_nerf,
+};
+
+/// One camera view of a dataset.
+#[derive(Debug, Clone, PartialEq)]
+pub struct View {
+    /// The image file.
+    pub path: PathBuf,
+    /// Camera-to-world, OpenGL axes.
+    pub c2w: CameraToWorld,
+    /// Intrinsics at the loaded resolution.
+    pub intrinsics: Intrinsics,
+    /// Near bound along the view axis, if the format gives one.
+    pub near: Option<f64>,
+    /// Far bound.
+    pub far: Option<f64>,
+}
+
+/// Images with their cameras.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Dataset {
+    /// The views, in file order.
+    pub views: Vec<View>,
+    /// One image per view, `H x W x 3`, linear in the file's values, in `[0, 1]`.
+    pub images: Vec<Array3<f32>>,
+    /// Named splits (`train`, `val`, `test`) as indices into `views`.
+    pub splits: BTreeMap<String, Vec<usize>>,
+    /// Scene-wide near bound (smallest per-view near, or the format's customary one).
+    pub near: f64,
+    /// Scene-wide far bound.
+    pub far: f64,
+    /// The colour transparent pixels were composited on.
+    pub background: [f32; 3],
+}
+
+/// How to load.
+#[derive(Clone)]
+pub struct LoadOptions<'a> {
+    /// Integer downscale factor applied at load by area averaging (1 = full size).
+    pub downscale: u32,
+    /// Background for RGBA images (white for Blender scenes).
+    pub background: [f32; 3],
+    /// Called with (images done, total) as images are decoded.
+    pub progress: Option<&'a (dyn Fn(usize, usize) + Sync)>,
+}
+
+impl std::fmt::Debug for LoadOptions<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LoadOptions")
+            .field("downscale", &self.downscale)
+            .field("background", &self.background)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Default for LoadOptions<'_> {
+    fn default() -> Self {
+        Self {
+            downscale: 1,
+            background: [1.0; 3],
+            progress: None,
+        }
+    }
+}
+
+/// The dataset formats [`detect`] recognises.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Format {
+    /// A folder with `transforms_train.json` (and maybe `_val`, `_test`).
+    Blender(PathBuf),
+    /// A single `transforms.json`.
+    Transforms(PathBuf),
+    /// The tiny NeRF npz.
+    Npz(PathBuf),
+    /// An LLFF folder (`poses_bounds.npy`), with the image folder to use.
+    Llff(PathBuf),
+    /// A COLMAP model folder and its images folder.
+    Colmap {
+        /// The model folder.
+        model: PathBuf,
+        /// The images folder.
+        images: PathBuf,
+    },
+}
+
+/// Which format `path` holds.
+///
+/// # Errors
+/// [`ColmapError::Model`] naming `path` when it is none of them.
+pub fn detect(path: &Path) -> Result<Format, ColmapError> {
+    let is = |name: &str| path.join(name).exists();
+    if path.is_file() {
+        return match path.extension().and_then(|e| e.to_str()) {
+            Some("json") => Ok(Format::Transforms(path.into())),
+            Some("npz") => Ok(Format::Npz(path.into())),
+            _ => Err(unknown(path)),
+        };
+    }
+    if is("transforms_train.json") || is("transforms_test.json") {
+        Ok(Format::Blender(path.into()))
+    } else if is("transforms.json") {
+        Ok(Format::Transforms(path.join("transforms.json")))
+    } else if is("poses_bounds.npy") {
+        Ok(Format::Llff(path.into()))
+    } else if is("sparse/0") && is("images") {
+        Ok(Format::Colmap {
+            model: path.join("sparse/0"),
+            images: path.join("images"),
+        })
+    } else if is("cameras.bin") || is("cameras.txt") {
+        let images = path
+            .parent()
+            .and_then(Path::parent)
+            .map(|p| p.join("images"))
+            .unwrap_or_default();
+        Ok(Format::Colmap {
+            model: path.into(),
+            images,
+        })
+    } else {
+        Err(unknown(path))
+    }
+}
+
+fn unknown(path: &Path) -> ColmapError {
+    ColmapError::Model {
+        path: path.into(),
+        message: "not a dataset: expected a Blender scene folder (transforms_train.json), a transforms.json, a tiny NeRF .npz, an LLFF folder (poses_bounds.npy) or a COLMAP folder (sparse/0 + images)".into(),
+    }
+}
+
+/// Loads whatever [`detect`] finds at `path`.
+///
+/// # Errors
+/// Any loader's errors.
+pub fn load(path: &Path, options: &LoadOptions<'_>) -> Result<Dataset, ColmapError> {
+    match detect(path)? {
+        Format::Blender(dir) => load_blender(&dir, options),
+        Format::Transforms(file) => load_transforms(&file, options),
+        Format::Npz(file) => load_npz(&file, options),
+        Format::Llff(dir) => load_llff(&dir, options),
+        Format::Colmap { model, images } => load_colmap(&model, &images, options),
+    }
+}
+
+/// Decodes one image as linear RGB in `[0, 1]`, compositing alpha on `background`.
+///
+/// # Errors
+/// [`ColmapError::Io`] or [`ColmapError::Model`] naming the file.
+pub fn read_image(path: &Path, background: [f32; 3]) -> Result<Array3<f32>, ColmapError> {
+    let img = image::open(path).map_err(|e| match e {
+        image::ImageError::IoError(io) => ColmapError::io(path, io),
+        other => ColmapError::Model {
+            path: path.into(),
+            message: format!("cannot decode image: {other}"),
+        },
+    })?;
+    let rgba = img.to_rgba32f();
+    let (w, h) = rgba.dimensions();
+    let mut out = Array3::zeros((h as usize, w as usize, 3));
+    for (x, y, p) in rgba.enumerate_pixels() {
+        let a = p.0[3];
+        for c in 0..3 {
+            out[[y as usize, x as usize, c]] = p.0[c] * a + background[c] * (1.0 - a);
+        }
+    }
+    Ok(out)
+}
+
+/// Box-average downscale by an integer factor (the remainder rows and columns are dropped).
+pub fn downscale_image(img: &ArrayView3<'_, f32>, factor: usize) -> Array3<f32> {
+    if factor <= 1 {
+        return img.to_owned();
+    }
+    let (h, w, c) = img.dim();
+    let (nh, nw) = (h / factor, w / factor);
+    let norm = 1.0 / (factor * factor) as f32;
+    Array3::from_shape_fn((nh, nw, c), |(y, x, ch)| {
+        let mut sum = 0.0;
+        for dy in 0..factor {
+            for dx in 0..factor {
+                sum += img[[y * factor + dy, x * factor + dx, ch]];
+            }
+        }
+        sum * norm
+    })
+}
+
+/// Intrinsics of an image downscaled by `factor` (pixel coordinates scale by `1 / factor`).
+pub fn downscale_intrinsics(k: &Intrinsics, factor: u32) -> Intrinsics {
+    let f = f64::from(factor.max(1));
+    Intrinsics {
+        fx: k.fx / f,
+        fy: k.fy / f,
+        cx: k.cx / f,
+        cy: k.cy / f,
+        width: k.width / factor.max(1),
+        height: k.height / factor.max(1),
+        ..*k
+    }
+}
+
+/// Decodes the images of `views` in parallel, checks each size against its intrinsics, and
+/// downscales images and intrinsics.
+fn decode_all(
+    views: &mut [View],
+    options: &LoadOptions<'_>,
+) -> Result<Vec<Array3<f32>>, ColmapError> {
+    let done = AtomicUsize::new(0);
+    let total = views.len();
+    let factor = options.downscale.max(1);
+    let images = views
+        .par_iter()
+        .map(|v| {
+            let img = read_image(&v.path, options.background)?;
+            let (h, w, _) = img.dim();
+            if (w as u32, h as u32) != (v.intrinsics.width, v.intrinsics.height) {
+                return Err(ColmapError::Model {
+                    path: v.path.clone(),
+                    message: format!(
+                        "image is {w}x{h} but its camera says {}x{}",
+                        v.intrinsics.width, v.intrinsics.height
+                    ),
+                });
+            }
+            let small = downscale_image(&img.view(), factor as usize);
+            let n = done.fetch_add(1, Ordering::Relaxed) + 1;
+            if let Some(progress) = options.progress {
+                progress(n, total);
+            }
+            Ok(small)
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    for v in views.iter_mut() {
+        v.intrinsics = downscale_intrinsics(&v.intrinsics, factor);
+    }
+    Ok(images)
+}
+
+fn finish(
+    views: Vec<View>,
+    images: Vec<Array3<f32>>,
+    splits: BTreeMap<String, Vec<usize>>,
+    default_bounds: (f64, f64),
+    background: [f32; 3],
+) -> Dataset {
+    let near = views
+        .iter()
+        .filter_map(|v| v.near)
+        .fold(f64::INFINITY, f64::min);
+    let far = views.iter().filter_map(|v| v.far).fold(0.0, f64::max);
+    let (near, far) = if near.is_finite() && far > near {
+        (near, far)
+    } else {
+        default_bounds
+    };
+    Dataset {
+        views,
+        images,
+        splits,
+        near,
+        far,
+        background,
+    }
+}
+
+/// Every 8th view held out as `test`, the rest `train` (LLFF's and the seed blog's rule).
+fn holdout_splits(n: usize) -> BTreeMap<String, Vec<usize>> {
+    let (test, train): (Vec<usize>, Vec<usize>) = (0..n).partition(|i| i % 8 == 0);
+    BTreeMap::from([("train".to_owned(), train), ("test".to_owned(), test)])
+}
+
+/// Intrinsics of a frame: its own fields, else the file's, else `camera_angle_x` with the
+/// principal point at the centre; the size from the fields or the image file.
+fn frame_intrinsics(
+    json: &TransformsJson,
+    frame: &crate::TransformsFrame,
+    image: &Path,
+    source: &Path,
+) -> Result<Intrinsics, ColmapError> {
+    let (f, t) = (&frame.camera, &json.camera);
+    let pick = |a: Option<f64>, b: Option<f64>| a.or(b);
+    let (w, h) = match (f.w.or(t.w), f.h.or(t.h)) {
+        (Some(w), Some(h)) => (w, h),
+        _ => image::image_dimensions(image).map_err(|e| ColmapError::Model {
+            path: image.into(),
+            message: format!("cannot read the image size: {e}"),
+        })?,
+    };
+    let fx = match (
+        pick(f.fl_x, t.fl_x),
+        pick(f.camera_angle_x, t.camera_angle_x),
+    ) {
+        (Some(fx), _) => fx,
+        (None, Some(angle)) => 0.5 * f64::from(w) / (0.5 * angle).tan(),
+        (None, None) => {
+            return Err(ColmapError::Model {
+                path: source.into(),
+                message: format!(
+                    "frame {}: no focal length (fl_x or camera_angle_x)",
+                    frame.file_path
+                ),
+            });
+        }
+    };
+    let fy = pick(f.fl_y, t.fl_y).unwrap_or(fx);
+    let zero = |a: Option<f64>, b: Option<f64>| pick(a, b).unwrap_or(0.0);
+    Ok(Intrinsics {
+        fx,
+        fy,
+        cx: pick(f.cx, t.cx).unwrap_or(0.5 * f64::from(w)),
+        cy: pick(f.cy, t.cy).unwrap_or(0.5 * f64::from(h)),
+        width: w,
+        height: h,
+        k1: zero(f.k1, t.k1),
+        k2: zero(f.k2, t.k2),
+        p1: zero(f.p1, t.p1),
+        p2: zero(f.p2, t.p2),
+    })
+}
+
+/// The views of one transforms file; `file_path` without an extension gets `.png`.
+fn views_of(path: &Path) -> Result<Vec<View>, ColmapError> {
+    let json = TransformsJson::read(path)?;
+    let base = path.parent().unwrap_or(Path::new("."));
+    json.frames
+        .iter()
+        .map(|frame| {
+            let mut image = base.join(&frame.file_path);
+            if image.extension().is_none() {
+                image.set_extension("png");
+            }
+            if !image.is_file() {
+                return Err(ColmapError::Model {
+                    path: image,
+                    message: format!(
+                        "image of frame {:?} in {} is missing",
+                        frame.file_path,
+                        path.display()
+                    ),
+                });
+            }
+            Ok(View {
+                intrinsics: frame_intrinsics(&json, frame, &image, path)?,
+                c2w: frame.pose(path)?,
+                path: image,
+                near: frame.near,
+                far: frame.far,
+            })
+        })
+        .collect()
+}
+
+/// A Blender scene: `transforms_{train,val,test}.json` (a missing split is fine, at least one
+/// must exist). Near and far are the customary 2 and 6.
+///
+/// # Errors
+/// Missing or unreadable JSON or images, bad poses, an image of the wrong size.
+pub fn load_blender(dir: &Path, options: &LoadOptions<'_>) -> Result<Dataset, ColmapError> {
+    let mut views = Vec::new();
+    let mut splits = BTreeMap::new();
+    for split in ["train", "val", "test"] {
+        let path = dir.join(format!("transforms_{split}.json"));
+        if !path.is_file() {
+            continue;
+        }
+        let v = views_of(&path)?;
+        if v.is_empty() {
+            return Err(ColmapError::Model {
+                path,
+                message: "the split has no frames".into(),
+            });
+        }
+        splits.insert(
+            split.to_owned(),
+            (views.len()..views.len() + v.len()).collect(),
+        );
+        views.extend(v);
+    }
+    if views.is_empty() {
+        return Err(ColmapError::Model {
+            path: dir.into(),
+            message: "no transforms_train.json, transforms_val.json or transforms_test.json".into(),
+        });
+    }
+    let images = decode_all(&mut views, options)?;
+    Ok(finish(
+        views,
+        images,
+        splits,
+        (2.0, 6.0),
+        options.background,
+    ))
+}
+
+/// Any `transforms.json`; every 8th frame is held out as `test`.
+///
+/// # Errors
+/// As [`load_blender`].
+pub fn load_transforms(path: &Path, options: &LoadOptions<'_>) -> Result<Dataset, ColmapError> {
+    let mut views = views_of(path)?;
+    if views.is_empty() {
+        return Err(ColmapError::Model {
+            path: path.into(),
+            message: "no frames".into(),
+        });
+    }
+    let images = decode_all(&mut views, options)?;
+    let splits = holdout_splits(views.len());
+    Ok(finish(
+        views,
+        images,
+        splits,
+        (2.0, 6.0),
+        options.background,
+    ))
+}
+
+/// A COLMAP model and its images, converted with the default [`ConvertOptions`]; every 8th
+/// image (by name) is held out as `test`.
+///
+/// # Errors
+/// The model's errors, a missing image, an image whose size differs from its camera's.
+pub fn load_colmap(
+    model_dir: &Path,
+    images_dir: &Path,
+    options: &LoadOptions<'_>,
+) -> Result<Dataset, ColmapError> {
+    let model = Reconstruction::read(model_dir)?;
+    let scene = colmap_to_nerf(&model, &ConvertOptions::default(), model_dir)?;
+    let mut views: Vec<View> = scene
+        .frames
+        .iter()
+        .map(|f| View {
+            path: images_dir.join(&f.name),
+            c2w: f.c2w,
+            intrinsics: f.intrinsics,
+            near: f.near,
+            far: f.far,
+        })
+        .collect();
+    if let Some(v) = views.iter().find(|v| !v.path.is_file()) {
+        return Err(ColmapError::Model {
+            path: v.path.clone(),
+            message: "image named by the COLMAP model is missing".into(),
+        });
+    }
+    let images = decode_all(&mut views, options)?;
+    let splits = holdout_splits(views.len());
+    Ok(finish(
+        views,
+        images,
+        splits,
+        (0.1, 10.0),
+        options.background,
+    ))
+}
+
+fn npy_error(path: &Path, what: &str, e: impl std::fmt::Display) -> ColmapError {
+    ColmapError::Model {
+        path: path.into(),
+        message: format!("{what}: {e}"),
+    }
+}
+
+/// Reads an f32 or f64 array as f64, with its shape.
+fn read_npy_f64<R: std::io::Read>(
+    file: npyz::NpyFile<R>,
+    path: &Path,
+    what: &str,
+) -> Result<(Vec<u64>, Vec<f64>), ColmapError> {
+    let shape = file.shape().to_vec();
+    let data = match file.dtype() {
+        npyz::DType::Plain(t) if t.size_field() == 4 => file
+            .into_vec::<f32>()
+            .map(|v| v.into_iter().map(f64::from).collect()),
+        _ => file.into_vec::<f64>(),
+    }
+    .map_err(|e| npy_error(path, what, e))?;
+    Ok((shape, data))
+}
+
+/// The tiny NeRF npz: `images` (`N x H x W x 3`, f32 in `[0, 1]`), `poses` (`N x 4 x 4`
+/// camera-to-world) and `focal` (a scalar); every 8th view held out as `test`.
+///
+/// # Errors
+/// A missing array, wrong shapes, or poses that are not rigid.
+pub fn load_npz(path: &Path, options: &LoadOptions<'_>) -> Result<Dataset, ColmapError> {
+    let mut npz = npyz::npz::NpzArchive::open(path).map_err(|e| ColmapError::io(path, e))?;
+    let mut get = |name: &str| -> Result<(Vec<u64>, Vec<f64>), ColmapError> {
+        let file = npz
+            .by_name(name)
+            .map_err(|e| npy_error(path, name, e))?
+            .ok_or_else(|| npy_error(path, name, "array missing (need images, poses, focal)"))?;
+        read_npy_f64(file, path, name)
+    };
+    let (ishape, pixels) = get("images")?;
+    let (pshape, poses) = get("poses")?;
+    let (_, focal) = get("focal")?;
+    let [n, h, w, 3] = ishape[..] else {
+        return Err(npy_error(
+            path,
+            "images",
+            format!("shape {ishape:?}, expected N x H x W x 3"),
+        ));
+    };
+    if pshape[..] != [n, 4, 4] && pshape[..] != [n, 3, 4] {
+        return Err(npy_error(
+            path,
+            "poses",
+            format!("shape {pshape:?}, expected {n} x 4 x 4"),
+        ));
+    }
+    let focal = *focal
+        .first()
+        .ok_or_else(|| npy_error(path, "focal", "empty"))?;
+    let (n, h, w) = (n as usize, h as usize, w as usize);
+    let rows = pshape[1] as usize;
+    let mut views = Vec::with_capacity(n);
+    let mut images = Vec::with_capacity(n);
+    let factor = options.downscale.max(1);
+    for i in 0..n {
+        let m = Matrix4::from_fn(|r, c| {
+            if r < rows {
+                poses[i * rows * 4 + r * 4 + c]
+            } else if c == 3 {
+                1.0
+            } else {
+                0.0
+            }
+        });
+        let c2w = CameraToWorld::from_matrix_reorthonormalized(&m, DEFAULT_RIGID_TOLERANCE)
+            .map_err(|e| npy_error(path, &format!("poses[{i}]"), e))?;
+        let img = Array3::from_shape_fn((h, w, 3), |(y, x, c)| {
+            pixels[((i * h + y) * w + x) * 3 + c] as f32
+        });
+        images.push(downscale_image(&img.view(), factor as usize));
+        let k = Intrinsics::pinhole(
+            focal,
+            focal,
+            0.5 * w as f64,
+            0.5 * h as f64,
+            w as u32,
+            h as u32,
+        );
+        views.push(View {
+            path: path.into(),
+            c2w,
+            intrinsics: downscale_intrinsics(&k, factor),
+            near: None,
+            far: None,
+        });
+        if let Some(progress) = options.progress {
+            progress(i + 1, n);
+        }
+    }
+    Ok(finish(
+        views,
+        images,
+        holdout_splits(n),
+        (2.0, 6.0),
+        options.background,
+    ))
+}
+
+/// An LLFF scene: `poses_bounds.npy` (`N x 17`: a 3x5 `[R | t | hwf]` per view with columns
+/// `[down, right, back]`, then near and far) and the images in `images_8`, `images_4` or
+/// `images` (the smallest present; sorted by name). Rotations are converted to OpenGL
+/// `[right, up, back]`; the focal is rescaled to the images' width.
+///
+/// # Errors
+/// A wrong array shape, a count that differs from the images, bad poses or images.
+pub fn load_llff(dir: &Path, options: &LoadOptions<'_>) -> Result<Dataset, ColmapError> {
+    let path = dir.join("poses_bounds.npy");
+    let bytes = std::fs::read(&path).map_err(|e| ColmapError::io(&path, e))?;
+    let file = npyz::NpyFile::new(&bytes[..]).map_err(|e| npy_error(&path, "poses_bounds", e))?;
+    let (shape, data) = read_npy_f64(file, &path, "poses_bounds")?;
+    let [n, 17] = shape[..] else {
+        return Err(npy_error(
+            &path,
+            "poses_bounds",
+            format!("shape {shape:?}, expected N x 17"),
+        ));
+    };
+    let n = n as usize;
+    let folder = ["images_8", "images_4", "images"]
+        .iter()
+        .map(|f| dir.join(f))
+        .find(|p| p.is_dir())
+        .ok_or_else(|| ColmapError::Model {
+            path: dir.into(),
+            message: "no images_8, images_4 or images folder".into(),
+        })?;
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&folder)
+        .map_err(|e| ColmapError::io(&folder, e))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            matches!(
+                p.extension()
+                    .and_then(|e| e.to_str())
+                    .map(str::to_ascii_lowercase)
+                    .as_deref(),
+                Some("png" | "jpg" | "jpeg")
+            )
+        })
+        .collect();
+    files.sort();
+    if files.len() != n {
+        return Err(ColmapError::Model {
+            path: folder,
+            message: format!("{} images but poses_bounds.npy has {n} poses", files.len()),
+        });
+    }
+    let mut views = Vec::with_capacity(n);
+    for (i, file) in files.into_iter().enumerate() {
+        let row = &data[i * 17..(i + 1) * 17];
+        let m = |r: usize, c: usize| row[r * 5 + c];
+        // [down, right, back] -> [right, up, back].
+        let r = Matrix3::from_fn(|rr, c| match c {
+            0 => m(rr, 1),
+            1 => -m(rr, 0),
+            _ => m(rr, 2),
+        });
+        let rotation = nerf_pose::rotation_from_matrix(&r, DEFAULT_RIGID_TOLERANCE)
+            .or_else(|_| nerf_pose::nearest_rotation(&r))
+            .map_err(|e| npy_error(&path, &format!("pose {i}"), e))?;
+        let c2w = CameraToWorld::from_parts(
+            UnitQuaternion::from(rotation),
+            Vector3::new(m(0, 3), m(1, 3), m(2, 3)),
+        );
+        let (full_h, full_w, focal) = (m(0, 4), m(1, 4), m(2, 4));
+        let (w, h) =
+            image::image_dimensions(&file).map_err(|e| npy_error(&file, "image size", e))?;
+        let s = f64::from(w) / full_w;
+        if ((f64::from(h) / full_h) - s).abs() > 0.01 {
+            return Err(npy_error(
+                &file,
+                "image size",
+                format!("{w}x{h} is not a scaled copy of {full_w}x{full_h}"),
+            ));
+        }
+        let k = Intrinsics::pinhole(
+            focal * s,
+            focal * s,
+            0.5 * f64::from(w),
+            0.5 * f64::from(h),
+            w,
+            h,
+        );
+        views.push(View {
+            path: file,
+            c2w,
+            intrinsics: k,
+            near: Some(row[15]),
+            far: Some(row[16]),
+        });
+    }
+    let images = decode_all(&mut views, options)?;
+    Ok(finish(
+        views,
+        images,
+        holdout_splits(n),
+        (0.0, 1.0),
+        options.background,
+    ))
+}
+
+impl Dataset {
+    /// Writes the seed blog's tiny NeRF npz: `images` (`N x H x W x 3` float32), `poses`
+    /// (`N x 4 x 4` float32 camera-to-world) and `focal` (a float32 scalar), which
+    /// `numpy.load` reads as such. Written atomically.
+    ///
+    /// # Errors
+    /// [`ColmapError::Model`] when the images differ in size or the views in focal length
+    /// (the format has one of each), [`ColmapError::Io`] when writing fails.
+    pub fn write_npz(&self, path: &Path) -> Result<(), ColmapError> {
+        use npyz::WriterBuilder;
+        let fail = |message: String| ColmapError::Model {
+            path: path.into(),
+            message,
+        };
+        let first = self
+            .views
+            .first()
+            .ok_or_else(|| fail("no views to write".into()))?;
+        let (h, w, _) = self.images[0].dim();
+        if self.images.iter().any(|i| i.dim() != (h, w, 3)) {
+            return Err(fail(
+                "images differ in size; the npz format holds one size".into(),
+            ));
+        }
+        let focal = first.intrinsics.fx;
+        if self.views.iter().any(|v| {
+            (v.intrinsics.fx - focal).abs() > 1e-9 * focal
+                || (v.intrinsics.fy - focal).abs() > 1e-6 * focal
+        }) {
+            return Err(fail(
+                "views differ in focal length (or fx != fy); the npz format holds one focal".into(),
+            ));
+        }
+        let n = self.views.len() as u64;
+        let io = |e: std::io::Error| ColmapError::io(path, e);
+        let mut w_npz = npyz::npz::NpzWriter::new(std::io::Cursor::new(Vec::new()));
+        let opts = npyz::zip::write::FileOptions::default();
+        let mut a = w_npz
+            .array::<f32>("images", opts)
+            .map_err(io)?
+            .default_dtype()
+            .shape(&[n, h as u64, w as u64, 3])
+            .begin_nd()
+            .map_err(io)?;
+        for img in &self.images {
+            a.extend(img.iter().copied()).map_err(io)?;
+        }
+        a.finish().map_err(io)?;
+        let mut a = w_npz
+            .array::<f32>("poses", opts)
+            .map_err(io)?
+            .default_dtype()
+            .shape(&[n, 4, 4])
+            .begin_nd()
+            .map_err(io)?;
+        for v in &self.views {
+            let m = v.c2w.to_matrix();
+            a.extend((0..16).map(|i| m[(i / 4, i % 4)] as f32))
+                .map_err(io)?;
+        }
+        a.finish().map_err(io)?;
+        let mut a = w_npz
+            .array::<f32>("focal", opts)
+            .map_err(io)?
+            .default_dtype()
+            .shape(&[])
+            .begin_nd()
+            .map_err(io)?;
+        a.push(&(focal as f32)).map_err(io)?;
+        a.finish().map_err(io)?;
+        let bytes = w_npz
+            .zip_writer()
+            .finish()
+            .map_err(|e| io(std::io::Error::other(e)))?
+            .into_inner();
+        crate::io::write_atomically(path, &bytes)
+    }
+}
