@@ -17,6 +17,17 @@ pub enum RecentreArg {
     None,
 }
 
+/// What to write.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum OutputFormat {
+    /// transforms.json (instant-ngp, nerfstudio, nerf-rs).
+    Json,
+    /// The tiny NeRF's dataset.npz (images, poses, focal); needs one image size and one focal.
+    Npz,
+    /// Both.
+    Both,
+}
+
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// The COLMAP model folder (e.g. DIR/sparse/0), binary or text.
@@ -40,6 +51,12 @@ pub struct Args {
     /// Keep COLMAP's scale.
     #[arg(long)]
     keep_scale: bool,
+    /// Output format.
+    #[arg(long, value_enum, default_value_t = OutputFormat::Json)]
+    format: OutputFormat,
+    /// Downscale factor for the npz images (area averaging).
+    #[arg(long, default_value_t = 1)]
+    downscale: u32,
     /// Ground-truth transforms.json to align the result onto and report errors against.
     #[arg(long)]
     compare: Option<PathBuf>,
@@ -73,20 +90,50 @@ pub fn run(args: &Args) -> Result<()> {
     let images = std::path::absolute(&args.images)?;
     let out = std::path::absolute(&args.out)?;
     let relative = pathdiff::diff_paths(&images, &out).unwrap_or(images);
-    let json = TransformsJson::from_scene(&scene, &relative.to_string_lossy());
-    let path = args.out.join("transforms.json");
-    json.write(&path)?;
-    let distorted = scene
-        .frames
-        .iter()
-        .filter(|f| f.intrinsics.is_distorted())
-        .count();
-    println!(
-        "wrote {} ({} frames, {} with distortion coefficients kept)",
-        path.display(),
-        scene.frames.len(),
-        distorted
-    );
+    if args.format != OutputFormat::Npz {
+        let json = TransformsJson::from_scene(&scene, &relative.to_string_lossy());
+        let path = args.out.join("transforms.json");
+        json.write(&path)?;
+        let distorted = scene
+            .frames
+            .iter()
+            .filter(|f| f.intrinsics.is_distorted())
+            .count();
+        println!(
+            "wrote {} ({} frames, {} with distortion coefficients kept)",
+            path.display(),
+            scene.frames.len(),
+            distorted
+        );
+    }
+    if args.format != OutputFormat::Json {
+        let bar = crate::progress::bar(scene.frames.len() as u64, "loading images");
+        let report = |done: usize, _total: usize| bar.set_position(done as u64);
+        let options = nerf_colmap::LoadOptions {
+            downscale: args.downscale,
+            progress: Some(&report),
+            ..Default::default()
+        };
+        let data = nerf_colmap::load_colmap(&args.model, &args.images, &options)?;
+        bar.finish_and_clear();
+        if data.views.iter().any(|v| v.intrinsics.is_distorted()) {
+            bail!(
+                "{}: the npz format has no distortion coefficients; undistort the images with `colmap image_undistorter` or use --format json",
+                args.model.display()
+            );
+        }
+        let path = args.out.join("dataset.npz");
+        let (focal, spread) = data.write_npz(&path)?;
+        let k = &data.views[0].intrinsics;
+        println!(
+            "wrote {} ({} images of {}x{}, focal {focal:.3} px: the mean of fx and fy, which differ from it by up to {:.3}%)",
+            path.display(),
+            data.views.len(),
+            k.width,
+            k.height,
+            100.0 * spread
+        );
+    }
     if let Some(gt_path) = &args.compare {
         let gt = TransformsJson::read(gt_path)?;
         let report = nerf_colmap::compare_to_ground_truth(&scene, &gt, gt_path)?;

@@ -3,6 +3,7 @@
 #![allow(clippy::print_stdout, clippy::print_stderr)]
 
 mod colmap2nerf;
+mod progress;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};

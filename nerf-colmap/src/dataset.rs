@@ -303,7 +303,7 @@ fn frame_intrinsics(
         (Some(w), Some(h)) => (w, h),
         _ => image::image_dimensions(image).map_err(|e| ColmapError::Model {
             path: image.into(),
-            message: format!("cannot read the image size: {e}"),
+            message: format!("cannot decode the image to read its size: {e}"),
         })?,
     };
     let fx = match (
@@ -396,10 +396,28 @@ pub fn load_blender(dir: &Path, options: &LoadOptions<'_>) -> Result<Dataset, Co
         );
         views.extend(v);
     }
-    if views.is_empty() {
+    let Some(first) = views.first() else {
         return Err(ColmapError::Model {
             path: dir.into(),
             message: "no transforms_train.json, transforms_val.json or transforms_test.json".into(),
+        });
+    };
+    // One camera for the whole scene: every image must have the first one's size.
+    let size = (first.intrinsics.width, first.intrinsics.height);
+    if let Some(v) = views
+        .iter()
+        .find(|v| (v.intrinsics.width, v.intrinsics.height) != size)
+    {
+        return Err(ColmapError::Model {
+            path: v.path.clone(),
+            message: format!(
+                "image is {}x{} but the scene's first image ({}) is {}x{}",
+                v.intrinsics.width,
+                v.intrinsics.height,
+                first.path.display(),
+                size.0,
+                size.1
+            ),
         });
     }
     let images = decode_all(&mut views, options)?;
@@ -685,37 +703,70 @@ pub fn load_llff(dir: &Path, options: &LoadOptions<'_>) -> Result<Dataset, Colma
 }
 
 impl Dataset {
+    /// The dataset with every image box-averaged down by `factor` and the intrinsics scaled
+    /// to match.
+    pub fn downscale(&self, factor: u32) -> Dataset {
+        Dataset {
+            views: self
+                .views
+                .iter()
+                .map(|v| View {
+                    intrinsics: downscale_intrinsics(&v.intrinsics, factor),
+                    ..v.clone()
+                })
+                .collect(),
+            images: self
+                .images
+                .iter()
+                .map(|i| downscale_image(&i.view(), factor.max(1) as usize))
+                .collect(),
+            ..self.clone()
+        }
+    }
+
     /// Writes the seed blog's tiny NeRF npz: `images` (`N x H x W x 3` float32), `poses`
     /// (`N x 4 x 4` float32 camera-to-world) and `focal` (a float32 scalar), which
     /// `numpy.load` reads as such. Written atomically.
     ///
+    /// The focal written is the mean of every view's `fx` and `fy`; returned with the largest
+    /// relative deviation from it.
+    ///
     /// # Errors
-    /// [`ColmapError::Model`] when the images differ in size or the views in focal length
-    /// (the format has one of each), [`ColmapError::Io`] when writing fails.
-    pub fn write_npz(&self, path: &Path) -> Result<(), ColmapError> {
+    /// [`ColmapError::Model`] when the images differ in size or a focal length deviates from
+    /// the mean by more than 1% (the format has one of each), [`ColmapError::Io`] when
+    /// writing fails.
+    pub fn write_npz(&self, path: &Path) -> Result<(f64, f64), ColmapError> {
         use npyz::WriterBuilder;
         let fail = |message: String| ColmapError::Model {
             path: path.into(),
             message,
         };
-        let first = self
-            .views
-            .first()
-            .ok_or_else(|| fail("no views to write".into()))?;
-        let (h, w, _) = self.images[0].dim();
+        let Some(first_image) = self.images.first() else {
+            return Err(fail("no views to write".into()));
+        };
+        let (h, w, _) = first_image.dim();
         if self.images.iter().any(|i| i.dim() != (h, w, 3)) {
             return Err(fail(
                 "images differ in size; the npz format holds one size".into(),
             ));
         }
-        let focal = first.intrinsics.fx;
-        if self.views.iter().any(|v| {
-            (v.intrinsics.fx - focal).abs() > 1e-9 * focal
-                || (v.intrinsics.fy - focal).abs() > 1e-6 * focal
-        }) {
-            return Err(fail(
-                "views differ in focal length (or fx != fy); the npz format holds one focal".into(),
-            ));
+        // One focal for all: the mean of fx and fy over the views, which must agree within 1%
+        // (COLMAP's PINHOLE fx and fy differ slightly even for square pixels).
+        let focals: Vec<f64> = self
+            .views
+            .iter()
+            .flat_map(|v| [v.intrinsics.fx, v.intrinsics.fy])
+            .collect();
+        let focal = focals.iter().sum::<f64>() / focals.len() as f64;
+        let spread = focals
+            .iter()
+            .map(|f| (f / focal - 1.0).abs())
+            .fold(0.0, f64::max);
+        if spread > 0.01 {
+            return Err(fail(format!(
+                "focal lengths differ by up to {:.2}% from their mean {focal:.3}; the npz format holds one focal",
+                100.0 * spread
+            )));
         }
         let n = self.views.len() as u64;
         let io = |e: std::io::Error| ColmapError::io(path, e);
@@ -759,6 +810,7 @@ impl Dataset {
             .finish()
             .map_err(|e| io(std::io::Error::other(e)))?
             .into_inner();
-        crate::io::write_atomically(path, &bytes)
+        crate::io::write_atomically(path, &bytes)?;
+        Ok((focal, spread))
     }
 }

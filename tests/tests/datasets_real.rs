@@ -164,17 +164,17 @@ fn our_transforms_json_and_npz_read_back() {
     }
     // npz: f32 images, poses and focal, read back.
     let npz = tmp.path().join("lego.npz");
-    let err = data.write_npz(&npz);
-    // COLMAP's fx and fy differ by 0.03%: the single-focal format refuses rather than guess.
-    assert!(err.unwrap_err().to_string().contains("focal"));
-    let mut same = data.clone();
-    for v in &mut same.views {
-        v.intrinsics.fy = v.intrinsics.fx;
-    }
-    same.write_npz(&npz).unwrap();
+    // COLMAP's fx and fy differ by 0.03%: one focal, their mean, is written.
+    let (focal, spread) = data.write_npz(&npz).unwrap();
+    let k = &data.views[0].intrinsics;
+    assert!(
+        (focal - 0.5 * (k.fx + k.fy)).abs() < 1e-9 && spread < 2e-4,
+        "{focal} {spread}"
+    );
+    let same = data.clone();
     let back = load_npz(&npz, &LoadOptions::default()).unwrap();
     assert_eq!(back.views.len(), 100);
-    assert!((back.views[3].intrinsics.fx - same.views[3].intrinsics.fx).abs() < 1e-3);
+    assert!((back.views[3].intrinsics.fx - focal).abs() < 1e-3);
     assert!((back.views[3].c2w.to_matrix() - same.views[3].c2w.to_matrix()).amax() < 1e-5);
     assert!(
         (&back.images[3] - &same.images[3])
