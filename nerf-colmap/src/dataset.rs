@@ -205,20 +205,6 @@ pub fn downscale_image(img: &ArrayView3<'_, f32>, factor: usize) -> Array3<f32> 
     })
 }
 
-/// Intrinsics of an image downscaled by `factor` (pixel coordinates scale by `1 / factor`).
-pub fn downscale_intrinsics(k: &Intrinsics, factor: u32) -> Intrinsics {
-    let f = f64::from(factor.max(1));
-    Intrinsics {
-        fx: k.fx / f,
-        fy: k.fy / f,
-        cx: k.cx / f,
-        cy: k.cy / f,
-        width: k.width / factor.max(1),
-        height: k.height / factor.max(1),
-        ..*k
-    }
-}
-
 /// Decodes the images of `views` in parallel, checks each size against its intrinsics, and
 /// downscales images and intrinsics.
 fn decode_all(
@@ -251,7 +237,7 @@ fn decode_all(
         })
         .collect::<Result<Vec<_>, _>>()?;
     for v in views.iter_mut() {
-        v.intrinsics = downscale_intrinsics(&v.intrinsics, factor);
+        v.intrinsics = v.intrinsics.downscaled(factor);
     }
     Ok(images)
 }
@@ -583,7 +569,7 @@ pub fn load_npz(path: &Path, options: &LoadOptions<'_>) -> Result<Dataset, Colma
         views.push(View {
             path: path.into(),
             c2w,
-            intrinsics: downscale_intrinsics(&k, factor),
+            intrinsics: k.downscaled(factor),
             near: None,
             far: None,
         });
@@ -711,7 +697,7 @@ impl Dataset {
                 .views
                 .iter()
                 .map(|v| View {
-                    intrinsics: downscale_intrinsics(&v.intrinsics, factor),
+                    intrinsics: v.intrinsics.downscaled(factor),
                     ..v.clone()
                 })
                 .collect(),

@@ -41,11 +41,14 @@ mod model;
 mod transforms;
 
 pub use alignment::{AlignmentReport, ImageError, compare_to_ground_truth};
-pub use convert::{ConvertOptions, Intrinsics, NerfFrame, NerfScene, Recentre, colmap_to_nerf};
-pub use dataset::{
-    Dataset, Format, LoadOptions, View, detect, downscale_image, downscale_intrinsics, load,
-    load_blender, load_colmap, load_llff, load_npz, load_transforms, read_image,
+pub use convert::{
+    ConvertOptions, NerfFrame, NerfScene, Recentre, colmap_to_nerf, intrinsics_from_colmap,
 };
+pub use dataset::{
+    Dataset, Format, LoadOptions, View, detect, downscale_image, load, load_blender, load_colmap,
+    load_llff, load_npz, load_transforms, read_image,
+};
+pub use nerf_pose::Intrinsics;
 pub use transforms::{CameraFields, TransformsFrame, TransformsJson};
 
 pub use error::ColmapError;

@@ -35,6 +35,7 @@
 mod axes;
 mod controller;
 mod error;
+mod intrinsics;
 mod paths;
 mod pose;
 mod quaternion;
@@ -47,6 +48,7 @@ mod vector;
 pub use axes::CameraAxes;
 pub use controller::{Move, Turn, fly, turn};
 pub use error::PoseError;
+pub use intrinsics::Intrinsics;
 pub use paths::{OrbitConfig, SpiralConfig, look_at, orbit, pose_spherical, spiral};
 pub use pose::{CameraToWorld, DEFAULT_RIGID_TOLERANCE, WorldToCamera};
 pub use quaternion::{
