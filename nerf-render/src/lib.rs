@@ -1,8 +1,38 @@
-//! Volume rendering for NeRF.
+//! Volume rendering for NeRF: rays, samples, compositing and its gradients, and a parallel
+//! renderer.
 //!
-//! This crate will own (issue "nerf-render"): pinhole rays for a `nerf_pose::CameraToWorld`
-//! and per-image intrinsics, stratified and hierarchical (inverse-CDF) sampling, volume
-//! compositing with its manual backward pass, stable at the extremes, and rayon-parallel
-//! rendering that equals a plain per-ray reference. Networks come from `nerf-mlp`, encodings
-//! from `nerf-encoding`.
+//! - [`camera_rays`] / [`pixel_ray`]: one [`Ray`] per pixel from a `nerf_pose::CameraToWorld`
+//!   (OpenGL axes) and `nerf_pose::Intrinsics`, through pixel centres ([`PIXEL_CENTRE`]) or
+//!   corners ([`PIXEL_CORNER`], the original's); lens distortion is removed here.
+//! - [`stratified`] and [`sample_pdf`]: stratified samples (in depth or disparity) and the
+//!   original's inverse-CDF hierarchical sampling; [`ray_rng`] gives each ray its own random
+//!   stream, so results do not depend on threads.
+//! - [`composite`] / [`composite_backward`]: exclusive transmittance in log space, weights,
+//!   colour on a background, depth and opacity, and the gradients with respect to density and
+//!   colour; finite at the extremes, NaN from the network reported.
+//! - [`render_rays`]: rayon over bounded chunks of rays, coarse and fine passes.
+//!
+//! ```
+//! use nerf_render::{DensityActivation, RaySamples, composite};
+//! // An opaque sample at depth 3 in front of a white background.
+//! let s = RaySamples { t: &[2.0, 3.0, 4.0], raw_density: &[0.0, 1e30, 0.0], rgb: &[[0.0; 3], [1.0, 0.0, 0.0], [0.0; 3]], direction_norm: 1.0 };
+//! let c = composite(&s, [1.0; 3], DensityActivation::Relu, 0).unwrap();
+//! assert_eq!(c.rgb, [1.0, 0.0, 0.0]);
+//! assert_eq!((c.opacity, c.depth), (1.0, 3.0));
+//! ```
 #![deny(missing_docs)]
+
+mod composite;
+mod error;
+mod rays;
+mod renderer;
+mod sampling;
+
+pub use composite::{
+    Composite, CompositeGradients, DensityActivation, LAST_DELTA, RaySamples, composite,
+    composite_backward,
+};
+pub use error::RenderError;
+pub use rays::{PIXEL_CENTRE, PIXEL_CORNER, Ray, camera_rays, pixel_ray};
+pub use renderer::{Field, RenderConfig, RenderedRay, render_rays};
+pub use sampling::{Spacing, merge_sorted, ray_rng, sample_pdf, stratified};

@@ -1,0 +1,237 @@
+//! Volume compositing along one ray, forward and backward, stable at the extremes.
+//!
+//! With `tau_i = sigma_i * delta_i` (`delta_i = (t_{i+1} - t_i) |d|`, the last one 1e10 as the
+//! original), `alpha_i = 1 - exp(-tau_i)`, transmittance `T_i = exp(-sum_{j<i} tau_j)`
+//! (exclusive), weights `w_i = T_i alpha_i = T_i - T_{i+1}`:
+//! rgb `C = sum w_i c_i + T_N b`, opacity `A = sum w_i = 1 - T_N`, depth `D = sum w_i t_i`.
+//! Everything is computed in f64 from the optical depth (log-space transmittance): `tau = inf`
+//! gives `alpha = 1`, `T = 0`; `delta = 0` gives `tau = 0` even for infinite density.
+//!
+//! Backward, for a loss with gradients `gC`, `gD`, `gA`: with per-sample
+//! `g_i = gC . c_i + gD t_i + gA` and suffix sums `S_k = sum_{i>k} w_i g_i`,
+//! `dL/dtau_k = T_{k+1} g_k - S_k - T_N (gC . b)` (derived from `w_i = T_i - T_{i+1}` and
+//! `dT_i/dtau_k = -T_i` for `i > k`), `dL/dsigma_k = dL/dtau_k delta_k`, `dL/dc_k = w_k gC`.
+
+use crate::RenderError;
+
+/// The last sample's interval, as the original ("infinitely" far).
+pub const LAST_DELTA: f64 = 1e10;
+
+/// How raw network density becomes `sigma >= 0`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DensityActivation {
+    /// `max(raw, 0)`, as the original.
+    Relu,
+    /// `ln(1 + e^raw)`, smooth.
+    Softplus,
+}
+
+impl DensityActivation {
+    fn apply(self, raw: f64) -> f64 {
+        match self {
+            DensityActivation::Relu => raw.max(0.0),
+            DensityActivation::Softplus => raw.max(0.0) + (-raw.abs()).exp().ln_1p(),
+        }
+    }
+
+    fn derivative(self, raw: f64) -> f64 {
+        match self {
+            DensityActivation::Relu => f64::from(u8::from(raw > 0.0)),
+            DensityActivation::Softplus => 1.0 / (1.0 + (-raw).exp()),
+        }
+    }
+}
+
+/// One ray's samples: depths, raw densities and colours (already in `[0, 1]`).
+#[derive(Debug, Clone, Copy)]
+pub struct RaySamples<'a> {
+    /// Sample depths, increasing.
+    pub t: &'a [f32],
+    /// Raw densities from the network (before the activation).
+    pub raw_density: &'a [f32],
+    /// Colours.
+    pub rgb: &'a [[f32; 3]],
+    /// `|direction|` of the ray (distances are `dt * |d|`).
+    pub direction_norm: f32,
+}
+
+/// The composited result of one ray.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Composite {
+    /// Pixel colour, background included.
+    pub rgb: [f32; 3],
+    /// `sum w_i t_i` (the original's depth map; divide by `opacity` for the expected depth of
+    /// the visible surface).
+    pub depth: f32,
+    /// `sum w_i`, in `[0, 1]`.
+    pub opacity: f32,
+    /// Per-sample weights `w_i` (the hierarchical sampler's density).
+    pub weights: Vec<f32>,
+}
+
+impl Composite {
+    /// The expected depth of what the ray hits, `depth / opacity`, or `None` where nothing is.
+    pub fn surface_depth(&self) -> Option<f32> {
+        (self.opacity > 0.0).then(|| self.depth / self.opacity)
+    }
+}
+
+/// Gradients of a loss with respect to one ray's samples.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CompositeGradients {
+    /// `dL / d raw_density_i`.
+    pub raw_density: Vec<f32>,
+    /// `dL / d rgb_i`.
+    pub rgb: Vec<[f32; 3]>,
+}
+
+struct Optics {
+    delta: Vec<f64>,
+    /// `T_0 .. T_N` (N + 1 values).
+    transmittance: Vec<f64>,
+    weights: Vec<f64>,
+}
+
+fn optics(
+    s: &RaySamples<'_>,
+    activation: DensityActivation,
+    ray: usize,
+) -> Result<Optics, RenderError> {
+    let n = s.t.len();
+    if s.raw_density.len() != n || s.rgb.len() != n {
+        return Err(RenderError::Invalid(format!(
+            "ray {ray}: {n} depths, {} densities, {} colours",
+            s.raw_density.len(),
+            s.rgb.len()
+        )));
+    }
+    for (i, (&d, c)) in s.raw_density.iter().zip(s.rgb).enumerate() {
+        if d.is_nan() {
+            return Err(RenderError::NonFinite {
+                what: "density",
+                ray,
+                sample: i,
+                value: d,
+            });
+        }
+        if let Some(&v) = c.iter().find(|v| !v.is_finite()) {
+            return Err(RenderError::NonFinite {
+                what: "colour",
+                ray,
+                sample: i,
+                value: v,
+            });
+        }
+    }
+    let norm = f64::from(s.direction_norm);
+    let delta: Vec<f64> = (0..n)
+        .map(|i| {
+            if i + 1 < n {
+                (f64::from(s.t[i + 1]) - f64::from(s.t[i])).max(0.0) * norm
+            } else {
+                LAST_DELTA
+            }
+        })
+        .collect();
+    let tau: Vec<f64> = s
+        .raw_density
+        .iter()
+        .zip(&delta)
+        .map(|(&raw, &dl)| {
+            if dl == 0.0 {
+                0.0
+            } else {
+                activation.apply(f64::from(raw)) * dl
+            }
+        })
+        .collect();
+    let mut transmittance = Vec::with_capacity(n + 1);
+    let mut optical_depth = 0.0_f64;
+    transmittance.push(1.0);
+    for &t in &tau {
+        optical_depth += t;
+        transmittance.push((-optical_depth).exp());
+    }
+    // w_i = T_i (1 - e^-tau_i), with expm1 for accuracy at tiny tau.
+    let weights = (0..n)
+        .map(|i| transmittance[i] * -(-tau[i]).exp_m1())
+        .collect();
+    Ok(Optics {
+        delta,
+        transmittance,
+        weights,
+    })
+}
+
+/// Composites one ray on `background`. `ray` only labels errors.
+///
+/// # Errors
+/// [`RenderError::NonFinite`] for a NaN density or a non-finite colour (never composited
+/// silently), [`RenderError::Invalid`] for mismatched lengths.
+pub fn composite(
+    s: &RaySamples<'_>,
+    background: [f32; 3],
+    activation: DensityActivation,
+    ray: usize,
+) -> Result<Composite, RenderError> {
+    let o = optics(s, activation, ray)?;
+    let n = s.t.len();
+    let t_last = o.transmittance[n];
+    let mut rgb = [0.0_f64; 3];
+    let mut depth = 0.0;
+    for i in 0..n {
+        for c in 0..3 {
+            rgb[c] += o.weights[i] * f64::from(s.rgb[i][c]);
+        }
+        depth += o.weights[i] * f64::from(s.t[i]);
+    }
+    let opacity: f64 = o.weights.iter().sum();
+    Ok(Composite {
+        rgb: std::array::from_fn(|c| (rgb[c] + t_last * f64::from(background[c])) as f32),
+        depth: depth as f32,
+        opacity: opacity.min(1.0) as f32,
+        weights: o.weights.iter().map(|&w| w as f32).collect(),
+    })
+}
+
+/// The gradients of a loss with respect to a ray's raw densities and colours, given the
+/// loss's gradients with respect to the composited rgb, depth and opacity.
+///
+/// # Errors
+/// As [`composite`].
+pub fn composite_backward(
+    s: &RaySamples<'_>,
+    background: [f32; 3],
+    activation: DensityActivation,
+    ray: usize,
+    d_rgb: [f32; 3],
+    d_depth: f32,
+    d_opacity: f32,
+) -> Result<CompositeGradients, RenderError> {
+    let o = optics(s, activation, ray)?;
+    let n = s.t.len();
+    let g_c = d_rgb.map(f64::from);
+    let dot = |c: &[f32; 3]| (0..3).map(|k| g_c[k] * f64::from(c[k])).sum::<f64>();
+    let g: Vec<f64> = (0..n)
+        .map(|i| dot(&s.rgb[i]) + f64::from(d_depth) * f64::from(s.t[i]) + f64::from(d_opacity))
+        .collect();
+    let bg_term = o.transmittance[n] * dot(&background);
+    let mut raw_density = vec![0.0_f32; n];
+    let mut suffix = 0.0_f64;
+    for k in (0..n).rev() {
+        let d_tau = o.transmittance[k + 1] * g[k] - suffix - bg_term;
+        suffix += o.weights[k] * g[k];
+        let d_sigma = if o.delta[k] == 0.0 {
+            0.0
+        } else {
+            d_tau * o.delta[k]
+        };
+        raw_density[k] = (d_sigma * activation.derivative(f64::from(s.raw_density[k]))) as f32;
+    }
+    let rgb = o
+        .weights
+        .iter()
+        .map(|&w| g_c.map(|gc| (w * gc) as f32))
+        .collect();
+    Ok(CompositeGradients { raw_density, rgb })
+}

@@ -1,0 +1,288 @@
+//! Rendering batches of rays through a coarse and an optional fine network, in parallel over
+//! chunks of rays (rayon), each chunk one batched network call per pass.
+
+use ndarray::Array2;
+use nerf_encoding::Encoding;
+use nerf_mlp::Mlp;
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+
+use crate::composite::{Composite, DensityActivation, RaySamples, composite};
+use crate::sampling::{Spacing, merge_sorted, ray_rng, sample_pdf, stratified};
+use crate::{Ray, RenderError};
+
+/// A radiance field: a network with its position and (optional) direction encodings.
+#[derive(Clone, Copy)]
+pub struct Field<'a> {
+    /// The network.
+    pub mlp: &'a Mlp<f32>,
+    /// Encoding of sample positions.
+    pub position_encoding: &'a dyn Encoding<f32>,
+    /// Encoding of unit view directions, for networks that take them.
+    pub direction_encoding: Option<&'a dyn Encoding<f32>>,
+}
+
+impl std::fmt::Debug for Field<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Field")
+            .field("config", self.mlp.config())
+            .finish_non_exhaustive()
+    }
+}
+
+/// How rays are sampled and composited.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RenderConfig {
+    /// Near bound along the view axis.
+    pub near: f32,
+    /// Far bound.
+    pub far: f32,
+    /// Stratified samples per ray (the coarse network's).
+    pub coarse_samples: usize,
+    /// Hierarchical samples per ray for the fine network (0: no fine pass).
+    pub fine_samples: usize,
+    /// Spacing of the stratified samples.
+    pub spacing: Spacing,
+    /// Jitter the stratified samples and draw the hierarchical ones at random (training);
+    /// off, both are deterministic (evaluation).
+    pub perturb: bool,
+    /// Standard deviation of the noise added to raw density (the original's regulariser;
+    /// 0 turns it off).
+    pub raw_noise_std: f32,
+    /// Raw density to sigma.
+    pub density_activation: DensityActivation,
+    /// Colour behind everything (white for Blender scenes).
+    pub background: [f32; 3],
+    /// Rays per network call; bounds memory (about 0.6 KiB per sample and thread for the
+    /// original network at inference).
+    pub chunk_rays: usize,
+}
+
+impl Default for RenderConfig {
+    /// The original NeRF at test time on Blender scenes: near 2, far 6, 64 + 128 samples,
+    /// white background, no perturbation or noise.
+    fn default() -> Self {
+        Self {
+            near: 2.0,
+            far: 6.0,
+            coarse_samples: 64,
+            fine_samples: 128,
+            spacing: Spacing::Depth,
+            perturb: false,
+            raw_noise_std: 0.0,
+            density_activation: DensityActivation::Relu,
+            background: [1.0; 3],
+            chunk_rays: 256,
+        }
+    }
+}
+
+/// One rendered ray: the coarse pass, and the fine pass when there is one.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RenderedRay {
+    /// The coarse network's composite.
+    pub coarse: Composite,
+    /// The fine network's composite on coarse + hierarchical samples.
+    pub fine: Option<Composite>,
+}
+
+impl RenderedRay {
+    /// The best estimate: the fine pass if any, else the coarse one.
+    pub fn best(&self) -> &Composite {
+        self.fine.as_ref().unwrap_or(&self.coarse)
+    }
+}
+
+/// Queries `field` at depths `t[r]` along `rays[r]`: raw density and rgb per sample.
+fn query(
+    field: &Field<'_>,
+    rays: &[Ray],
+    t: &[Vec<f32>],
+) -> Result<(Vec<f32>, Vec<[f32; 3]>), RenderError> {
+    let total: usize = t.iter().map(Vec::len).sum();
+    let mut points = Array2::<f32>::zeros((total, 3));
+    let mut dirs = Array2::<f32>::zeros((total, 3));
+    let mut row = 0;
+    for (ray, ts) in rays.iter().zip(t) {
+        let unit = ray.unit_direction();
+        for &ti in ts {
+            let p = ray.at(ti);
+            for c in 0..3 {
+                points[[row, c]] = p[c];
+                dirs[[row, c]] = unit[c];
+            }
+            row += 1;
+        }
+    }
+    let encoded = field.position_encoding.encode(&points.view())?;
+    let out = match field.direction_encoding {
+        Some(enc) => {
+            let d = enc.encode(&dirs.view())?;
+            field.mlp.forward(&encoded.view(), Some(&d.view()))?
+        }
+        None => field.mlp.forward(&encoded.view(), None)?,
+    };
+    let rgb = out
+        .rgb
+        .rows()
+        .into_iter()
+        .map(|r| [r[0], r[1], r[2]])
+        .collect();
+    Ok((out.density.to_vec(), rgb))
+}
+
+/// Composites every ray of a chunk from the flat per-sample outputs.
+fn composite_all(
+    rays: &[Ray],
+    t: &[Vec<f32>],
+    density: &mut [f32],
+    rgb: &[[f32; 3]],
+    rngs: &mut [ChaCha8Rng],
+    config: &RenderConfig,
+    first_ray: usize,
+) -> Result<Vec<Composite>, RenderError> {
+    let mut offset = 0;
+    let mut out = Vec::with_capacity(rays.len());
+    for (r, (ray, ts)) in rays.iter().zip(t).enumerate() {
+        let n = ts.len();
+        let raw = &mut density[offset..offset + n];
+        if config.raw_noise_std > 0.0 {
+            for v in raw.iter_mut() {
+                // Gaussian by Box-Muller from the ray's own stream.
+                let (u1, u2): (f32, f32) = (
+                    rngs[r].random::<f32>().max(f32::MIN_POSITIVE),
+                    rngs[r].random(),
+                );
+                *v += config.raw_noise_std
+                    * (-2.0 * u1.ln()).sqrt()
+                    * (std::f32::consts::TAU * u2).cos();
+            }
+        }
+        let samples = RaySamples {
+            t: ts,
+            raw_density: raw,
+            rgb: &rgb[offset..offset + n],
+            direction_norm: ray.direction_norm(),
+        };
+        out.push(composite(
+            &samples,
+            config.background,
+            config.density_activation,
+            first_ray + r,
+        )?);
+        offset += n;
+    }
+    Ok(out)
+}
+
+fn render_chunk(
+    coarse: &Field<'_>,
+    fine: Option<&Field<'_>>,
+    rays: &[Ray],
+    config: &RenderConfig,
+    seed: u64,
+    first_ray: usize,
+) -> Result<Vec<RenderedRay>, RenderError> {
+    let mut rngs: Vec<ChaCha8Rng> = (0..rays.len())
+        .map(|i| ray_rng(seed, (first_ray + i) as u64))
+        .collect();
+    let t_coarse: Vec<Vec<f32>> = rngs
+        .iter_mut()
+        .map(|rng| {
+            stratified(
+                config.near,
+                config.far,
+                config.coarse_samples,
+                config.spacing,
+                config.perturb.then_some(rng),
+            )
+        })
+        .collect();
+    let (mut density, rgb) = query(coarse, rays, &t_coarse)?;
+    let coarse_out = composite_all(
+        rays,
+        &t_coarse,
+        &mut density,
+        &rgb,
+        &mut rngs,
+        config,
+        first_ray,
+    )?;
+    let fine_out = match fine {
+        Some(field) if config.fine_samples > 0 && config.coarse_samples >= 3 => {
+            let t_fine: Vec<Vec<f32>> = t_coarse
+                .iter()
+                .zip(&coarse_out)
+                .zip(rngs.iter_mut())
+                .map(|((t, c), rng)| {
+                    let mids: Vec<f32> = t.windows(2).map(|w| 0.5 * (w[0] + w[1])).collect();
+                    let w = &c.weights[1..c.weights.len() - 1];
+                    let extra =
+                        sample_pdf(&mids, w, config.fine_samples, config.perturb.then_some(rng));
+                    merge_sorted(t, &extra)
+                })
+                .collect();
+            let (mut density, rgb) = query(field, rays, &t_fine)?;
+            Some(composite_all(
+                rays,
+                &t_fine,
+                &mut density,
+                &rgb,
+                &mut rngs,
+                config,
+                first_ray,
+            )?)
+        }
+        _ => None,
+    };
+    Ok(match fine_out {
+        Some(f) => coarse_out
+            .into_iter()
+            .zip(f)
+            .map(|(c, f)| RenderedRay {
+                coarse: c,
+                fine: Some(f),
+            })
+            .collect(),
+        None => coarse_out
+            .into_iter()
+            .map(|c| RenderedRay {
+                coarse: c,
+                fine: None,
+            })
+            .collect(),
+    })
+}
+
+/// Renders `rays` in parallel chunks of `config.chunk_rays`. Ray `i` draws its random numbers
+/// from `ray_rng(seed, i)`, so the result does not depend on the number of threads.
+///
+/// # Errors
+/// [`RenderError::Invalid`] for a bad config, the network's and encodings' errors, and
+/// [`RenderError::NonFinite`] naming the ray and sample when the network returns NaN.
+pub fn render_rays(
+    coarse: &Field<'_>,
+    fine: Option<&Field<'_>>,
+    rays: &[Ray],
+    config: &RenderConfig,
+    seed: u64,
+) -> Result<Vec<RenderedRay>, RenderError> {
+    if !(config.near > 0.0 && config.far > config.near && config.far.is_finite()) {
+        return Err(RenderError::Invalid(format!(
+            "near {} and far {} must satisfy 0 < near < far",
+            config.near, config.far
+        )));
+    }
+    if config.coarse_samples == 0 || config.chunk_rays == 0 {
+        return Err(RenderError::Invalid(
+            "coarse_samples and chunk_rays must be at least 1".into(),
+        ));
+    }
+    let chunks: Vec<Vec<RenderedRay>> = rays
+        .par_chunks(config.chunk_rays)
+        .enumerate()
+        .map(|(c, chunk)| render_chunk(coarse, fine, chunk, config, seed, c * config.chunk_rays))
+        .collect::<Result<_, _>>()?;
+    Ok(chunks.into_iter().flatten().collect())
+}
