@@ -179,11 +179,11 @@ pub fn composite(
     let t_last = o.transmittance[n];
     let mut rgb = [0.0_f64; 3];
     let mut depth = 0.0;
-    for i in 0..n {
-        for c in 0..3 {
-            rgb[c] += o.weights[i] * f64::from(s.rgb[i][c]);
+    for ((w, colour), t) in o.weights.iter().zip(s.rgb).zip(s.t) {
+        for (acc, &v) in rgb.iter_mut().zip(colour) {
+            *acc += w * f64::from(v);
         }
-        depth += o.weights[i] * f64::from(s.t[i]);
+        depth += w * f64::from(*t);
     }
     let opacity: f64 = o.weights.iter().sum();
     Ok(Composite {

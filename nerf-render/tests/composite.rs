@@ -51,10 +51,15 @@ fn backward_matches_finite_differences() {
     let g = ([0.7, -0.4, 0.25], 0.3, -0.8);
     for (seed, act, low, high) in [
         (1, DensityActivation::Softplus, -2.0, 2.0),
-        (2, DensityActivation::Relu, 0.2, 1.5),
+        (2, DensityActivation::Relu, 0.05, 0.4),
         (3, DensityActivation::Softplus, -1.0, 0.5),
     ] {
-        let r = random_ray(seed, 9, low, high);
+        let mut r = random_ray(seed, 9, low, high);
+        if seed == 2 {
+            // Empty space at the end, so that the background (T_N > 0) enters the gradient.
+            r.raw[8] = -1.0;
+            r.raw[7] = -0.5;
+        }
         let s = RaySamples {
             t: &r.t,
             raw_density: &r.raw,
