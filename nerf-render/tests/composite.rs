@@ -258,10 +258,8 @@ proptest! {
             let sum: f32 = c.weights.iter().sum();
             prop_assert!(sum <= 1.0 + 1e-5, "{}", sum);
             prop_assert!((0.0..=1.0).contains(&c.opacity));
-            if let Some(d) = c.surface_depth() {
-                if c.opacity > 1e-6 {
-                    prop_assert!(d >= t[0] - 1e-3 && d <= t[t.len() - 1] + 1e-3, "{} not in [{}, {}]", d, t[0], t[t.len() - 1]);
-                }
+            if let Some(d) = c.surface_depth().filter(|_| c.opacity > 1e-6) {
+                prop_assert!(d >= t[0] - 1e-3 && d <= t[t.len() - 1] + 1e-3, "{} not in [{}, {}]", d, t[0], t[t.len() - 1]);
             }
             prop_assert!(c.rgb.iter().all(|v| (-1e-6..=1.0 + 1e-5).contains(v)));
         }
