@@ -113,3 +113,49 @@ fn damaged_weight_files_are_clear_errors() {
         .to_string();
     assert!(err.contains("shapes.txt"), "{err}");
 }
+
+/// Our rays through pixel corners, for camera 0 of the half-resolution lego, equal the rays
+/// the original TensorFlow code generated (`ray_o`, `ray_d`; `pixel` is `[row, column]`).
+#[test]
+fn rays_match_the_original() {
+    let Some(dir) = data_dir("nerf_lego_weights") else {
+        return;
+    };
+    let text = std::fs::read_to_string(dir.join("tf_reference_samples.json")).unwrap();
+    let reference: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let m = &reference["camera_matrix"];
+    let c2w = nerf_pose::nalgebra::Matrix4::from_fn(|r, c| {
+        if r < 3 {
+            m[r][c].as_f64().unwrap()
+        } else if c == 3 {
+            1.0
+        } else {
+            0.0
+        }
+    });
+    let c2w = nerf_pose::CameraToWorld::from_matrix_reorthonormalized(&c2w, 1e-5).unwrap();
+    let hwf = f32s(&reference["hwf"]);
+    let (h, w, focal) = (hwf[0] as u32, hwf[1] as u32, f64::from(hwf[2]));
+    let k =
+        nerf_pose::Intrinsics::pinhole(focal, focal, 0.5 * f64::from(w), 0.5 * f64::from(h), w, h);
+    for ex in reference["examples"].as_array().unwrap() {
+        let px = ex["pixel"].as_array().unwrap();
+        let (x, y) = (
+            px[0].as_u64().unwrap() as u32,
+            px[1].as_u64().unwrap() as u32,
+        );
+        let ray = nerf_render::pixel_ray(&c2w, &k, x, y, nerf_render::PIXEL_CORNER).unwrap();
+        let (o, d) = (f32s(&ex["ray_o"]), f32s(&ex["ray_d"]));
+        for c in 0..3 {
+            assert!((ray.origin[c] - o[c]).abs() < 1e-5, "pixel {px:?} origin");
+            assert!(
+                (ray.direction[c] - d[c]).abs() < 1e-5,
+                "pixel {px:?} direction {:?} vs {d:?}",
+                ray.direction
+            );
+        }
+        let unit = ray.unit_direction();
+        let v = f32s(&ex["viewdir_unit"]);
+        assert!((0..3).all(|c| (unit[c] - v[c]).abs() < 1e-5));
+    }
+}
