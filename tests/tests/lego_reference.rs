@@ -140,7 +140,7 @@ fn rays_match_the_original() {
         nerf_pose::Intrinsics::pinhole(focal, focal, 0.5 * f64::from(w), 0.5 * f64::from(h), w, h);
     for ex in reference["examples"].as_array().unwrap() {
         let px = ex["pixel"].as_array().unwrap();
-        let (x, y) = (
+        let (y, x) = (
             px[0].as_u64().unwrap() as u32,
             px[1].as_u64().unwrap() as u32,
         );
