@@ -4,6 +4,8 @@
 
 mod colmap2nerf;
 mod progress;
+mod run;
+mod views;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -22,6 +24,12 @@ enum Command {
     Info,
     /// Convert a COLMAP model into a NeRF dataset (transforms.json).
     Colmap2nerf(colmap2nerf::Args),
+    /// Turn the original NeRF's trained weights into a run folder.
+    ImportWeights(views::ImportArgs),
+    /// Render a dataset's views (and depth maps) with a run's networks.
+    Render(views::ViewArgs),
+    /// Render a dataset's held-out views and report PSNR against the ground truth (JSON).
+    Eval(views::ViewArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -29,6 +37,9 @@ fn main() -> std::process::ExitCode {
     let result = match cli.command {
         Command::Info => info(),
         Command::Colmap2nerf(args) => colmap2nerf::run(&args),
+        Command::ImportWeights(args) => views::import_weights(&args),
+        Command::Render(args) => views::render(&args),
+        Command::Eval(args) => views::eval(&args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

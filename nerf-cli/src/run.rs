@@ -1,0 +1,250 @@
+//! A run folder: the networks and everything needed to render with them, in one checkpoint
+//! (`RUN/checkpoint.npz`, the render settings in its metadata).
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use ndarray::{Array2, Array3};
+use nerf_encoding::PositionalEncoding;
+use nerf_mlp::{Checkpoint, Mlp, NetworkState};
+use nerf_pose::{CameraToWorld, Intrinsics};
+use nerf_render::{DensityActivation, Field, RenderConfig, Spacing, camera_rays, render_rays};
+use serde::{Deserialize, Serialize};
+
+/// How a run's networks are queried and rendered.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunConfig {
+    /// Octaves of the position encoding.
+    pub position_frequencies: usize,
+    /// Octaves of the direction encoding (used when the network takes directions).
+    pub direction_frequencies: usize,
+    /// Whether encodings keep the raw input.
+    pub include_input: bool,
+    /// Near bound.
+    pub near: f32,
+    /// Far bound.
+    pub far: f32,
+    /// Coarse samples per ray.
+    pub coarse_samples: usize,
+    /// Fine samples per ray.
+    pub fine_samples: usize,
+    /// Background colour.
+    pub background: [f32; 3],
+    /// Where rays cross a pixel at the training resolution: 0.5 through centres, 0.0 through
+    /// corners (the original).
+    pub pixel_offset: f64,
+    /// `relu` (the original) or `softplus`.
+    pub density: String,
+}
+
+impl RunConfig {
+    /// The original NeRF's lego settings.
+    pub fn original() -> Self {
+        Self {
+            position_frequencies: 10,
+            direction_frequencies: 4,
+            include_input: true,
+            near: 2.0,
+            far: 6.0,
+            coarse_samples: 64,
+            fine_samples: 128,
+            background: [1.0; 3],
+            pixel_offset: nerf_render::PIXEL_CORNER,
+            density: "relu".into(),
+        }
+    }
+}
+
+/// A loaded run.
+pub struct Run {
+    pub config: RunConfig,
+    pub coarse: Mlp<f32>,
+    pub fine: Option<Mlp<f32>>,
+    position_encoding: PositionalEncoding,
+    direction_encoding: PositionalEncoding,
+}
+
+/// One rendered view.
+pub struct Rendered {
+    pub rgb: Array3<f32>,
+    /// Expected depth of the visible surface (0 where nothing is hit).
+    pub depth: Array2<f32>,
+    pub seconds: f64,
+    pub rays: usize,
+}
+
+pub fn checkpoint_path(run: &Path) -> PathBuf {
+    run.join("checkpoint.npz")
+}
+
+impl Run {
+    pub fn new(config: RunConfig, coarse: Mlp<f32>, fine: Option<Mlp<f32>>) -> Result<Self> {
+        let position_encoding =
+            PositionalEncoding::new(3, config.position_frequencies, config.include_input, 1.0)?;
+        let direction_encoding =
+            PositionalEncoding::new(3, config.direction_frequencies, config.include_input, 1.0)?;
+        for mlp in std::iter::once(&coarse).chain(&fine) {
+            if mlp.config().position_dim != position_encoding.output_dim() {
+                bail!(
+                    "the network takes {} position inputs but the encoding gives {}",
+                    mlp.config().position_dim,
+                    position_encoding.output_dim()
+                );
+            }
+        }
+        Ok(Self {
+            config,
+            coarse,
+            fine,
+            position_encoding,
+            direction_encoding,
+        })
+    }
+
+    pub fn save(&self, dir: &Path) -> Result<()> {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("{}: cannot create", dir.display()))?;
+        let mut networks = vec![NetworkState {
+            name: "coarse".into(),
+            mlp: self.coarse.clone(),
+            adam: None,
+        }];
+        if let Some(fine) = &self.fine {
+            networks.push(NetworkState {
+                name: "fine".into(),
+                mlp: fine.clone(),
+                adam: None,
+            });
+        }
+        let metadata = serde_json::to_string(&serde_json::json!({ "run": self.config }))?;
+        nerf_mlp::save_checkpoint(&checkpoint_path(dir), &Checkpoint { networks, metadata })?;
+        Ok(())
+    }
+
+    pub fn load(dir: &Path) -> Result<Self> {
+        let path = checkpoint_path(dir);
+        let ckpt = nerf_mlp::load_checkpoint::<f32>(&path)?;
+        let meta: serde_json::Value = serde_json::from_str(&ckpt.metadata)
+            .with_context(|| format!("{}: metadata is not JSON", path.display()))?;
+        let config: RunConfig = serde_json::from_value(meta["run"].clone())
+            .with_context(|| format!("{}: no run settings in the metadata", path.display()))?;
+        let mut coarse = None;
+        let mut fine = None;
+        for net in ckpt.networks {
+            match net.name.as_str() {
+                "coarse" => coarse = Some(net.mlp),
+                "fine" => fine = Some(net.mlp),
+                _ => {}
+            }
+        }
+        let coarse = coarse.with_context(|| format!("{}: no coarse network", path.display()))?;
+        Self::new(config, coarse, fine).with_context(|| format!("{}", path.display()))
+    }
+
+    pub fn render_config(&self) -> RenderConfig {
+        RenderConfig {
+            near: self.config.near,
+            far: self.config.far,
+            coarse_samples: self.config.coarse_samples,
+            fine_samples: if self.fine.is_some() {
+                self.config.fine_samples
+            } else {
+                0
+            },
+            spacing: Spacing::Depth,
+            perturb: false,
+            raw_noise_std: 0.0,
+            density_activation: if self.config.density == "softplus" {
+                DensityActivation::Softplus
+            } else {
+                DensityActivation::Relu
+            },
+            background: self.config.background,
+            chunk_rays: 256,
+        }
+    }
+
+    fn field<'a>(&'a self, mlp: &'a Mlp<f32>) -> Field<'a> {
+        Field {
+            mlp,
+            position_encoding: &self.position_encoding,
+            direction_encoding: mlp
+                .config()
+                .uses_directions()
+                .then_some(&self.direction_encoding as &dyn nerf_encoding::Encoding<f32>),
+        }
+    }
+
+    /// Renders one view `downscale` times smaller than the training resolution; pixels whose
+    /// lens distortion cannot be inverted get the background.
+    ///
+    /// A low-resolution pixel covers `downscale` training pixels, and its ground truth is
+    /// their average, so the ray goes through its centre less the training offset's shift:
+    /// `0.5 - (0.5 - pixel_offset) / downscale` (the original's corners: 0 at full size,
+    /// 0.469 at 1/16).
+    pub fn render(&self, c2w: &CameraToWorld, k: &Intrinsics, downscale: u32) -> Result<Rendered> {
+        let start = Instant::now();
+        let offset = 0.5 - (0.5 - self.config.pixel_offset) / f64::from(downscale.max(1));
+        let rays = camera_rays(c2w, k, offset);
+        let valid: Vec<nerf_render::Ray> = rays.iter().flatten().copied().collect();
+        let coarse = self.field(&self.coarse);
+        let fine = self.fine.as_ref().map(|f| self.field(f));
+        let out = render_rays(&coarse, fine.as_ref(), &valid, &self.render_config(), 0)?;
+        let (w, h) = (k.width as usize, k.height as usize);
+        let mut rgb = Array3::<f32>::zeros((h, w, 3));
+        let mut depth = Array2::<f32>::zeros((h, w));
+        let mut results = out.iter();
+        for (i, ray) in rays.iter().enumerate() {
+            let (y, x) = (i / w, i % w);
+            match ray.and_then(|_| results.next()) {
+                Some(r) => {
+                    let best = r.best();
+                    for c in 0..3 {
+                        rgb[[y, x, c]] = best.rgb[c];
+                    }
+                    depth[[y, x]] = best.surface_depth().unwrap_or(0.0);
+                }
+                None => {
+                    for c in 0..3 {
+                        rgb[[y, x, c]] = self.config.background[c];
+                    }
+                }
+            }
+        }
+        Ok(Rendered {
+            rgb,
+            depth,
+            seconds: start.elapsed().as_secs_f64(),
+            rays: valid.len(),
+        })
+    }
+}
+
+/// Writes an RGB image in `[0, 1]` as an 8-bit PNG, atomically.
+pub fn write_png(path: &Path, rgb: &Array3<f32>) -> Result<()> {
+    let (h, w, _) = rgb.dim();
+    let img = image::RgbImage::from_fn(w as u32, h as u32, |x, y| {
+        image::Rgb(std::array::from_fn(|c| {
+            (rgb[[y as usize, x as usize, c]].clamp(0.0, 1.0) * 255.0).round() as u8
+        }))
+    });
+    let tmp = path.with_extension("png.tmp");
+    img.save_with_format(&tmp, image::ImageFormat::Png)
+        .with_context(|| format!("{}: cannot write", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot write", path.display()))?;
+    Ok(())
+}
+
+/// A depth map as a grey PNG: `near` white, `far` black, nothing hit black.
+pub fn write_depth_png(path: &Path, depth: &Array2<f32>, near: f32, far: f32) -> Result<()> {
+    let grey = depth.mapv(|d| {
+        if d > 0.0 {
+            1.0 - (d - near) / (far - near)
+        } else {
+            0.0
+        }
+    });
+    let rgb = Array3::from_shape_fn((depth.nrows(), depth.ncols(), 3), |(y, x, _)| grey[[y, x]]);
+    write_png(path, &rgb)
+}
