@@ -56,6 +56,9 @@ impl RunConfig {
     }
 }
 
+/// Pixels rendered per block (bounds the per-ray results held at once).
+const BLOCK_RAYS: usize = 16_384;
+
 /// A loaded run.
 pub struct Run {
     pub config: RunConfig,
@@ -187,27 +190,35 @@ impl Run {
         let start = Instant::now();
         let offset = 0.5 - (0.5 - self.config.pixel_offset) / f64::from(downscale.max(1));
         let rays = camera_rays(c2w, k, offset);
-        let valid: Vec<nerf_render::Ray> = rays.iter().flatten().copied().collect();
         let coarse = self.field(&self.coarse);
         let fine = self.fine.as_ref().map(|f| self.field(f));
-        let out = render_rays(&coarse, fine.as_ref(), &valid, &self.render_config(), 0)?;
+        let config = self.render_config();
         let (w, h) = (k.width as usize, k.height as usize);
         let mut rgb = Array3::<f32>::zeros((h, w, 3));
         let mut depth = Array2::<f32>::zeros((h, w));
-        let mut results = out.iter();
-        for (i, ray) in rays.iter().enumerate() {
-            let (y, x) = (i / w, i % w);
-            match ray.and_then(|_| results.next()) {
-                Some(r) => {
-                    let best = r.best();
-                    for c in 0..3 {
-                        rgb[[y, x, c]] = best.rgb[c];
+        // Blocks of pixels, so that per-ray results (weights included) never exist for the
+        // whole image at once: memory does not grow with the image size.
+        let mut traced = 0;
+        for (block, pixels) in rays.chunks(BLOCK_RAYS).enumerate() {
+            let valid: Vec<nerf_render::Ray> = pixels.iter().flatten().copied().collect();
+            let out = render_rays(&coarse, fine.as_ref(), &valid, &config, block as u64)?;
+            traced += valid.len();
+            let mut results = out.iter();
+            for (j, ray) in pixels.iter().enumerate() {
+                let i = block * BLOCK_RAYS + j;
+                let (y, x) = (i / w, i % w);
+                match ray.and_then(|_| results.next()) {
+                    Some(r) => {
+                        let best = r.best();
+                        for c in 0..3 {
+                            rgb[[y, x, c]] = best.rgb[c];
+                        }
+                        depth[[y, x]] = best.surface_depth().unwrap_or(0.0);
                     }
-                    depth[[y, x]] = best.surface_depth().unwrap_or(0.0);
-                }
-                None => {
-                    for c in 0..3 {
-                        rgb[[y, x, c]] = self.config.background[c];
+                    None => {
+                        for c in 0..3 {
+                            rgb[[y, x, c]] = self.config.background[c];
+                        }
                     }
                 }
             }
@@ -216,7 +227,7 @@ impl Run {
             rgb,
             depth,
             seconds: start.elapsed().as_secs_f64(),
-            rays: valid.len(),
+            rays: traced,
         })
     }
 }

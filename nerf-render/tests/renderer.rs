@@ -228,3 +228,37 @@ fn results_do_not_depend_on_threads_or_chunks() {
         .is_err()
     );
 }
+
+/// Rays of a distorted camera: projecting each ray back through the distortion lands on its
+/// pixel, so the distortion is removed here, in the ray generator.
+#[test]
+fn distorted_camera_rays_project_back_to_their_pixels() {
+    let k = Intrinsics {
+        k1: -0.2,
+        k2: 0.04,
+        p1: 0.001,
+        p2: -0.002,
+        ..Intrinsics::pinhole(80.0, 82.0, 40.0, 30.0, 80, 60)
+    };
+    let c2w = look_at(
+        &Point3::new(1.0, 2.0, 3.0),
+        &Point3::origin(),
+        &Vector3::z(),
+    )
+    .unwrap();
+    let w2c = c2w.inverse();
+    for (i, ray) in camera_rays(&c2w, &k, PIXEL_CENTRE).iter().enumerate() {
+        let ray = ray.unwrap();
+        let d = ray.direction;
+        let cam = w2c.rotation() * Vector3::new(f64::from(d[0]), f64::from(d[1]), f64::from(d[2]));
+        // OpenGL camera frame -> OpenCV normalised coordinates.
+        let (x, y) = (cam.x / -cam.z, -cam.y / -cam.z);
+        let (xd, yd) = k.distort(x, y);
+        let (u, v) = (xd * k.fx + k.cx, yd * k.fy + k.cy);
+        let (px, py) = ((i % 80) as f64 + 0.5, (i / 80) as f64 + 0.5);
+        assert!(
+            (u - px).abs() < 1e-3 && (v - py).abs() < 1e-3,
+            "pixel ({px}, {py}) -> ({u}, {v})"
+        );
+    }
+}
