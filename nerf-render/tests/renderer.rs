@@ -262,3 +262,38 @@ fn distorted_camera_rays_project_back_to_their_pixels() {
         );
     }
 }
+
+/// The raw-noise regulariser changes the result, reproducibly for a seed.
+#[test]
+fn raw_noise_is_seeded() {
+    let s = setup();
+    let coarse = Field {
+        mlp: &s.coarse,
+        position_encoding: &s.pos,
+        direction_encoding: Some(&s.dir),
+    };
+    let noisy = RenderConfig {
+        raw_noise_std: 1.0,
+        fine_samples: 0,
+        ..config()
+    };
+    let a = render_rays(&coarse, None, &s.rays, &noisy, 5).unwrap();
+    let b = render_rays(&coarse, None, &s.rays, &noisy, 5).unwrap();
+    let clean = render_rays(
+        &coarse,
+        None,
+        &s.rays,
+        &RenderConfig {
+            raw_noise_std: 0.0,
+            ..noisy.clone()
+        },
+        5,
+    )
+    .unwrap();
+    assert_eq!(a, b);
+    assert_ne!(a, clean);
+    assert!(
+        a.iter()
+            .all(|r| r.fine.is_none() && r.coarse.rgb.iter().all(|v| v.is_finite()))
+    );
+}
