@@ -52,6 +52,7 @@ pub struct ViewArgs {
     out: Option<PathBuf>,
 }
 
+/// The run, the dataset's cameras (pixels only for npz), and the views to use.
 fn load(args: &ViewArgs) -> Result<(Run, Dataset, Vec<usize>)> {
     let run = Run::load(&args.run)?;
     let bar = crate::progress::bar(0, "loading images");
@@ -63,6 +64,7 @@ fn load(args: &ViewArgs) -> Result<(Run, Dataset, Vec<usize>)> {
         downscale: args.downscale,
         background: run.config.background,
         progress: Some(&report),
+        cameras_only: true,
     };
     let data = nerf_colmap::load(&args.data, &options)?;
     bar.finish_and_clear();
@@ -120,7 +122,15 @@ pub fn eval(args: &ViewArgs) -> Result<()> {
     for &i in &views {
         let v = &data.views[i];
         let r = run.render(&v.c2w, &v.intrinsics, args.downscale)?;
-        let psnr = nerf_metrics::psnr(&r.rgb.view(), &data.images[i].view())?;
+        // Only the evaluated views' pixels are decoded (npz datasets already hold theirs).
+        let truth = match data.images.get(i) {
+            Some(img) => img.clone(),
+            None => nerf_colmap::downscale_image(
+                &nerf_colmap::read_image(&v.path, run.config.background)?.view(),
+                args.downscale.max(1) as usize,
+            ),
+        };
+        let psnr = nerf_metrics::psnr(&r.rgb.view(), &truth.view())?;
         eprintln!(
             "{} view {i}: PSNR {psnr:.2} dB, {:.2} s",
             args.split, r.seconds

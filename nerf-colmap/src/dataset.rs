@@ -40,7 +40,8 @@ pub struct View {
 pub struct Dataset {
     /// The views, in file order.
     pub views: Vec<View>,
-    /// One image per view, `H x W x 3`, linear in the file's values, in `[0, 1]`.
+    /// One image per view, `H x W x 3`, linear in the file's values, in `[0, 1]` (empty when
+    /// loaded with `cameras_only`).
     pub images: Vec<Array3<f32>>,
     /// Named splits (`train`, `val`, `test`) as indices into `views`.
     pub splits: BTreeMap<String, Vec<usize>>,
@@ -61,6 +62,9 @@ pub struct LoadOptions<'a> {
     pub background: [f32; 3],
     /// Called with (images done, total) as images are decoded.
     pub progress: Option<&'a (dyn Fn(usize, usize) + Sync)>,
+    /// Read only the cameras: image headers are checked for their size, no pixel is decoded,
+    /// and `Dataset::images` stays empty (the npz format, which holds its pixels, ignores it).
+    pub cameras_only: bool,
 }
 
 impl std::fmt::Debug for LoadOptions<'_> {
@@ -68,6 +72,7 @@ impl std::fmt::Debug for LoadOptions<'_> {
         f.debug_struct("LoadOptions")
             .field("downscale", &self.downscale)
             .field("background", &self.background)
+            .field("cameras_only", &self.cameras_only)
             .finish_non_exhaustive()
     }
 }
@@ -78,6 +83,7 @@ impl Default for LoadOptions<'_> {
             downscale: 1,
             background: [1.0; 3],
             progress: None,
+            cameras_only: false,
         }
     }
 }
@@ -217,6 +223,23 @@ fn decode_all(
     let images = views
         .par_iter()
         .map(|v| {
+            if options.cameras_only {
+                let (w, h) = image::image_dimensions(&v.path).map_err(|e| ColmapError::Model {
+                    path: v.path.clone(),
+                    message: format!("cannot read the image header: {e}"),
+                })?;
+                return if (w, h) == (v.intrinsics.width, v.intrinsics.height) {
+                    Ok(None)
+                } else {
+                    Err(ColmapError::Model {
+                        path: v.path.clone(),
+                        message: format!(
+                            "image is {w}x{h} but its camera says {}x{}",
+                            v.intrinsics.width, v.intrinsics.height
+                        ),
+                    })
+                };
+            }
             let img = read_image(&v.path, options.background)?;
             let (h, w, _) = img.dim();
             if (w as u32, h as u32) != (v.intrinsics.width, v.intrinsics.height) {
@@ -233,9 +256,12 @@ fn decode_all(
             if let Some(progress) = options.progress {
                 progress(n, total);
             }
-            Ok(small)
+            Ok(Some(small))
         })
-        .collect::<Result<Vec<_>, _>>()?;
+        .collect::<Result<Vec<Option<_>>, _>>()?
+        .into_iter()
+        .flatten()
+        .collect();
     for v in views.iter_mut() {
         v.intrinsics = v.intrinsics.downscaled(factor);
     }

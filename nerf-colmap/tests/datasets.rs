@@ -68,6 +68,17 @@ fn a_blender_scene_without_val_and_test_loads() {
         (4, 2.0)
     );
     assert!((half.images[0][[0, 0, 0]] - (0.0 + 1.0 + 0.0 + 1.0) / 4.0).abs() < 1e-6);
+    // Cameras only: no pixels, same views.
+    let cameras = load_blender(
+        tmp.path(),
+        &LoadOptions {
+            cameras_only: true,
+            ..LoadOptions::default()
+        },
+    )
+    .unwrap();
+    assert!(cameras.images.is_empty());
+    assert_eq!(cameras.views, data.views);
     let black = load_blender(
         tmp.path(),
         &LoadOptions {
