@@ -295,6 +295,23 @@ fn finish(
     }
 }
 
+/// Decodes the views' images and holds every 8th view out as `test`.
+fn decode_with_holdout(
+    mut views: Vec<View>,
+    default_bounds: (f64, f64),
+    options: &LoadOptions<'_>,
+) -> Result<Dataset, ColmapError> {
+    let images = decode_all(&mut views, options)?;
+    let splits = holdout_splits(views.len());
+    Ok(finish(
+        views,
+        images,
+        splits,
+        default_bounds,
+        options.background,
+    ))
+}
+
 /// Every 8th view held out as `test`, the rest `train` (LLFF's and the seed blog's rule).
 fn holdout_splits(n: usize) -> BTreeMap<String, Vec<usize>> {
     let (test, train): (Vec<usize>, Vec<usize>) = (0..n).partition(|i| i % 8 == 0);
@@ -447,22 +464,14 @@ pub fn load_blender(dir: &Path, options: &LoadOptions<'_>) -> Result<Dataset, Co
 /// # Errors
 /// As [`load_blender`].
 pub fn load_transforms(path: &Path, options: &LoadOptions<'_>) -> Result<Dataset, ColmapError> {
-    let mut views = views_of(path)?;
+    let views = views_of(path)?;
     if views.is_empty() {
         return Err(ColmapError::Model {
             path: path.into(),
             message: "no frames".into(),
         });
     }
-    let images = decode_all(&mut views, options)?;
-    let splits = holdout_splits(views.len());
-    Ok(finish(
-        views,
-        images,
-        splits,
-        (2.0, 6.0),
-        options.background,
-    ))
+    decode_with_holdout(views, (2.0, 6.0), options)
 }
 
 /// A COLMAP model and its images, converted with the default [`ConvertOptions`]; every 8th
@@ -477,7 +486,7 @@ pub fn load_colmap(
 ) -> Result<Dataset, ColmapError> {
     let model = Reconstruction::read(model_dir)?;
     let scene = colmap_to_nerf(&model, &ConvertOptions::default(), model_dir)?;
-    let mut views: Vec<View> = scene
+    let views: Vec<View> = scene
         .frames
         .iter()
         .map(|f| View {
@@ -494,15 +503,7 @@ pub fn load_colmap(
             message: "image named by the COLMAP model is missing".into(),
         });
     }
-    let images = decode_all(&mut views, options)?;
-    let splits = holdout_splits(views.len());
-    Ok(finish(
-        views,
-        images,
-        splits,
-        (0.1, 10.0),
-        options.background,
-    ))
+    decode_with_holdout(views, (0.1, 10.0), options)
 }
 
 fn npy_error(path: &Path, what: &str, e: impl std::fmt::Display) -> ColmapError {
@@ -704,14 +705,7 @@ pub fn load_llff(dir: &Path, options: &LoadOptions<'_>) -> Result<Dataset, Colma
             far: Some(row[16]),
         });
     }
-    let images = decode_all(&mut views, options)?;
-    Ok(finish(
-        views,
-        images,
-        holdout_splits(n),
-        (0.0, 1.0),
-        options.background,
-    ))
+    decode_with_holdout(views, (0.0, 1.0), options)
 }
 
 impl Dataset {
