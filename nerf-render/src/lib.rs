@@ -11,6 +11,8 @@
 //!   colour on a background, depth and opacity, and the gradients with respect to density and
 //!   colour; finite at the extremes, NaN from the network reported.
 //! - [`render_rays`]: rayon over bounded chunks of rays, coarse and fine passes.
+//! - [`train_step`]: the same passes with the loss gradient back through compositing, the
+//!   networks and trainable encodings, into reusable [`TrainWorkspace`] buffers.
 //!
 //! ```
 //! use nerf_render::{DensityActivation, RaySamples, composite};
@@ -27,6 +29,7 @@ mod error;
 mod rays;
 mod renderer;
 mod sampling;
+mod train;
 
 pub use composite::{
     Composite, CompositeGradients, DensityActivation, LAST_DELTA, RaySamples, composite,
@@ -36,3 +39,4 @@ pub use error::RenderError;
 pub use rays::{PIXEL_CENTRE, PIXEL_CORNER, Ray, camera_rays, pixel_ray};
 pub use renderer::{Field, RenderConfig, RenderedRay, render_rays};
 pub use sampling::{Spacing, merge_sorted, ray_rng, sample_pdf, stratified};
+pub use train::{FieldGradients, StepStats, TrainWorkspace, loss, train_step};

@@ -4,7 +4,6 @@
 use ndarray::Array2;
 use nerf_encoding::Encoding;
 use nerf_mlp::Mlp;
-use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
@@ -94,15 +93,14 @@ impl RenderedRay {
     }
 }
 
-/// Queries `field` at depths `t[r]` along `rays[r]`: raw density and rgb per sample.
-fn query(
-    field: &Field<'_>,
+/// Writes the sample points `rays[r].at(t[r][i])` and the rays' unit directions, one row per
+/// sample, into `points` and `dirs` (both `sum |t[r]| x 3`).
+pub(crate) fn fill_samples(
     rays: &[Ray],
     t: &[Vec<f32>],
-) -> Result<(Vec<f32>, Vec<[f32; 3]>), RenderError> {
-    let total: usize = t.iter().map(Vec::len).sum();
-    let mut points = Array2::<f32>::zeros((total, 3));
-    let mut dirs = Array2::<f32>::zeros((total, 3));
+    points: &mut Array2<f32>,
+    dirs: &mut Array2<f32>,
+) {
     let mut row = 0;
     for (ray, ts) in rays.iter().zip(t) {
         let unit = ray.unit_direction();
@@ -115,6 +113,34 @@ fn query(
             row += 1;
         }
     }
+}
+
+/// Checks the parts of a config every pass needs.
+pub(crate) fn validate(config: &RenderConfig) -> Result<(), RenderError> {
+    if !(config.near > 0.0 && config.far > config.near && config.far.is_finite()) {
+        return Err(RenderError::Invalid(format!(
+            "near {} and far {} must satisfy 0 < near < far",
+            config.near, config.far
+        )));
+    }
+    if config.coarse_samples == 0 || config.chunk_rays == 0 {
+        return Err(RenderError::Invalid(
+            "coarse_samples and chunk_rays must be at least 1".into(),
+        ));
+    }
+    Ok(())
+}
+
+/// Queries `field` at depths `t[r]` along `rays[r]`: raw density and rgb per sample.
+fn query(
+    field: &Field<'_>,
+    rays: &[Ray],
+    t: &[Vec<f32>],
+) -> Result<(Vec<f32>, Vec<[f32; 3]>), RenderError> {
+    let total: usize = t.iter().map(Vec::len).sum();
+    let mut points = Array2::<f32>::zeros((total, 3));
+    let mut dirs = Array2::<f32>::zeros((total, 3));
+    fill_samples(rays, t, &mut points, &mut dirs);
     let encoded = field.position_encoding.encode(&points.view())?;
     let out = match field.direction_encoding {
         Some(enc) => {
@@ -149,14 +175,8 @@ fn composite_all(
         let raw = &mut density[offset..offset + n];
         if config.raw_noise_std > 0.0 {
             for v in raw.iter_mut() {
-                // Gaussian by Box-Muller from the ray's own stream.
-                let (u1, u2): (f32, f32) = (
-                    rngs[r].random::<f32>().max(f32::MIN_POSITIVE),
-                    rngs[r].random(),
-                );
-                *v += config.raw_noise_std
-                    * (-2.0 * u1.ln()).sqrt()
-                    * (std::f32::consts::TAU * u2).cos();
+                // Gaussian from the ray's own stream.
+                *v += config.raw_noise_std * crate::train::gaussian(&mut rngs[r]);
             }
         }
         let samples = RaySamples {
@@ -268,17 +288,7 @@ pub fn render_rays(
     config: &RenderConfig,
     seed: u64,
 ) -> Result<Vec<RenderedRay>, RenderError> {
-    if !(config.near > 0.0 && config.far > config.near && config.far.is_finite()) {
-        return Err(RenderError::Invalid(format!(
-            "near {} and far {} must satisfy 0 < near < far",
-            config.near, config.far
-        )));
-    }
-    if config.coarse_samples == 0 || config.chunk_rays == 0 {
-        return Err(RenderError::Invalid(
-            "coarse_samples and chunk_rays must be at least 1".into(),
-        ));
-    }
+    validate(config)?;
     let chunks: Vec<Vec<RenderedRay>> = rays
         .par_chunks(config.chunk_rays)
         .enumerate()

@@ -1,0 +1,495 @@
+//! One training step: render a batch of rays through the coarse (and fine) field, compare with
+//! the target colours, and back-propagate the loss through compositing, the networks and any
+//! trainable encoding.
+//!
+//! The loss is the original's: `mse(coarse) + mse(fine)`, each the mean over rays and
+//! channels. The fine pass samples from the coarse weights without differentiating through
+//! them (as the original), so the fine loss trains only the fine network.
+//!
+//! The batch is split into `lanes` contiguous slices processed in parallel (rayon), each in
+//! sub-chunks of `chunk_rays` that reuse one set of buffers; each lane accumulates its own
+//! gradient and the lanes are summed in order. Ray `i` draws its samples from
+//! `ray_rng(seed, i)`, so a step is a deterministic function of its inputs and the lane count.
+
+use ndarray::{Array1, Array2};
+use nerf_mlp::ForwardCache;
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+
+use crate::composite::{RaySamples, composite, composite_backward};
+use crate::renderer::{Field, RenderConfig, fill_samples, validate};
+use crate::sampling::{merge_sorted, ray_rng, sample_pdf, stratified};
+use crate::{Ray, RenderError};
+
+/// Gradients for one field: its network's parameters and its encodings' parameters.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct FieldGradients {
+    /// Same layout as `Mlp::params`.
+    pub mlp: Vec<f32>,
+    /// The position encoding's parameters (empty for a fixed encoding).
+    pub position_encoding: Vec<f32>,
+    /// The direction encoding's parameters (empty for a fixed or absent one).
+    pub direction_encoding: Vec<f32>,
+}
+
+impl FieldGradients {
+    fn zeros_for(field: &Field<'_>) -> Self {
+        Self {
+            mlp: vec![0.0; field.mlp.num_params()],
+            position_encoding: vec![0.0; field.position_encoding.num_params()],
+            direction_encoding: vec![0.0; field.direction_encoding.map_or(0, |e| e.num_params())],
+        }
+    }
+
+    fn fit(&mut self, field: &Field<'_>) {
+        let fit = |v: &mut Vec<f32>, n: usize| {
+            v.clear();
+            v.resize(n, 0.0);
+        };
+        fit(&mut self.mlp, field.mlp.num_params());
+        fit(
+            &mut self.position_encoding,
+            field.position_encoding.num_params(),
+        );
+        fit(
+            &mut self.direction_encoding,
+            field.direction_encoding.map_or(0, |e| e.num_params()),
+        );
+    }
+
+    fn add(&mut self, other: &Self) {
+        for (a, b) in [
+            (&mut self.mlp, &other.mlp),
+            (&mut self.position_encoding, &other.position_encoding),
+            (&mut self.direction_encoding, &other.direction_encoding),
+        ] {
+            for (x, y) in a.iter_mut().zip(b) {
+                *x += y;
+            }
+        }
+    }
+
+    /// Whether every gradient is finite.
+    pub fn is_finite(&self) -> bool {
+        self.mlp
+            .iter()
+            .chain(&self.position_encoding)
+            .chain(&self.direction_encoding)
+            .all(|g| g.is_finite())
+    }
+}
+
+/// What one step measured.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepStats {
+    /// `mse(coarse) + mse(fine)`, the optimised loss.
+    pub loss: f64,
+    /// The coarse pass's mean squared error.
+    pub coarse_mse: f64,
+    /// The fine pass's, when there is one.
+    pub fine_mse: Option<f64>,
+    /// Network queries made (coarse plus fine samples).
+    pub samples: usize,
+}
+
+impl StepStats {
+    /// PSNR of the best pass (fine if any), for data range 1.
+    pub fn psnr(&self) -> f64 {
+        -10.0 * self.fine_mse.unwrap_or(self.coarse_mse).log10()
+    }
+}
+
+/// The buffers of one network pass, reused from step to step.
+#[derive(Debug, Default)]
+struct PassBuffers {
+    points: Array2<f32>,
+    dirs: Array2<f32>,
+    position: Array2<f32>,
+    direction: Array2<f32>,
+    cache: ForwardCache<f32>,
+    raw: Vec<f32>,
+    d_rgb: Array2<f32>,
+    d_density: Array1<f32>,
+}
+
+fn ensure(a: &mut Array2<f32>, shape: (usize, usize)) {
+    if a.dim() != shape {
+        *a = Array2::zeros(shape);
+    }
+}
+
+impl PassBuffers {
+    /// Queries `field` at `t` along `rays`, composites, adds this pass's loss gradient into
+    /// `grads` and returns the squared error summed over rays and channels, and the weights.
+    #[allow(clippy::too_many_arguments)]
+    fn run(
+        &mut self,
+        field: &Field<'_>,
+        rays: &[Ray],
+        targets: &[[f32; 3]],
+        t: &[Vec<f32>],
+        rngs: &mut [ChaCha8Rng],
+        config: &RenderConfig,
+        scale: f32,
+        first_ray: usize,
+        grads: &mut FieldGradients,
+    ) -> Result<(f64, Vec<Vec<f32>>), RenderError> {
+        let n: usize = t.iter().map(Vec::len).sum();
+        ensure(&mut self.points, (n, 3));
+        ensure(&mut self.dirs, (n, 3));
+        fill_samples(rays, t, &mut self.points, &mut self.dirs);
+        ensure(
+            &mut self.position,
+            (n, field.position_encoding.output_dim()),
+        );
+        field
+            .position_encoding
+            .encode_into(&self.points.view(), &mut self.position.view_mut())?;
+        if let Some(enc) = field.direction_encoding {
+            ensure(&mut self.direction, (n, enc.output_dim()));
+            enc.encode_into(&self.dirs.view(), &mut self.direction.view_mut())?;
+        }
+        let direction = field
+            .direction_encoding
+            .is_some()
+            .then(|| self.direction.view());
+        field
+            .mlp
+            .forward_train_into(&self.position.view(), direction.as_ref(), &mut self.cache)?;
+        self.raw.clear();
+        self.raw.extend(self.cache.density().iter());
+        if config.raw_noise_std > 0.0 {
+            let mut offset = 0;
+            for (ts, rng) in t.iter().zip(rngs.iter_mut()) {
+                for v in &mut self.raw[offset..offset + ts.len()] {
+                    *v += config.raw_noise_std * gaussian(rng);
+                }
+                offset += ts.len();
+            }
+        }
+        ensure(&mut self.d_rgb, (n, 3));
+        if self.d_density.len() != n {
+            self.d_density = Array1::zeros(n);
+        }
+        let rgb_out = self.cache.rgb();
+        let rgb: Vec<[f32; 3]> = rgb_out
+            .rows()
+            .into_iter()
+            .map(|r| [r[0], r[1], r[2]])
+            .collect();
+        let mut squared_error = 0.0_f64;
+        let mut weights = Vec::with_capacity(rays.len());
+        let mut offset = 0;
+        for (r, ((ray, ts), target)) in rays.iter().zip(t).zip(targets).enumerate() {
+            let len = ts.len();
+            let samples = RaySamples {
+                t: ts,
+                raw_density: &self.raw[offset..offset + len],
+                rgb: &rgb[offset..offset + len],
+                direction_norm: ray.direction_norm(),
+            };
+            let ray_index = first_ray + r;
+            let c = composite(
+                &samples,
+                config.background,
+                config.density_activation,
+                ray_index,
+            )?;
+            let err: [f32; 3] = std::array::from_fn(|k| c.rgb[k] - target[k]);
+            squared_error += err
+                .iter()
+                .map(|e| f64::from(*e) * f64::from(*e))
+                .sum::<f64>();
+            let g = composite_backward(
+                &samples,
+                config.background,
+                config.density_activation,
+                ray_index,
+                err.map(|e| 2.0 * e * scale),
+                0.0,
+                0.0,
+            )?;
+            for i in 0..len {
+                for k in 0..3 {
+                    self.d_rgb[[offset + i, k]] = g.rgb[i][k];
+                }
+                self.d_density[offset + i] = g.raw_density[i];
+            }
+            weights.push(c.weights);
+            offset += len;
+        }
+        let inputs = field.mlp.backward(
+            &mut self.cache,
+            &self.d_rgb.view(),
+            &self.d_density.view(),
+            &mut grads.mlp,
+        )?;
+        if field.position_encoding.num_params() > 0 {
+            field.position_encoding.backward(
+                &self.points.view(),
+                &inputs.position.view(),
+                &mut grads.position_encoding,
+            )?;
+        }
+        if let (Some(enc), Some(d)) = (field.direction_encoding, inputs.direction.as_ref())
+            && enc.num_params() > 0
+        {
+            enc.backward(&self.dirs.view(), &d.view(), &mut grads.direction_encoding)?;
+        }
+        Ok((squared_error, weights))
+    }
+}
+
+/// A standard normal number by Box-Muller from `rng`.
+pub(crate) fn gaussian(rng: &mut ChaCha8Rng) -> f32 {
+    let u1: f32 = rng.random::<f32>().max(f32::MIN_POSITIVE);
+    let u2: f32 = rng.random();
+    (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
+}
+
+/// One lane's buffers and gradient accumulators.
+#[derive(Debug, Default)]
+struct Lane {
+    coarse: PassBuffers,
+    fine: PassBuffers,
+    grad_coarse: FieldGradients,
+    grad_fine: FieldGradients,
+    squared_error: [f64; 2],
+    samples: usize,
+}
+
+/// Buffers reused across training steps, and the step's summed gradients.
+#[derive(Debug)]
+pub struct TrainWorkspace {
+    lanes: Vec<Lane>,
+    /// The coarse field's gradient of the last step.
+    pub coarse: FieldGradients,
+    /// The fine field's gradient of the last step (empty without a fine pass).
+    pub fine: FieldGradients,
+}
+
+impl TrainWorkspace {
+    /// A workspace whose batches are split into `lanes` parallel slices (at least 1). The
+    /// lane count fixes the order in which gradients are summed: keep it constant across a
+    /// run (and a resumed run) for bit-identical results.
+    pub fn new(lanes: usize) -> Self {
+        Self {
+            lanes: (0..lanes.max(1)).map(|_| Lane::default()).collect(),
+            coarse: FieldGradients::default(),
+            fine: FieldGradients::default(),
+        }
+    }
+
+    /// The number of lanes.
+    pub fn lanes(&self) -> usize {
+        self.lanes.len()
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn lane_step(
+    lane: &mut Lane,
+    coarse: &Field<'_>,
+    fine: Option<&Field<'_>>,
+    rays: &[Ray],
+    targets: &[[f32; 3]],
+    config: &RenderConfig,
+    seed: u64,
+    first_ray: usize,
+    scale: f32,
+) -> Result<(), RenderError> {
+    lane.grad_coarse.fit(coarse);
+    match fine {
+        Some(f) => lane.grad_fine.fit(f),
+        None => lane.grad_fine = FieldGradients::default(),
+    }
+    lane.squared_error = [0.0; 2];
+    lane.samples = 0;
+    for (c, (rays, targets)) in rays
+        .chunks(config.chunk_rays)
+        .zip(targets.chunks(config.chunk_rays))
+        .enumerate()
+    {
+        let first = first_ray + c * config.chunk_rays;
+        let mut rngs: Vec<ChaCha8Rng> = (0..rays.len())
+            .map(|i| ray_rng(seed, (first + i) as u64))
+            .collect();
+        let t_coarse: Vec<Vec<f32>> = rngs
+            .iter_mut()
+            .map(|rng| {
+                stratified(
+                    config.near,
+                    config.far,
+                    config.coarse_samples,
+                    config.spacing,
+                    config.perturb.then_some(rng),
+                )
+            })
+            .collect();
+        lane.samples += rays.len() * config.coarse_samples;
+        let (se, weights) = lane.coarse.run(
+            coarse,
+            rays,
+            targets,
+            &t_coarse,
+            &mut rngs,
+            config,
+            scale,
+            first,
+            &mut lane.grad_coarse,
+        )?;
+        lane.squared_error[0] += se;
+        if let Some(field) = fine.filter(|_| config.fine_samples > 0 && config.coarse_samples >= 3)
+        {
+            let t_fine: Vec<Vec<f32>> = t_coarse
+                .iter()
+                .zip(&weights)
+                .zip(rngs.iter_mut())
+                .map(|((t, w), rng)| {
+                    let mids: Vec<f32> = t.windows(2).map(|p| 0.5 * (p[0] + p[1])).collect();
+                    let extra = sample_pdf(
+                        &mids,
+                        &w[1..w.len() - 1],
+                        config.fine_samples,
+                        config.perturb.then_some(rng),
+                    );
+                    merge_sorted(t, &extra)
+                })
+                .collect();
+            lane.samples += t_fine.iter().map(Vec::len).sum::<usize>();
+            let (se, _) = lane.fine.run(
+                field,
+                rays,
+                targets,
+                &t_fine,
+                &mut rngs,
+                config,
+                scale,
+                first,
+                &mut lane.grad_fine,
+            )?;
+            lane.squared_error[1] += se;
+        }
+    }
+    Ok(())
+}
+
+/// One training step on `rays` with target colours `targets`: fills `workspace.coarse` and
+/// `workspace.fine` with the gradient of [`StepStats::loss`] and returns the step's
+/// statistics. The caller applies the gradients (an optimizer lives with the parameters).
+///
+/// # Errors
+/// As [`crate::render_rays`] (bad config, network errors, NaN from the network naming the
+/// ray), and [`RenderError::Invalid`] when `rays` and `targets` differ in length.
+pub fn train_step(
+    coarse: &Field<'_>,
+    fine: Option<&Field<'_>>,
+    rays: &[Ray],
+    targets: &[[f32; 3]],
+    config: &RenderConfig,
+    seed: u64,
+    workspace: &mut TrainWorkspace,
+) -> Result<StepStats, RenderError> {
+    validate(config)?;
+    if rays.len() != targets.len() || rays.is_empty() {
+        return Err(RenderError::Invalid(format!(
+            "{} rays and {} targets: need the same, non-zero, number",
+            rays.len(),
+            targets.len()
+        )));
+    }
+    let lanes = workspace.lanes.len();
+    let per_lane = rays.len().div_ceil(lanes);
+    // The mean over rays and channels.
+    let scale = 1.0 / (3.0 * rays.len() as f32);
+    let fine = fine.filter(|_| config.fine_samples > 0 && config.coarse_samples >= 3);
+    workspace
+        .lanes
+        .par_iter_mut()
+        .enumerate()
+        .filter(|(i, _)| i * per_lane < rays.len())
+        .try_for_each(|(i, lane)| {
+            let range = i * per_lane..((i + 1) * per_lane).min(rays.len());
+            lane_step(
+                lane,
+                coarse,
+                fine,
+                &rays[range.clone()],
+                &targets[range.clone()],
+                config,
+                seed,
+                range.start,
+                scale,
+            )
+        })?;
+    workspace.coarse = FieldGradients::zeros_for(coarse);
+    workspace.fine = fine.map(FieldGradients::zeros_for).unwrap_or_default();
+    let mut squared_error = [0.0_f64; 2];
+    let mut samples = 0;
+    for lane in workspace
+        .lanes
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| i * per_lane < rays.len())
+        .map(|(_, l)| l)
+    {
+        workspace.coarse.add(&lane.grad_coarse);
+        if fine.is_some() {
+            workspace.fine.add(&lane.grad_fine);
+        }
+        squared_error[0] += lane.squared_error[0];
+        squared_error[1] += lane.squared_error[1];
+        samples += lane.samples;
+    }
+    let denom = 3.0 * rays.len() as f64;
+    let coarse_mse = squared_error[0] / denom;
+    let fine_mse = fine.map(|_| squared_error[1] / denom);
+    Ok(StepStats {
+        loss: coarse_mse + fine_mse.unwrap_or(0.0),
+        coarse_mse,
+        fine_mse,
+        samples,
+    })
+}
+
+/// The losses [`train_step`] optimises, computed by the renderer without gradients (for
+/// checks): the same samples and noise for the same `seed`.
+///
+/// # Errors
+/// As [`train_step`].
+pub fn loss(
+    coarse: &Field<'_>,
+    fine: Option<&Field<'_>>,
+    rays: &[Ray],
+    targets: &[[f32; 3]],
+    config: &RenderConfig,
+    seed: u64,
+) -> Result<StepStats, RenderError> {
+    let out = crate::render_rays(coarse, fine, rays, config, seed)?;
+    let denom = 3.0 * rays.len() as f64;
+    let se =
+        |c: &[f32; 3], t: &[f32; 3]| (0..3).map(|k| f64::from(c[k] - t[k]).powi(2)).sum::<f64>();
+    let coarse_mse = out
+        .iter()
+        .zip(targets)
+        .map(|(r, t)| se(&r.coarse.rgb, t))
+        .sum::<f64>()
+        / denom;
+    let fine_mse = out
+        .iter()
+        .zip(targets)
+        .map(|(r, t)| r.fine.as_ref().map(|f| se(&f.rgb, t)))
+        .sum::<Option<f64>>()
+        .map(|s| s / denom);
+    let samples = out
+        .iter()
+        .map(|r| r.coarse.weights.len() + r.fine.as_ref().map_or(0, |f| f.weights.len()))
+        .sum();
+    Ok(StepStats {
+        loss: coarse_mse + fine_mse.unwrap_or(0.0),
+        coarse_mse,
+        fine_mse,
+        samples,
+    })
+}

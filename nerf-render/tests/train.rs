@@ -1,0 +1,237 @@
+//! The training step's gradient against central differences of the renderer's loss, its
+//! independence from the lane count, and that Adam on it actually fits a target.
+#![allow(clippy::unwrap_used)]
+
+use nerf_encoding::{Encoding, PositionalEncoding};
+use nerf_mlp::{Adam, AdamConfig, Mlp, MlpConfig};
+use nerf_pose::nalgebra::{Point3, Vector3};
+use nerf_pose::{Intrinsics, look_at};
+use nerf_render::{
+    DensityActivation, Field, PIXEL_CENTRE, Ray, RenderConfig, TrainWorkspace, camera_rays, loss,
+    train_step,
+};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+struct Setup {
+    coarse: Mlp<f32>,
+    fine: Mlp<f32>,
+    pos: PositionalEncoding,
+    dir: PositionalEncoding,
+    rays: Vec<Ray>,
+    targets: Vec<[f32; 3]>,
+}
+
+fn setup() -> Setup {
+    let pos = PositionalEncoding::new(3, 3, true, 1.0).unwrap();
+    let dir = PositionalEncoding::new(3, 2, true, 1.0).unwrap();
+    let small = MlpConfig {
+        width: 32,
+        colour_width: 16,
+        ..MlpConfig::small(pos.output_dim(), dir.output_dim())
+    };
+    let mut coarse = Mlp::<f32>::new(small.clone(), 3).unwrap();
+    let mut fine = Mlp::<f32>::new(small, 4).unwrap();
+    for mlp in [&mut coarse, &mut fine] {
+        let alpha = mlp.layers().iter().position(|l| l.name == "alpha").unwrap();
+        mlp.layer_params_mut(alpha).1.fill(0.5);
+    }
+    let c2w = look_at(
+        &Point3::new(0.5, -4.0, 1.0),
+        &Point3::origin(),
+        &Vector3::z(),
+    )
+    .unwrap();
+    let k = Intrinsics::pinhole(6.0, 6.0, 3.0, 2.5, 6, 5);
+    let rays: Vec<Ray> = camera_rays(&c2w, &k, PIXEL_CENTRE)
+        .into_iter()
+        .map(Option::unwrap)
+        .collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let targets = rays
+        .iter()
+        .map(|_| std::array::from_fn(|_| rng.random::<f32>()))
+        .collect();
+    Setup {
+        coarse,
+        fine,
+        pos,
+        dir,
+        rays,
+        targets,
+    }
+}
+
+fn config(activation: DensityActivation) -> RenderConfig {
+    RenderConfig {
+        coarse_samples: 16,
+        fine_samples: 8,
+        perturb: true,
+        raw_noise_std: 0.3,
+        density_activation: activation,
+        chunk_rays: 4,
+        background: [1.0; 3],
+        ..RenderConfig::default()
+    }
+}
+
+fn field<'a>(mlp: &'a Mlp<f32>, s: &'a Setup) -> Field<'a> {
+    Field {
+        mlp,
+        position_encoding: &s.pos,
+        direction_encoding: Some(&s.dir as &dyn Encoding<f32>),
+    }
+}
+
+/// `(L(p + h v) - L(p - h v)) / 2h` along a unit direction `v` of one network's
+/// parameters against `grad . v`, for the coarse loss and the fine loss separately (the fine
+/// samples depend on the coarse weights, which the original does not differentiate).
+#[test]
+fn gradient_matches_central_differences() {
+    for activation in [DensityActivation::Softplus, DensityActivation::Relu] {
+        let mut s = setup();
+        let cfg = config(activation);
+        let mut ws = TrainWorkspace::new(2);
+        let seed = 17;
+        {
+            let (c, f) = (field(&s.coarse, &s), field(&s.fine, &s));
+            train_step(&c, Some(&f), &s.rays, &s.targets, &cfg, seed, &mut ws).unwrap();
+        }
+        for fine in [false, true] {
+            let grad = if fine {
+                ws.fine.mlp.clone()
+            } else {
+                ws.coarse.mlp.clone()
+            };
+            let mut rng = ChaCha8Rng::seed_from_u64(u64::from(fine));
+            // Half along the gradient (so that the derivative is large enough to check in
+            // f32), half random (so that a wrong direction shows).
+            let unit = |v: Vec<f32>| {
+                let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+                v.into_iter().map(|x| x / n).collect::<Vec<f32>>()
+            };
+            let r = unit(grad.iter().map(|_| rng.random::<f32>() - 0.5).collect());
+            let v = unit(
+                unit(grad.clone())
+                    .iter()
+                    .zip(&r)
+                    .map(|(g, r)| g + r)
+                    .collect(),
+            );
+            let analytic: f64 = grad
+                .iter()
+                .zip(&v)
+                .map(|(g, x)| f64::from(*g) * f64::from(*x))
+                .sum();
+            // ReLU density has kinks where the noisy raw density crosses 0: a smaller step.
+            let h = if activation == DensityActivation::Relu {
+                3e-4_f32
+            } else {
+                2e-3
+            };
+            let mut eval = |sign: f32| {
+                let base = if fine { &mut s.fine } else { &mut s.coarse };
+                let p0 = base.params().to_vec();
+                for (p, x) in base.params_mut().iter_mut().zip(&v) {
+                    *p += sign * h * x;
+                }
+                let st = {
+                    let (c, f) = (field(&s.coarse, &s), field(&s.fine, &s));
+                    loss(&c, Some(&f), &s.rays, &s.targets, &cfg, seed).unwrap()
+                };
+                let base = if fine { &mut s.fine } else { &mut s.coarse };
+                base.params_mut().copy_from_slice(&p0);
+                if fine {
+                    st.fine_mse.unwrap()
+                } else {
+                    st.coarse_mse
+                }
+            };
+            let numeric = (eval(1.0) - eval(-1.0)) / (2.0 * f64::from(h));
+            assert!(
+                analytic.abs() > 1e-4,
+                "{activation:?} fine={fine}: the gradient is too small to check ({analytic})"
+            );
+            let rel = (numeric - analytic).abs() / analytic.abs();
+            assert!(
+                rel < 0.02,
+                "{activation:?} fine={fine}: analytic {analytic}, numeric {numeric} (rel {rel})"
+            );
+        }
+    }
+}
+
+/// The step's loss is the renderer's loss for the same seed, and gradients do not depend on
+/// how the batch is split beyond float summation order.
+#[test]
+fn loss_and_gradients_agree_across_lanes() {
+    let s = setup();
+    let cfg = config(DensityActivation::Relu);
+    let (c, f) = (field(&s.coarse, &s), field(&s.fine, &s));
+    let reference = loss(&c, Some(&f), &s.rays, &s.targets, &cfg, 5).unwrap();
+    let mut results = Vec::new();
+    for lanes in [1, 2, 3, 7] {
+        let mut ws = TrainWorkspace::new(lanes);
+        let st = train_step(&c, Some(&f), &s.rays, &s.targets, &cfg, 5, &mut ws).unwrap();
+        assert!(
+            (st.loss - reference.loss).abs() < 1e-6 * reference.loss,
+            "{lanes} lanes: {} vs {}",
+            st.loss,
+            reference.loss
+        );
+        assert_eq!(st.samples, reference.samples);
+        // Twice with the same lanes: bit-identical.
+        let first = ws.coarse.clone();
+        train_step(&c, Some(&f), &s.rays, &s.targets, &cfg, 5, &mut ws).unwrap();
+        assert_eq!(first, ws.coarse, "{lanes} lanes: not deterministic");
+        results.push((ws.coarse.mlp.clone(), ws.fine.mlp.clone()));
+    }
+    for (coarse, fine) in &results[1..] {
+        for (a, b) in [(coarse, &results[0].0), (fine, &results[0].1)] {
+            let scale = b.iter().map(|x| x.abs()).fold(0.0_f32, f32::max);
+            let worst = a
+                .iter()
+                .zip(b)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0, f32::max);
+            assert!(
+                worst <= 1e-5 * scale,
+                "lane split changed a gradient by {worst}"
+            );
+        }
+    }
+}
+
+/// Adam on the step's gradient drives a constant-colour target down by 100x.
+#[test]
+fn adam_fits_a_constant_colour() {
+    let mut s = setup();
+    let cfg = RenderConfig {
+        raw_noise_std: 0.0,
+        ..config(DensityActivation::Relu)
+    };
+    let targets = vec![[0.9_f32, 0.3, 0.1]; s.rays.len()];
+    let adam_cfg = AdamConfig {
+        learning_rate: 5e-3,
+        ..AdamConfig::default()
+    };
+    let mut adam_c = Adam::new(adam_cfg, s.coarse.num_params()).unwrap();
+    let mut adam_f = Adam::new(adam_cfg, s.fine.num_params()).unwrap();
+    let mut ws = TrainWorkspace::new(2);
+    let mut losses = Vec::new();
+    for step in 0..150 {
+        let st = {
+            let (c, f) = (field(&s.coarse, &s), field(&s.fine, &s));
+            train_step(&c, Some(&f), &s.rays, &targets, &cfg, step, &mut ws).unwrap()
+        };
+        losses.push(st.loss);
+        adam_c
+            .step(s.coarse.params_mut(), &ws.coarse.mlp, 5e-3)
+            .unwrap();
+        adam_f
+            .step(s.fine.params_mut(), &ws.fine.mlp, 5e-3)
+            .unwrap();
+    }
+    let (first, last) = (losses[0], *losses.last().unwrap());
+    assert!(last < first / 100.0, "loss {first} -> {last}");
+}
