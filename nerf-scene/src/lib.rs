@@ -1,0 +1,498 @@
+//! A procedural NeRF scene, ray-traced exactly: a striped sphere, a checkered box turned about
+//! the vertical and a ringed cylinder, Lambert-shaded under one fixed light (so colours do not
+//! depend on the view), on a transparent (white) background, seen by cameras on a hemisphere
+//! of radius 4 around the origin (world `+z` up), as the Blender scenes are.
+//!
+//! It is the built-in scene of `nerf demo` and the fixture of the end-to-end tests: no
+//! download, any resolution, and exact ground truth for any pose ([`render`]).
+//!
+//! ```
+//! let scene = nerf_scene::SceneConfig { width: 16, height: 16, train_views: 4, test_views: 2, ..Default::default() };
+//! let data = nerf_scene::dataset(&scene);
+//! assert_eq!(data.views.len(), 6);
+//! assert_eq!(data.splits["test"], vec![4, 5]);
+//! assert_eq!(data.images[0].dim(), (16, 16, 3));
+//! ```
+#![deny(missing_docs)]
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use ndarray::Array3;
+use nerf_colmap::{CameraFields, Dataset, TransformsFrame, TransformsJson, View};
+use nerf_pose::nalgebra::{Point3, Vector3};
+use nerf_pose::{CameraToWorld, Intrinsics, pose_spherical};
+use rayon::prelude::*;
+
+/// The scene's horizontal field of view (the lego scene's), radians.
+pub const CAMERA_ANGLE_X: f64 = 0.691_111_207;
+/// The cameras' distance from the origin.
+pub const CAMERA_RADIUS: f64 = 4.0;
+/// Every object lies inside this radius around the origin.
+pub const SCENE_RADIUS: f64 = 1.0;
+
+/// What could not be written.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum SceneError {
+    /// A file could not be written.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// An image could not be encoded.
+    #[error("{}: {source}", path.display())]
+    Image {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: image::ImageError,
+    },
+    /// The transforms file could not be written.
+    #[error(transparent)]
+    Transforms(#[from] nerf_colmap::ColmapError),
+}
+
+/// The views to make.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SceneConfig {
+    /// Image width in pixels.
+    pub width: u32,
+    /// Image height.
+    pub height: u32,
+    /// Training views (a Fibonacci spiral over elevations 10 to 70 degrees).
+    pub train_views: usize,
+    /// Held-out views (between the training azimuths, elevations 25 and 45 degrees).
+    pub test_views: usize,
+    /// Rays per pixel side for anti-aliasing (the pixel's colour is their mean).
+    pub supersample: u32,
+}
+
+impl Default for SceneConfig {
+    /// 64 x 64 pixels, 60 training and 10 held-out views, 3 x 3 rays per pixel.
+    fn default() -> Self {
+        Self {
+            width: 64,
+            height: 64,
+            train_views: 60,
+            test_views: 10,
+            supersample: 3,
+        }
+    }
+}
+
+impl SceneConfig {
+    /// The shared pinhole camera.
+    pub fn intrinsics(&self) -> Intrinsics {
+        let f = 0.5 * f64::from(self.width) / (0.5 * CAMERA_ANGLE_X).tan();
+        Intrinsics::pinhole(
+            f,
+            f,
+            0.5 * f64::from(self.width),
+            0.5 * f64::from(self.height),
+            self.width,
+            self.height,
+        )
+    }
+
+    /// The training cameras, then the held-out ones.
+    pub fn poses(&self) -> Vec<CameraToWorld> {
+        let golden = 180.0 * (3.0 - 5.0_f64.sqrt());
+        let n = self.train_views.max(1) as f64;
+        let train = (0..self.train_views).map(|i| {
+            let elevation = 10.0 + 60.0 * (i as f64 + 0.5) / n;
+            pose_spherical(i as f64 * golden, -elevation, CAMERA_RADIUS)
+        });
+        let m = self.test_views.max(1) as f64;
+        let test = (0..self.test_views).map(|i| {
+            let elevation = if i % 2 == 0 { 25.0 } else { 45.0 };
+            pose_spherical(17.0 + 360.0 * i as f64 / m, -elevation, CAMERA_RADIUS)
+        });
+        train.chain(test).collect()
+    }
+}
+
+/// Where a ray hits a surface: distance, normal, albedo.
+struct Hit {
+    t: f64,
+    normal: Vector3<f64>,
+    albedo: [f64; 3],
+}
+
+const SPHERE_CENTRE: [f64; 3] = [-0.35, 0.0, 0.05];
+const SPHERE_RADIUS: f64 = 0.5;
+const BOX_CENTRE: [f64; 3] = [0.45, 0.35, -0.15];
+const BOX_HALF: f64 = 0.3;
+const BOX_TURN_DEG: f64 = 30.0;
+const CYLINDER_AXIS: [f64; 2] = [0.25, -0.55];
+const CYLINDER_RADIUS: f64 = 0.22;
+const CYLINDER_Z: [f64; 2] = [-0.5, 0.35];
+
+fn sphere(o: &Point3<f64>, d: &Vector3<f64>) -> Option<Hit> {
+    let c = Point3::from(SPHERE_CENTRE);
+    let oc = o - c;
+    let b = oc.dot(d);
+    let disc = b * b - (oc.norm_squared() - SPHERE_RADIUS * SPHERE_RADIUS);
+    if disc < 0.0 {
+        return None;
+    }
+    let t = -b - disc.sqrt();
+    (t > 0.0).then(|| {
+        let n = (o + d * t - c) / SPHERE_RADIUS;
+        // Eight stripes in longitude, a dark band at the equator.
+        let lon = n.y.atan2(n.x);
+        let stripe = ((lon / std::f64::consts::TAU * 8.0).floor() as i64).rem_euclid(2) == 0;
+        let albedo = if n.z.abs() < 0.12 {
+            [0.25, 0.1, 0.3]
+        } else if stripe {
+            [0.9, 0.25, 0.2]
+        } else {
+            [0.95, 0.8, 0.2]
+        };
+        Hit {
+            t,
+            normal: n,
+            albedo,
+        }
+    })
+}
+
+fn rotate_z(v: &Vector3<f64>, deg: f64) -> Vector3<f64> {
+    let (s, c) = deg.to_radians().sin_cos();
+    Vector3::new(c * v.x - s * v.y, s * v.x + c * v.y, v.z)
+}
+
+fn cube(o: &Point3<f64>, d: &Vector3<f64>) -> Option<Hit> {
+    // In the box's frame: an axis-aligned cube of half-size BOX_HALF at the origin.
+    let lo = rotate_z(&(o - Point3::from(BOX_CENTRE)), -BOX_TURN_DEG);
+    let ld = rotate_z(d, -BOX_TURN_DEG);
+    let (mut t0, mut t1, mut axis) = (f64::NEG_INFINITY, f64::INFINITY, 0);
+    for a in 0..3 {
+        if ld[a].abs() < 1e-12 {
+            if lo[a].abs() > BOX_HALF {
+                return None;
+            }
+            continue;
+        }
+        let (mut ta, mut tb) = ((-BOX_HALF - lo[a]) / ld[a], (BOX_HALF - lo[a]) / ld[a]);
+        if ta > tb {
+            std::mem::swap(&mut ta, &mut tb);
+        }
+        if ta > t0 {
+            t0 = ta;
+            axis = a;
+        }
+        t1 = t1.min(tb);
+    }
+    if t0 > t1 || t0 <= 0.0 {
+        return None;
+    }
+    let p = lo + ld * t0;
+    let mut n = Vector3::zeros();
+    n[axis] = p[axis].signum();
+    // A 3 x 3 checker on each face.
+    let (u, v) = match axis {
+        0 => (p.y, p.z),
+        1 => (p.x, p.z),
+        _ => (p.x, p.y),
+    };
+    let cell = |x: f64| ((x + BOX_HALF) / (2.0 * BOX_HALF) * 3.0).floor() as i64;
+    let albedo = if (cell(u) + cell(v)).rem_euclid(2) == 0 {
+        [0.2, 0.35, 0.85]
+    } else {
+        [0.9, 0.9, 0.95]
+    };
+    Some(Hit {
+        t: t0,
+        normal: rotate_z(&n, BOX_TURN_DEG),
+        albedo,
+    })
+}
+
+fn cylinder(o: &Point3<f64>, d: &Vector3<f64>) -> Option<Hit> {
+    let (ax, ay) = (CYLINDER_AXIS[0], CYLINDER_AXIS[1]);
+    let ring = |z: f64| {
+        if ((z - CYLINDER_Z[0]) / 0.12).floor() as i64 % 2 == 0 {
+            [0.2, 0.7, 0.3]
+        } else {
+            [0.1, 0.35, 0.15]
+        }
+    };
+    let mut best: Option<Hit> = None;
+    let mut keep = |h: Hit| {
+        if h.t > 0.0 && best.as_ref().is_none_or(|b| h.t < b.t) {
+            best = Some(h);
+        }
+    };
+    // The side.
+    let (ox, oy) = (o.x - ax, o.y - ay);
+    let a = d.x * d.x + d.y * d.y;
+    if a > 1e-12 {
+        let b = ox * d.x + oy * d.y;
+        let c = ox * ox + oy * oy - CYLINDER_RADIUS * CYLINDER_RADIUS;
+        let disc = b * b - a * c;
+        if disc >= 0.0 {
+            let t = (-b - disc.sqrt()) / a;
+            let z = o.z + t * d.z;
+            if (CYLINDER_Z[0]..=CYLINDER_Z[1]).contains(&z) {
+                keep(Hit {
+                    t,
+                    normal: Vector3::new(ox + t * d.x, oy + t * d.y, 0.0) / CYLINDER_RADIUS,
+                    albedo: ring(z),
+                });
+            }
+        }
+    }
+    // The caps.
+    if d.z.abs() > 1e-12 {
+        for (z, nz) in [(CYLINDER_Z[0], -1.0), (CYLINDER_Z[1], 1.0)] {
+            let t = (z - o.z) / d.z;
+            let (x, y) = (ox + t * d.x, oy + t * d.y);
+            if x * x + y * y <= CYLINDER_RADIUS * CYLINDER_RADIUS {
+                keep(Hit {
+                    t,
+                    normal: Vector3::new(0.0, 0.0, nz),
+                    albedo: [0.85, 0.85, 0.3],
+                });
+            }
+        }
+    }
+    best
+}
+
+/// The colour where the ray `o + t d` (`d` unit) first hits the scene, or `None`.
+pub fn trace(o: &Point3<f64>, d: &Vector3<f64>) -> Option<[f64; 3]> {
+    let hit = [sphere(o, d), cube(o, d), cylinder(o, d)]
+        .into_iter()
+        .flatten()
+        .min_by(|a, b| a.t.total_cmp(&b.t))?;
+    let light = Vector3::new(0.4, -0.3, 0.85).normalize();
+    let shade = 0.35 + 0.65 * hit.normal.dot(&light).max(0.0);
+    Some(hit.albedo.map(|a| (a * shade).min(1.0)))
+}
+
+/// Renders one view as RGBA in `[0, 1]` (`H x W x 4`): colour averaged over the rays that
+/// hit, alpha the fraction that hit.
+pub fn render(c2w: &CameraToWorld, k: &Intrinsics, supersample: u32) -> Array3<f32> {
+    let (w, h) = (k.width as usize, k.height as usize);
+    let s = supersample.max(1);
+    let o = c2w.position();
+    let pixels: Vec<[f32; 4]> = (0..w * h)
+        .into_par_iter()
+        .map(|i| {
+            let (x, y) = ((i % w) as f64, (i / w) as f64);
+            let (mut sum, mut hits) = ([0.0_f64; 3], 0u32);
+            for sy in 0..s {
+                for sx in 0..s {
+                    let px = x + (f64::from(sx) + 0.5) / f64::from(s);
+                    let py = y + (f64::from(sy) + 0.5) / f64::from(s);
+                    let cam = Vector3::new((px - k.cx) / k.fx, -(py - k.cy) / k.fy, -1.0);
+                    let d = c2w.direction_to_world(&cam).normalize();
+                    if let Some(c) = trace(&o, &d) {
+                        hits += 1;
+                        for (acc, v) in sum.iter_mut().zip(c) {
+                            *acc += v;
+                        }
+                    }
+                }
+            }
+            if hits == 0 {
+                return [0.0; 4];
+            }
+            let n = f64::from(hits);
+            [
+                (sum[0] / n) as f32,
+                (sum[1] / n) as f32,
+                (sum[2] / n) as f32,
+                (n / f64::from(s * s)) as f32,
+            ]
+        })
+        .collect();
+    Array3::from_shape_fn((h, w, 4), |(y, x, c)| pixels[y * w + x][c])
+}
+
+/// RGBA composited on `background`.
+pub fn composite(rgba: &Array3<f32>, background: [f32; 3]) -> Array3<f32> {
+    let (h, w, _) = rgba.dim();
+    Array3::from_shape_fn((h, w, 3), |(y, x, c)| {
+        let a = rgba[[y, x, 3]];
+        rgba[[y, x, c]] * a + background[c] * (1.0 - a)
+    })
+}
+
+/// The scene as an in-memory dataset on a white background: splits `train` and `test`,
+/// near 2 and far 6 (as the Blender scenes). View paths are `train/r_000.png` ... (what
+/// [`write_blender`] writes).
+pub fn dataset(config: &SceneConfig) -> Dataset {
+    let k = config.intrinsics();
+    let poses = config.poses();
+    let images = poses
+        .iter()
+        .map(|c2w| composite(&render(c2w, &k, config.supersample), [1.0; 3]))
+        .collect();
+    let views = poses
+        .iter()
+        .enumerate()
+        .map(|(i, c2w)| View {
+            path: PathBuf::from(file_name(config, i)).with_extension("png"),
+            c2w: *c2w,
+            intrinsics: k,
+            near: Some(2.0),
+            far: Some(6.0),
+        })
+        .collect();
+    let n = config.train_views;
+    Dataset {
+        views,
+        images,
+        splits: BTreeMap::from([
+            ("train".to_owned(), (0..n).collect()),
+            ("test".to_owned(), (n..n + config.test_views).collect()),
+        ]),
+        near: 2.0,
+        far: 6.0,
+        background: [1.0; 3],
+    }
+}
+
+fn file_name(config: &SceneConfig, i: usize) -> String {
+    if i < config.train_views {
+        format!("train/r_{i:03}")
+    } else {
+        format!("test/r_{:03}", i - config.train_views)
+    }
+}
+
+/// Writes the scene as a Blender scene folder (`transforms_train.json`,
+/// `transforms_test.json`, RGBA PNGs), readable by `nerf_colmap::load` and other NeRF tools.
+///
+/// # Errors
+/// [`SceneError`] naming the file that could not be written.
+pub fn write_blender(config: &SceneConfig, dir: &Path) -> Result<(), SceneError> {
+    let k = config.intrinsics();
+    let poses = config.poses();
+    for sub in ["train", "test"] {
+        let path = dir.join(sub);
+        std::fs::create_dir_all(&path).map_err(|source| SceneError::Io { path, source })?;
+    }
+    poses
+        .par_iter()
+        .enumerate()
+        .try_for_each(|(i, c2w)| {
+            let rgba = render(c2w, &k, config.supersample);
+            let (h, w, _) = rgba.dim();
+            let img = image::RgbaImage::from_fn(w as u32, h as u32, |x, y| {
+                image::Rgba(std::array::from_fn(|c| {
+                    (rgba[[y as usize, x as usize, c]].clamp(0.0, 1.0) * 255.0).round() as u8
+                }))
+            });
+            let path = dir.join(file_name(config, i)).with_extension("png");
+            let tmp = path.with_extension("png.tmp");
+            img.save_with_format(&tmp, image::ImageFormat::Png)
+                .map_err(|source| SceneError::Image {
+                    path: tmp.clone(),
+                    source,
+                })?;
+            std::fs::rename(&tmp, &path).map_err(|source| SceneError::Io { path, source })
+        })?;
+    for (split, range) in [
+        ("train", 0..config.train_views),
+        ("test", config.train_views..poses.len()),
+    ] {
+        let frames = range
+            .map(|i| {
+                let m = poses[i].to_matrix();
+                TransformsFrame {
+                    file_path: format!("./{}", file_name(config, i)),
+                    transform_matrix: std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)])),
+                    camera: CameraFields::default(),
+                    near: None,
+                    far: None,
+                }
+            })
+            .collect();
+        let json = TransformsJson {
+            camera: CameraFields {
+                camera_angle_x: Some(CAMERA_ANGLE_X),
+                ..CameraFields::default()
+            },
+            aabb_scale: None,
+            frames,
+            nerf_rs: None,
+        };
+        json.write(&dir.join(format!("transforms_{split}.json")))?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rays_hit_what_is_in_front_of_them() {
+        // Straight down onto the sphere's top from above: its pole, lit.
+        let top = trace(&Point3::new(-0.35, 0.0, 3.0), &Vector3::new(0.0, 0.0, -1.0)).unwrap();
+        assert!(top.iter().all(|c| (0.0..=1.0).contains(c)));
+        // Far off to the side: nothing.
+        assert!(trace(&Point3::new(5.0, 5.0, 5.0), &Vector3::new(0.0, 0.0, 1.0)).is_none());
+        // Every object inside SCENE_RADIUS: rays from a camera that miss the unit ball miss all.
+        let o = Point3::new(0.0, -4.0, 0.0);
+        for i in 0..200 {
+            let a = f64::from(i) * 0.05;
+            let d = Vector3::new(a.cos() * 0.5, 1.0, a.sin() * 0.5).normalize();
+            let oc = o.coords;
+            let b = oc.dot(&d);
+            let misses_ball = b * b - (oc.norm_squared() - SCENE_RADIUS * SCENE_RADIUS) < 0.0;
+            if misses_ball {
+                assert!(trace(&o, &d).is_none(), "ray {i} hits outside SCENE_RADIUS");
+            }
+        }
+    }
+
+    #[test]
+    fn views_see_the_objects_on_white() {
+        let config = SceneConfig {
+            width: 32,
+            height: 32,
+            train_views: 3,
+            test_views: 1,
+            ..SceneConfig::default()
+        };
+        let data = dataset(&config);
+        for img in &data.images {
+            let white = img.iter().filter(|&&v| v == 1.0).count() as f64 / img.len() as f64;
+            // Objects fill part of the frame, the corners are background.
+            assert!((0.3..0.95).contains(&white), "{white}");
+            assert_eq!(img[[0, 0, 0]], 1.0);
+        }
+    }
+
+    #[test]
+    fn written_scene_loads_back_as_a_blender_scene() {
+        let dir = tempfile::tempdir().unwrap();
+        let config = SceneConfig {
+            width: 20,
+            height: 16,
+            train_views: 4,
+            test_views: 2,
+            ..SceneConfig::default()
+        };
+        write_blender(&config, dir.path()).unwrap();
+        let loaded = nerf_colmap::load(dir.path(), &nerf_colmap::LoadOptions::default()).unwrap();
+        let direct = dataset(&config);
+        assert_eq!(loaded.splits, direct.splits);
+        for (a, b) in loaded.views.iter().zip(&direct.views) {
+            assert!((a.c2w.to_matrix() - b.c2w.to_matrix()).abs().max() < 1e-9);
+            assert!((a.intrinsics.fx - b.intrinsics.fx).abs() < 1e-9);
+        }
+        for (a, b) in loaded.images.iter().zip(&direct.images) {
+            // 8-bit quantisation only.
+            let worst = (a - b).abs().fold(0.0_f32, |m, &v| m.max(v));
+            assert!(worst < 1.5 / 255.0, "{worst}");
+        }
+    }
+}
