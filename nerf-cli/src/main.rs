@@ -3,8 +3,11 @@
 #![allow(clippy::print_stdout, clippy::print_stderr)]
 
 mod colmap2nerf;
+mod config;
+mod plot;
 mod progress;
 mod run;
+mod train;
 mod views;
 
 use anyhow::Result;
@@ -26,6 +29,10 @@ enum Command {
     Colmap2nerf(colmap2nerf::Args),
     /// Turn the original NeRF's trained weights into a run folder.
     ImportWeights(views::ImportArgs),
+    /// Train a NeRF on a dataset (any supported format).
+    Train(train::TrainArgs),
+    /// Write the built-in procedural scene as a Blender scene folder.
+    Scene(SceneArgs),
     /// Render a dataset's views (and depth maps) with a run's networks.
     Render(views::ViewArgs),
     /// Render a dataset's held-out views and report PSNR against the ground truth (JSON).
@@ -38,6 +45,8 @@ fn main() -> std::process::ExitCode {
         Command::Info => info(),
         Command::Colmap2nerf(args) => colmap2nerf::run(&args),
         Command::ImportWeights(args) => views::import_weights(&args),
+        Command::Train(args) => train::run(&args),
+        Command::Scene(args) => scene(&args),
         Command::Render(args) => views::render(&args),
         Command::Eval(args) => views::eval(&args),
     };
@@ -74,5 +83,44 @@ fn info() -> Result<()> {
     );
     let threads = std::thread::available_parallelism().map_or(1, usize::from);
     println!("hardware threads: {threads}");
+    Ok(())
+}
+
+#[derive(Debug, clap::Args)]
+struct SceneArgs {
+    /// The folder to write (transforms_train.json, transforms_test.json, train/, test/).
+    #[arg(long)]
+    out: std::path::PathBuf,
+    /// Image width and height in pixels.
+    #[arg(long, default_value_t = 64)]
+    size: u32,
+    /// Training views.
+    #[arg(long, default_value_t = 60)]
+    train_views: usize,
+    /// Held-out views.
+    #[arg(long, default_value_t = 10)]
+    test_views: usize,
+}
+
+fn scene_config(args: &SceneArgs) -> nerf_scene::SceneConfig {
+    nerf_scene::SceneConfig {
+        width: args.size,
+        height: args.size,
+        train_views: args.train_views,
+        test_views: args.test_views,
+        ..nerf_scene::SceneConfig::default()
+    }
+}
+
+fn scene(args: &SceneArgs) -> Result<()> {
+    nerf_scene::write_blender(&scene_config(args), &args.out)?;
+    println!(
+        "wrote the procedural scene to {} ({} + {} views of {}x{})",
+        args.out.display(),
+        args.train_views,
+        args.test_views,
+        args.size,
+        args.size
+    );
     Ok(())
 }

@@ -1,13 +1,14 @@
 //! A run folder: the networks and everything needed to render with them, in one checkpoint
 //! (`RUN/checkpoint.npz`, the render settings in its metadata).
 
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use ndarray::{Array2, Array3};
 use nerf_encoding::PositionalEncoding;
-use nerf_mlp::{Checkpoint, Mlp, NetworkState};
+use nerf_mlp::{Adam, Checkpoint, Mlp, NetworkState};
 use nerf_pose::{CameraToWorld, Intrinsics};
 use nerf_render::{DensityActivation, Field, RenderConfig, Spacing, camera_rays, render_rays};
 use serde::{Deserialize, Serialize};
@@ -106,26 +107,45 @@ impl Run {
     }
 
     pub fn save(&self, dir: &Path) -> Result<()> {
+        self.save_state(dir, [None, None], serde_json::Value::Null)
+    }
+
+    /// Writes the checkpoint (atomically) with the networks' Adam states (coarse, fine) and
+    /// the training state under `train` in the metadata.
+    pub fn save_state(
+        &self,
+        dir: &Path,
+        adam: [Option<Adam<f32>>; 2],
+        train: serde_json::Value,
+    ) -> Result<()> {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("{}: cannot create", dir.display()))?;
+        let [adam_coarse, adam_fine] = adam;
         let mut networks = vec![NetworkState {
             name: "coarse".into(),
             mlp: self.coarse.clone(),
-            adam: None,
+            adam: adam_coarse,
         }];
         if let Some(fine) = &self.fine {
             networks.push(NetworkState {
                 name: "fine".into(),
                 mlp: fine.clone(),
-                adam: None,
+                adam: adam_fine,
             });
         }
-        let metadata = serde_json::to_string(&serde_json::json!({ "run": self.config }))?;
+        let metadata =
+            serde_json::to_string(&serde_json::json!({ "run": self.config, "train": train }))?;
         nerf_mlp::save_checkpoint(&checkpoint_path(dir), &Checkpoint { networks, metadata })?;
         Ok(())
     }
 
     pub fn load(dir: &Path) -> Result<Self> {
+        Ok(Self::load_state(dir)?.0)
+    }
+
+    /// The run, its Adam states (coarse, fine) and the training state of its metadata
+    /// (`null` for a run that was not trained here).
+    pub fn load_state(dir: &Path) -> Result<(Self, [Option<Adam<f32>>; 2], serde_json::Value)> {
         let path = checkpoint_path(dir);
         let ckpt = nerf_mlp::load_checkpoint::<f32>(&path)?;
         let meta: serde_json::Value = serde_json::from_str(&ckpt.metadata)
@@ -134,15 +154,23 @@ impl Run {
             .with_context(|| format!("{}: no run settings in the metadata", path.display()))?;
         let mut coarse = None;
         let mut fine = None;
+        let mut adam = [None, None];
         for net in ckpt.networks {
             match net.name.as_str() {
-                "coarse" => coarse = Some(net.mlp),
-                "fine" => fine = Some(net.mlp),
+                "coarse" => {
+                    coarse = Some(net.mlp);
+                    adam[0] = net.adam;
+                }
+                "fine" => {
+                    fine = Some(net.mlp);
+                    adam[1] = net.adam;
+                }
                 _ => {}
             }
         }
         let coarse = coarse.with_context(|| format!("{}: no coarse network", path.display()))?;
-        Self::new(config, coarse, fine).with_context(|| format!("{}", path.display()))
+        let run = Self::new(config, coarse, fine).with_context(|| format!("{}", path.display()))?;
+        Ok((run, adam, meta["train"].clone()))
     }
 
     pub fn render_config(&self) -> RenderConfig {
@@ -168,7 +196,7 @@ impl Run {
         }
     }
 
-    fn field<'a>(&'a self, mlp: &'a Mlp<f32>) -> Field<'a> {
+    pub fn field<'a>(&'a self, mlp: &'a Mlp<f32>) -> Field<'a> {
         Field {
             mlp,
             position_encoding: &self.position_encoding,
@@ -232,6 +260,23 @@ impl Run {
     }
 }
 
+/// Writes `bytes` to `path` through a temporary file in the same folder and a rename, so
+/// that `path` is either the old file or the complete new one.
+pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
+    let dir = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    let mut tmp = tempfile::NamedTempFile::new_in(dir)
+        .with_context(|| format!("{}: cannot create a temporary file", dir.display()))?;
+    tmp.write_all(bytes)
+        .and_then(|()| tmp.as_file().sync_all())
+        .with_context(|| format!("{}: cannot write", path.display()))?;
+    tmp.persist(path)
+        .with_context(|| format!("{}: cannot write", path.display()))?;
+    Ok(())
+}
+
 /// Writes an RGB image in `[0, 1]` as an 8-bit PNG, atomically.
 pub fn write_png(path: &Path, rgb: &Array3<f32>) -> Result<()> {
     let (h, w, _) = rgb.dim();
@@ -240,11 +285,10 @@ pub fn write_png(path: &Path, rgb: &Array3<f32>) -> Result<()> {
             (rgb[[y as usize, x as usize, c]].clamp(0.0, 1.0) * 255.0).round() as u8
         }))
     });
-    let tmp = path.with_extension("png.tmp");
-    img.save_with_format(&tmp, image::ImageFormat::Png)
-        .with_context(|| format!("{}: cannot write", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot write", path.display()))?;
-    Ok(())
+    let mut bytes = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut bytes, image::ImageFormat::Png)
+        .with_context(|| format!("{}: cannot encode", path.display()))?;
+    write_atomically(path, bytes.get_ref())
 }
 
 /// A depth map as a grey PNG: `near` white, `far` black, nothing hit black.

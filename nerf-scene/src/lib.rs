@@ -378,26 +378,23 @@ pub fn write_blender(config: &SceneConfig, dir: &Path) -> Result<(), SceneError>
         let path = dir.join(sub);
         std::fs::create_dir_all(&path).map_err(|source| SceneError::Io { path, source })?;
     }
-    poses
-        .par_iter()
-        .enumerate()
-        .try_for_each(|(i, c2w)| {
-            let rgba = render(c2w, &k, config.supersample);
-            let (h, w, _) = rgba.dim();
-            let img = image::RgbaImage::from_fn(w as u32, h as u32, |x, y| {
-                image::Rgba(std::array::from_fn(|c| {
-                    (rgba[[y as usize, x as usize, c]].clamp(0.0, 1.0) * 255.0).round() as u8
-                }))
-            });
-            let path = dir.join(file_name(config, i)).with_extension("png");
-            let tmp = path.with_extension("png.tmp");
-            img.save_with_format(&tmp, image::ImageFormat::Png)
-                .map_err(|source| SceneError::Image {
-                    path: tmp.clone(),
-                    source,
-                })?;
-            std::fs::rename(&tmp, &path).map_err(|source| SceneError::Io { path, source })
-        })?;
+    poses.par_iter().enumerate().try_for_each(|(i, c2w)| {
+        let rgba = render(c2w, &k, config.supersample);
+        let (h, w, _) = rgba.dim();
+        let img = image::RgbaImage::from_fn(w as u32, h as u32, |x, y| {
+            image::Rgba(std::array::from_fn(|c| {
+                (rgba[[y as usize, x as usize, c]].clamp(0.0, 1.0) * 255.0).round() as u8
+            }))
+        });
+        let path = dir.join(file_name(config, i)).with_extension("png");
+        let tmp = path.with_extension("png.tmp");
+        img.save_with_format(&tmp, image::ImageFormat::Png)
+            .map_err(|source| SceneError::Image {
+                path: tmp.clone(),
+                source,
+            })?;
+        std::fs::rename(&tmp, &path).map_err(|source| SceneError::Io { path, source })
+    })?;
     for (split, range) in [
         ("train", 0..config.train_views),
         ("test", config.train_views..poses.len()),
