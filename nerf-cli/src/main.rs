@@ -4,6 +4,7 @@
 
 mod colmap2nerf;
 mod config;
+mod demo;
 mod plot;
 mod progress;
 mod run;
@@ -23,6 +24,8 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// The built-in demo: a procedural scene, trained, evaluated and rendered (no download).
+    Demo(demo::DemoArgs),
     /// Print the build and the compute backend this machine runs (matrix kernels, threads).
     Info,
     /// Convert a COLMAP model into a NeRF dataset (transforms.json).
@@ -33,15 +36,18 @@ enum Command {
     Train(train::TrainArgs),
     /// Write the built-in procedural scene as a Blender scene folder.
     Scene(SceneArgs),
-    /// Render a dataset's views (and depth maps) with a run's networks.
-    Render(views::ViewArgs),
-    /// Render a dataset's held-out views and report PSNR against the ground truth (JSON).
-    Eval(views::ViewArgs),
+    /// Render a dataset's views, a 360-degree orbit (GIF) or one pose, with depth maps.
+    Render(views::RenderArgs),
+    /// Render the held-out views: PSNR and SSIM in RUN/eval/metrics.json, side-by-side images.
+    Eval(views::EvalArgs),
+    /// PSNR, SSIM and MSE of two images, as JSON.
+    Metrics(views::MetricsArgs),
 }
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Demo(args) => demo::run(&args),
         Command::Info => info(),
         Command::Colmap2nerf(args) => colmap2nerf::run(&args),
         Command::ImportWeights(args) => views::import_weights(&args),
@@ -49,6 +55,7 @@ fn main() -> std::process::ExitCode {
         Command::Scene(args) => scene(&args),
         Command::Render(args) => views::render(&args),
         Command::Eval(args) => views::eval(&args),
+        Command::Metrics(args) => views::metrics(&args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -139,10 +139,6 @@ impl Run {
         Ok(())
     }
 
-    pub fn load(dir: &Path) -> Result<Self> {
-        Ok(Self::load_state(dir)?.0)
-    }
-
     /// The run, its Adam states (coarse, fine) and the training state of its metadata
     /// (`null` for a run that was not trained here).
     pub fn load_state(dir: &Path) -> Result<(Self, [Option<Adam<f32>>; 2], serde_json::Value)> {
@@ -289,17 +285,4 @@ pub fn write_png(path: &Path, rgb: &Array3<f32>) -> Result<()> {
     img.write_to(&mut bytes, image::ImageFormat::Png)
         .with_context(|| format!("{}: cannot encode", path.display()))?;
     write_atomically(path, bytes.get_ref())
-}
-
-/// A depth map as a grey PNG: `near` white, `far` black, nothing hit black.
-pub fn write_depth_png(path: &Path, depth: &Array2<f32>, near: f32, far: f32) -> Result<()> {
-    let grey = depth.mapv(|d| {
-        if d > 0.0 {
-            1.0 - (d - near) / (far - near)
-        } else {
-            0.0
-        }
-    });
-    let rgb = Array3::from_shape_fn((depth.nrows(), depth.ncols(), 3), |(y, x, _)| grey[[y, x]]);
-    write_png(path, &rgb)
 }

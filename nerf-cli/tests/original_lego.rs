@@ -40,7 +40,7 @@ fn imported_original_weights_render_the_lego_test_views() {
         &s(&run),
         "--data",
         &s(&lego),
-        "--views",
+        "--limit",
         "2",
         "--downscale",
         "16",
@@ -52,7 +52,10 @@ fn imported_original_weights_render_the_lego_test_views() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(images.join("metrics.json")).unwrap())
+            .unwrap();
+    assert!(report["mean_ssim"].as_f64().unwrap() > 0.5);
     let psnr = report["mean_psnr"].as_f64().unwrap();
     // Measured 23.1 dB at 50x50 (one ray per pixel against the 16x16 box average of the
     // ground truth, so aliasing caps it). For scale, measured on the same two views: an
@@ -75,7 +78,7 @@ fn imported_original_weights_render_the_lego_test_views() {
         &s(&run),
         "--data",
         &s(&lego),
-        "--views",
+        "--limit",
         "1",
         "--downscale",
         "16",
