@@ -45,5 +45,7 @@ ensure_rust() {
 
 # The system packages every build needs: a C toolchain (the linker, and `cc` for build scripts).
 BUILD_PACKAGES=(gcc libc6-dev)
+# The font the plots' labels are drawn with.
+PLOT_PACKAGES=(fonts-dejavu-core)
 
 cd "$(dirname "${BASH_SOURCE[0]}")/.."

@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
-# The main job. Until the demo scene lands (issue "train, evaluate, render") this builds the
-# `nerf` command line tool and shows what it can do.
+# The main job: `nerf demo` builds the procedural scene, trains the quickest preset for about
+# 2 minutes, evaluates the held-out views and renders an orbit GIF, all under ./nerf-demo.
+# Extra arguments go to `nerf demo` (e.g. --minutes 1, --out DIR).
 source "$(dirname "$0")/common.sh"
-ensure_packages "${BUILD_PACKAGES[@]}"
+ensure_packages "${BUILD_PACKAGES[@]}" "${PLOT_PACKAGES[@]}"
 ensure_rust
 cargo build --release -p nerf-cli
-./target/release/nerf --help
-./target/release/nerf info
+./target/release/nerf demo "$@"

@@ -2,7 +2,7 @@
 # The whole test suite: formatting, lints (warnings are errors), every test and doctest, and
 # the docs build without warnings.
 source "$(dirname "$0")/common.sh"
-ensure_packages "${BUILD_PACKAGES[@]}"
+ensure_packages "${BUILD_PACKAGES[@]}" "${PLOT_PACKAGES[@]}"
 ensure_rust rustfmt clippy
 set -x
 cargo fmt --all -- --check

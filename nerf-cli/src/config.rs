@@ -169,7 +169,10 @@ pub const FIELD_DOCS: &[(&str, &str)] = &[
 impl TrainConfig {
     /// The seed blog's defaults ("NeRF from Nothing"): 2 x 128 networks with view
     /// directions, L = 10 / 4, 64 + 64 samples, centre crop for the first steps and a
-    /// restart when held-out PSNR is still below 10 dB after 100 steps.
+    /// restart when held-out PSNR is still below 10 dB after 100 steps. Two departures,
+    /// chosen by measurement on 2 cores (README): 1024 rays per step instead of 16384 (more
+    /// steps per minute), and a learning rate of 5e-3 decaying 10x per 5000 steps instead of
+    /// 5e-4 (lego at 100x100 after 3 minutes: 21.2 dB against 17.9 dB).
     pub fn tiny() -> Self {
         Self {
             preset: "tiny".into(),
@@ -189,9 +192,9 @@ impl TrainConfig {
             near: 0.0,
             far: 0.0,
             rays_per_step: 1024,
-            learning_rate: 5e-4,
+            learning_rate: 5e-3,
             lr_decay_rate: 0.1,
-            lr_decay_steps: 250_000.0,
+            lr_decay_steps: 5000.0,
             seed: 0,
             steps: 0,
             minutes: 10.0,
@@ -226,6 +229,8 @@ impl TrainConfig {
             eval_every: 100,
             checkpoint_every: 100,
             restart_check_step: 0,
+            learning_rate: 5e-4,
+            lr_decay_steps: 250_000.0,
             ..Self::tiny()
         }
     }

@@ -17,7 +17,7 @@ pub struct DemoArgs {
     pub out: PathBuf,
     /// Training budget in minutes (steps only; loading, evaluation and the orbit come on top,
     /// about 30 s on 2 cores).
-    #[arg(long, default_value_t = 2.25)]
+    #[arg(long, default_value_t = 2.0)]
     pub minutes: f64,
     /// Image side in pixels.
     #[arg(long, default_value_t = 64)]

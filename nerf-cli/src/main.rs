@@ -6,6 +6,7 @@ mod colmap2nerf;
 mod config;
 mod demo;
 mod plot;
+mod poses;
 mod progress;
 mod run;
 mod train;
@@ -34,6 +35,8 @@ enum Command {
     ImportWeights(views::ImportArgs),
     /// Train a NeRF on a dataset (any supported format).
     Train(train::TrainArgs),
+    /// Draw a dataset's cameras in 3-D (PNG or SVG).
+    Poses(poses::PosesArgs),
     /// Write the built-in procedural scene as a Blender scene folder.
     Scene(SceneArgs),
     /// Render a dataset's views, a 360-degree orbit (GIF) or one pose, with depth maps.
@@ -53,6 +56,7 @@ fn main() -> std::process::ExitCode {
         Command::ImportWeights(args) => views::import_weights(&args),
         Command::Train(args) => train::run(&args),
         Command::Scene(args) => scene(&args),
+        Command::Poses(args) => poses::run(&args),
         Command::Render(args) => views::render(&args),
         Command::Eval(args) => views::eval(&args),
         Command::Metrics(args) => views::metrics(&args),

@@ -43,6 +43,7 @@ fn crate_graph_is_as_documented() {
             "nerf-render",
             &["nerf-encoding", "nerf-mlp", "nerf-pose"][..],
         ),
+        ("nerf-scene", &["nerf-colmap", "nerf-pose"][..]),
         (
             "nerf-cli",
             &[
@@ -52,6 +53,7 @@ fn crate_graph_is_as_documented() {
                 "nerf-mlp",
                 "nerf-pose",
                 "nerf-render",
+                "nerf-scene",
             ][..],
         ),
     ]);
@@ -74,6 +76,7 @@ fn only_the_cli_uses_anyhow_and_every_crate_opts_into_workspace_lints() {
         "nerf-mlp",
         "nerf-render",
         "nerf-metrics",
+        "nerf-scene",
         "nerf-cli",
         "tests",
     ] {

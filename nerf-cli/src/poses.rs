@@ -1,0 +1,229 @@
+//! `nerf poses`: the cameras of a dataset in 3-D (a frustum per camera, the world axes, COLMAP
+//! points when there are any), from three viewpoints in one picture, PNG or SVG.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use nerf_colmap::{Format, LoadOptions, View};
+use nerf_pose::nalgebra::{Point3, Vector3};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+#[derive(Debug, clap::Args)]
+pub struct PosesArgs {
+    /// Any dataset nerf reads (Blender, transforms.json, npz, LLFF, COLMAP).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// The picture: .png or .svg.
+    #[arg(long, default_value = "poses.png")]
+    pub out: PathBuf,
+}
+
+/// What to draw: cameras (with their split) and points.
+pub struct Scene {
+    pub views: Vec<View>,
+    pub held_out: Vec<usize>,
+    pub points: Vec<[f64; 3]>,
+    pub title: String,
+}
+
+/// A camera's frustum: centre and the four image corners at `depth` along the view.
+fn frustum(v: &View, depth: f64) -> (Point3<f64>, [Point3<f64>; 4]) {
+    let k = &v.intrinsics;
+    let o = v.c2w.position();
+    let corner = |x: f64, y: f64| {
+        let d = Vector3::new((x - k.cx) / k.fx, -(y - k.cy) / k.fy, -1.0);
+        o + v.c2w.direction_to_world(&d) * depth
+    };
+    let (w, h) = (f64::from(k.width), f64::from(k.height));
+    (
+        o,
+        [
+            corner(0.0, 0.0),
+            corner(w, 0.0),
+            corner(w, h),
+            corner(0.0, h),
+        ],
+    )
+}
+
+fn err<E: std::fmt::Display>(e: E) -> anyhow::Error {
+    anyhow::anyhow!("plot: {e}")
+}
+
+/// Draws `scene` into `root`: three panels (perspective, top, side).
+fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, scene: &Scene) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    root.fill(&WHITE).map_err(err)?;
+    let root = root.titled(&scene.title, ("sans-serif", 22)).map_err(err)?;
+    let centres: Vec<Point3<f64>> = scene.views.iter().map(|v| v.c2w.position()).collect();
+    // Bounds: cameras, the origin, and the points' central 98% (outliers would shrink the rest).
+    let mut all: Vec<[f64; 3]> = centres.iter().map(|p| [p.x, p.y, p.z]).collect();
+    all.push([0.0; 3]);
+    let mut pts = scene.points.clone();
+    if pts.len() > 50 {
+        let c =
+            nerf_pose::mean_camera_centre(&scene.views.iter().map(|v| v.c2w).collect::<Vec<_>>())
+                .map_or([0.0; 3], |p| [p.x, p.y, p.z]);
+        let d = |p: &[f64; 3]| (0..3).map(|i| (p[i] - c[i]).powi(2)).sum::<f64>();
+        pts.sort_by(|a, b| d(a).total_cmp(&d(b)));
+        pts.truncate(pts.len() * 98 / 100);
+    }
+    all.extend(pts.iter().copied());
+    let lo: [f64; 3] =
+        std::array::from_fn(|i| all.iter().map(|p| p[i]).fold(f64::INFINITY, f64::min));
+    let hi: [f64; 3] =
+        std::array::from_fn(|i| all.iter().map(|p| p[i]).fold(f64::NEG_INFINITY, f64::max));
+    let span = (0..3).map(|i| hi[i] - lo[i]).fold(1e-9, f64::max);
+    let mid: [f64; 3] = std::array::from_fn(|i| 0.5 * (lo[i] + hi[i]));
+    let half = 0.55 * span;
+    let range = |i: usize| (mid[i] - half)..(mid[i] + half);
+    // Frustum depth: a tenth of the scene, so cameras do not hide each other.
+    let depth = 0.08 * span;
+    let panels = root.split_evenly((1, 3));
+    let views = [
+        ("perspective", 0.6, 0.35),
+        (
+            "top (looking down z)",
+            0.0,
+            std::f64::consts::FRAC_PI_2 - 0.01,
+        ),
+        ("side (looking along y)", 0.0, 0.0),
+    ];
+    for (panel, (name, yaw, pitch)) in panels.iter().zip(views) {
+        let mut chart = ChartBuilder::on(panel)
+            .caption(name, ("sans-serif", 16))
+            .margin(8)
+            .build_cartesian_3d(range(0), range(2), range(1))
+            .map_err(err)?;
+        chart.with_projection(|mut p| {
+            p.yaw = yaw;
+            p.pitch = pitch;
+            p.scale = 0.85;
+            p.into_matrix()
+        });
+        chart
+            .configure_axes()
+            .light_grid_style(BLACK.mix(0.08))
+            .max_light_lines(3)
+            .draw()
+            .map_err(err)?;
+        // plotters' 3-D axes are (x, y up, z); our worlds are z-up: plot (x, z, y).
+        let p3 = |p: &Point3<f64>| (p.x, p.z, p.y);
+        if !scene.points.is_empty() {
+            chart
+                .draw_series(
+                    scene.points.iter().map(|p| {
+                        Circle::new((p[0], p[2], p[1]), 1, RGBColor(120, 120, 120).filled())
+                    }),
+                )
+                .map_err(err)?;
+        }
+        // World axes at the origin, one unit (or a fifth of the scene) long.
+        let axis = (0.2 * span).min(1.0).max(0.2 * span.min(1.0));
+        for (dir, colour) in [
+            (Vector3::x(), RED),
+            (Vector3::y(), GREEN),
+            (Vector3::z(), BLUE),
+        ] {
+            let end = Point3::origin() + dir * axis;
+            chart
+                .draw_series(LineSeries::new(
+                    [p3(&Point3::origin()), p3(&end)],
+                    colour.stroke_width(3),
+                ))
+                .map_err(err)?;
+        }
+        for (i, v) in scene.views.iter().enumerate() {
+            let colour = if scene.held_out.contains(&i) {
+                RGBColor(220, 120, 0)
+            } else {
+                RGBColor(30, 60, 200)
+            };
+            let (o, c) = frustum(v, depth);
+            let mut lines = vec![];
+            for j in 0..4 {
+                lines.push(vec![p3(&o), p3(&c[j])]);
+                lines.push(vec![p3(&c[j]), p3(&c[(j + 1) % 4])]);
+            }
+            for l in lines {
+                chart
+                    .draw_series(LineSeries::new(l, colour.stroke_width(1)))
+                    .map_err(err)?;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The cameras of the dataset at `path` (and COLMAP points, in the same frame).
+pub fn scene_of(path: &Path) -> Result<Scene> {
+    let data = nerf_colmap::load(
+        path,
+        &LoadOptions {
+            cameras_only: true,
+            ..LoadOptions::default()
+        },
+    )?;
+    let points = match nerf_colmap::detect(path)? {
+        Format::Colmap { model, .. } => {
+            let rec = nerf_colmap::Reconstruction::read(&model)?;
+            let converted =
+                nerf_colmap::colmap_to_nerf(&rec, &nerf_colmap::ConvertOptions::default(), &model)?;
+            rec.points3d
+                .values()
+                .map(|p| {
+                    let q = converted.transform.apply_point(&Point3::from(p.xyz));
+                    [q.x, q.y, q.z]
+                })
+                .collect()
+        }
+        _ => Vec::new(),
+    };
+    let (_, held_out) = crate::train::split_views(&data);
+    Ok(Scene {
+        title: format!(
+            "{}: {} cameras ({} held out, orange){}",
+            path.display(),
+            data.views.len(),
+            held_out.len(),
+            if points.is_empty() {
+                String::new()
+            } else {
+                format!(", {} COLMAP points", points.len())
+            }
+        ),
+        views: data.views,
+        held_out,
+        points,
+    })
+}
+
+/// Writes the picture (`.svg` as SVG, anything else as PNG), atomically.
+pub fn write(path: &Path, scene: &Scene) -> Result<()> {
+    let size = (1500, 560);
+    crate::plot::ensure_font()?;
+    if path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("svg"))
+    {
+        let mut text = String::new();
+        {
+            let root = SVGBackend::with_string(&mut text, size).into_drawing_area();
+            draw(&root, scene)?;
+            root.present().map_err(err)?;
+        }
+        return crate::run::write_atomically(path, text.as_bytes());
+    }
+    crate::plot::png(path, size, |root| draw(&root, scene))
+}
+
+pub fn run(args: &PosesArgs) -> Result<()> {
+    let scene = scene_of(&args.data)
+        .with_context(|| format!("{}: cannot read the cameras", args.data.display()))?;
+    write(&args.out, &scene)?;
+    println!("wrote {} ({})", args.out.display(), scene.title);
+    Ok(())
+}
