@@ -152,17 +152,22 @@ impl<T: Float> Encoding<T> for PositionalEncoding {
         self.check(x.dim(), out.dim(), "positional encoding output")?;
         let d = self.input_dim;
         let raw = self.raw_width();
-        let factors: Vec<T> = (0..self.frequencies).map(|k| self.factor(k)).collect();
+        // sin and cos of `2^k a` by the double-angle recurrence in f64 from one `sin_cos(a)`
+        // (relative error about 2^k * 1e-16, far below f32 resolution), instead of one
+        // `sin_cos` per octave: the encoding was ~10% of a training step.
+        let scale = self.scale;
         for (row, mut o) in x.rows().into_iter().zip(out.rows_mut()) {
             for j in 0..raw {
                 o[j] = row[j];
             }
-            for (k, &f) in factors.iter().enumerate() {
-                let base = raw + 2 * k * d;
-                for j in 0..d {
-                    let (s, c) = (row[j] * f).sin_cos();
-                    o[base + j] = s;
-                    o[base + d + j] = c;
+            for j in 0..d {
+                let a = row[j].to_f64().unwrap_or(f64::NAN) * scale;
+                let (mut sn, mut cs) = a.sin_cos();
+                for k in 0..self.frequencies {
+                    let base = raw + 2 * k * d;
+                    o[base + j] = T::from(sn).unwrap_or_else(T::nan);
+                    o[base + d + j] = T::from(cs).unwrap_or_else(T::nan);
+                    (sn, cs) = (2.0 * sn * cs, (cs - sn) * (cs + sn));
                 }
             }
         }

@@ -322,16 +322,13 @@ impl<T: Scalar> Mlp<T> {
         let (kernel, bias) = self.layer_params(&self.layers[index]);
         matmul_into(T::one(), x, &kernel, T::zero(), out)?;
         // Bias and activation in one pass over the output (the hot ReLU case specialised).
-        for mut row in out.rows_mut() {
-            match act {
-                Activation::Relu => Zip::from(&mut row)
-                    .and(&bias)
-                    .for_each(|v, &b| *v = (*v + b).max(T::zero())),
-                Activation::Identity => Zip::from(&mut row).and(&bias).for_each(|v, &b| *v += b),
-                _ => Zip::from(&mut row)
-                    .and(&bias)
-                    .for_each(|v, &b| *v = act.apply(*v + b)),
-            }
+        let bias = bias
+            .as_slice()
+            .unwrap_or_else(|| unreachable!("biases are contiguous"));
+        match act {
+            Activation::Relu => add_bias_then(out, bias, |v: T| v.max(T::zero())),
+            Activation::Identity => add_bias_then(out, bias, |v| v),
+            _ => add_bias_then(out, bias, |v| act.apply(v)),
         }
         Ok(())
     }
@@ -647,6 +644,16 @@ impl<T: Scalar> Mlp<T> {
     }
 }
 
+/// `out[r][c] = f(out[r][c] + bias[c])`, over contiguous rows where possible (vectorised).
+fn add_bias_then<T: Scalar>(out: &mut ArrayViewMut2<'_, T>, bias: &[T], f: impl Fn(T) -> T) {
+    for mut row in out.rows_mut() {
+        match row.as_slice_mut() {
+            Some(r) => r.iter_mut().zip(bias).for_each(|(v, &b)| *v = f(*v + b)),
+            None => row.iter_mut().zip(bias).for_each(|(v, &b)| *v = f(*v + b)),
+        }
+    }
+}
+
 fn split_layer_mut<'a, T>(
     buffer: &'a mut [T],
     layer: &LayerSpec,
@@ -690,15 +697,24 @@ fn relu_backward_with_bias_grad<T: Scalar>(
     y: &ArrayView2<'_, T>,
     bias_grad: &mut ArrayViewMut1<'_, T>,
 ) {
+    let Some(bias_grad) = bias_grad.as_slice_mut() else {
+        unreachable!("bias gradients are contiguous")
+    };
     for (mut d_row, y_row) in d.rows_mut().into_iter().zip(y.rows()) {
-        Zip::from(&mut d_row)
-            .and(&y_row)
-            .and(&mut *bias_grad)
-            .for_each(|d, &y, g| {
-                if y <= T::zero() {
-                    *d = T::zero();
+        match (d_row.as_slice_mut(), y_row.as_slice()) {
+            // Contiguous rows (always, for our caches): a branch-free loop that vectorises.
+            (Some(dr), Some(yr)) => {
+                for ((d, &y), g) in dr.iter_mut().zip(yr).zip(bias_grad.iter_mut()) {
+                    *d = if y > T::zero() { *d } else { T::zero() };
+                    *g += *d;
                 }
-                *g += *d;
-            });
+            }
+            _ => {
+                for ((d, &y), g) in d_row.iter_mut().zip(y_row).zip(bias_grad.iter_mut()) {
+                    *d = if y > T::zero() { *d } else { T::zero() };
+                    *g += *d;
+                }
+            }
+        }
     }
 }
