@@ -2,8 +2,9 @@
 //!
 //! An [`Encoding`] maps a batch of `N x d` inputs to `N x output_dim()` features and hands
 //! gradients back: to its inputs, and to its own parameters when it has any. Fixed encodings
-//! have no parameters; a trainable one (the multiresolution hash grid, a later issue)
-//! implements the same trait, so callers do not change.
+//! have no parameters; a trainable one ([`HashGrid`], instant-ngp's multiresolution hash
+//! encoding) implements the same trait, so callers do not change.
+//! [`SphericalHarmonics`] encodes view directions (degree 4: 16 outputs).
 //!
 //! [`PositionalEncoding`] is the original NeRF's Fourier encoding, in its exact layout:
 //! `[p, sin(2^0 p), cos(2^0 p), ..., sin(2^(L-1) p), cos(2^(L-1) p)]`, each entry a vector of
@@ -27,10 +28,14 @@
 #![deny(missing_docs)]
 
 mod error;
+mod hash_grid;
 mod positional;
+mod spherical;
 
 pub use error::EncodingError;
+pub use hash_grid::{HASH_PRIMES, HashGrid, HashGridConfig};
 pub use positional::PositionalEncoding;
+pub use spherical::SphericalHarmonics;
 
 use ndarray::{Array2, ArrayView2, ArrayViewMut2};
 

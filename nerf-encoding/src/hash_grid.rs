@@ -1,0 +1,510 @@
+//! The multiresolution hash encoding of instant-ngp (Müller et al. 2022).
+//!
+//! Positions are mapped into the unit cube of an axis-aligned box (outside it they are
+//! clamped to its faces, with zero gradient). Level `l` of `L` has resolution
+//! `N_l = floor(N_min * b^l)` with `b = exp((ln N_max - ln N_min) / (L - 1))`; a point's cell
+//! corners index a table of `F`-feature entries, densely (`x + y (N+1) + z (N+1)^2`) when the
+//! level's `(N+1)^3` corners fit in `2^T` entries, else through the spatial hash
+//! `(x * 1) xor (y * 2654435761) xor (z * 805459861) mod 2^T`. The features are trilinearly
+//! interpolated and the levels concatenated (`L * F` outputs, level-major).
+//!
+//! The backward pass is a scatter-add into the caller's gradient buffer: one buffer per thread
+//! (as `nerf_render::train_step` keeps one per lane) makes it correct under rayon.
+
+use ndarray::{Array2, ArrayView2, ArrayViewMut2};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::{Encoding, EncodingError, Float};
+
+/// The primes of instant-ngp's spatial hash.
+pub const HASH_PRIMES: [u32; 3] = [1, 2_654_435_761, 805_459_861];
+
+/// A hash grid's shape and the box it covers.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HashGridConfig {
+    /// Levels `L`.
+    pub levels: usize,
+    /// Features per entry `F`.
+    pub features: usize,
+    /// `T`: each level's table holds at most `2^T` entries.
+    pub log2_table_size: u32,
+    /// Coarsest resolution `N_min`.
+    pub base_resolution: u32,
+    /// Finest resolution `N_max`.
+    pub finest_resolution: u32,
+    /// The box's lower corner (world units).
+    pub aabb_min: [f64; 3],
+    /// The box's upper corner.
+    pub aabb_max: [f64; 3],
+}
+
+impl Default for HashGridConfig {
+    /// instant-ngp's NeRF defaults (16 levels of 2 features, 2^19 entries, 16 to 2048) over
+    /// the Blender scenes' `[-1.5, 1.5]^3`.
+    fn default() -> Self {
+        Self {
+            levels: 16,
+            features: 2,
+            log2_table_size: 19,
+            base_resolution: 16,
+            finest_resolution: 2048,
+            aabb_min: [-1.5; 3],
+            aabb_max: [1.5; 3],
+        }
+    }
+}
+
+/// One level's layout.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+struct Level {
+    resolution: u32,
+    /// Entries in this level's table.
+    size: usize,
+    /// Dense indexing (no hash collisions).
+    dense: bool,
+    /// Offset of the level's first parameter.
+    offset: usize,
+}
+
+/// The trainable hash encoding of 3-D positions.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HashGrid<T> {
+    config: HashGridConfig,
+    levels: Vec<Level>,
+    params: Vec<T>,
+}
+
+/// Up to this many levels (the per-point scratch lives on the stack).
+const MAX_LEVELS: usize = 32;
+
+impl<T: Float> HashGrid<T> {
+    /// A grid with entries drawn uniformly from `+-1e-4` (instant-ngp's init) from `seed`.
+    ///
+    /// # Errors
+    /// [`EncodingError::Config`] for zero levels or features, more than 32 levels, `T`
+    /// outside `4..=26`, resolutions that are zero or decreasing, or an empty box.
+    pub fn new(config: HashGridConfig, seed: u64) -> Result<Self, EncodingError> {
+        let fail = |m: String| Err(EncodingError::Config(m));
+        if config.levels == 0 || config.levels > MAX_LEVELS || config.features == 0 {
+            return fail(format!(
+                "{} levels of {} features: need 1..={MAX_LEVELS} levels and at least 1 feature",
+                config.levels, config.features
+            ));
+        }
+        if !(4..=26).contains(&config.log2_table_size) {
+            return fail(format!(
+                "table size 2^{}: T must lie in 4..=26",
+                config.log2_table_size
+            ));
+        }
+        if config.base_resolution == 0 || config.finest_resolution < config.base_resolution {
+            return fail(format!(
+                "resolutions {}..{}: need 0 < base <= finest",
+                config.base_resolution, config.finest_resolution
+            ));
+        }
+        if (0..3).any(|i| {
+            !(config.aabb_min[i].is_finite()
+                && config.aabb_max[i].is_finite()
+                && config.aabb_max[i] > config.aabb_min[i])
+        }) {
+            return fail(format!(
+                "box {:?}..{:?} is empty or not finite",
+                config.aabb_min, config.aabb_max
+            ));
+        }
+        let growth = if config.levels > 1 {
+            ((f64::from(config.finest_resolution).ln() - f64::from(config.base_resolution).ln())
+                / (config.levels - 1) as f64)
+                .exp()
+        } else {
+            1.0
+        };
+        let max_size = 1usize << config.log2_table_size;
+        let mut offset = 0;
+        let levels = (0..config.levels)
+            .map(|l| {
+                let resolution = (f64::from(config.base_resolution) * growth.powi(l as i32) + 1e-9)
+                    .floor() as u32;
+                let corners = (u64::from(resolution) + 1).pow(3);
+                let dense = corners <= max_size as u64;
+                let size = if dense { corners as usize } else { max_size };
+                let level = Level {
+                    resolution,
+                    size,
+                    dense,
+                    offset,
+                };
+                offset += size * config.features;
+                level
+            })
+            .collect();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let params = (0..offset)
+            .map(|_| T::from(rng.random_range(-1e-4..1e-4)).unwrap_or_else(T::zero))
+            .collect();
+        Ok(Self {
+            config,
+            levels,
+            params,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &HashGridConfig {
+        &self.config
+    }
+
+    /// Each level's resolution.
+    pub fn resolutions(&self) -> Vec<u32> {
+        self.levels.iter().map(|l| l.resolution).collect()
+    }
+
+    /// Replaces the parameters (a checkpoint's).
+    ///
+    /// # Errors
+    /// [`EncodingError::Shape`] when the length differs.
+    pub fn set_params(&mut self, params: Vec<T>) -> Result<(), EncodingError> {
+        if params.len() != self.params.len() {
+            return Err(EncodingError::Shape {
+                what: "hash grid parameters",
+                expected: (self.params.len(), 1),
+                got: (params.len(), 1),
+            });
+        }
+        self.params = params;
+        Ok(())
+    }
+
+    fn check(
+        &self,
+        x: (usize, usize),
+        other: (usize, usize),
+        what: &'static str,
+    ) -> Result<(), EncodingError> {
+        if x.1 != 3 {
+            return Err(EncodingError::Shape {
+                what: "hash grid input (3-D positions)",
+                expected: (x.0, 3),
+                got: x,
+            });
+        }
+        let out = self.levels.len() * self.config.features;
+        if other != (x.0, out) {
+            return Err(EncodingError::Shape {
+                what,
+                expected: (x.0, out),
+                got: other,
+            });
+        }
+        Ok(())
+    }
+
+    /// Unit-cube coordinates of a point and whether each axis was inside the box.
+    fn unit(&self, p: [T; 3]) -> ([f64; 3], [bool; 3]) {
+        let mut u = [0.0; 3];
+        let mut inside = [true; 3];
+        for i in 0..3 {
+            let lo = self.config.aabb_min[i];
+            let v = (p[i].to_f64().unwrap_or(f64::NAN) - lo) / (self.config.aabb_max[i] - lo);
+            // NaN clamps to 0 too (a NaN position must not index out of bounds).
+            let c = if v.is_nan() { 0.0 } else { v.clamp(0.0, 1.0) };
+            inside[i] = c == v;
+            u[i] = c;
+        }
+        (u, inside)
+    }
+
+    /// The 8 corner entry indices of level `level` around `u`, the cell fractions.
+    fn corners(level: &Level, u: &[f64; 3]) -> ([usize; 8], [f64; 3]) {
+        let n = level.resolution;
+        let mut cell = [0u32; 3];
+        let mut frac = [0.0; 3];
+        for i in 0..3 {
+            let pos = u[i] * f64::from(n);
+            let c = (pos.floor() as u32).min(n.saturating_sub(1));
+            cell[i] = c;
+            frac[i] = pos - f64::from(c);
+        }
+        let mut idx = [0usize; 8];
+        for (k, slot) in idx.iter_mut().enumerate() {
+            let c = [
+                cell[0] + (k & 1) as u32,
+                cell[1] + ((k >> 1) & 1) as u32,
+                cell[2] + ((k >> 2) & 1) as u32,
+            ];
+            *slot = if level.dense {
+                let side = n as usize + 1;
+                c[0] as usize + side * (c[1] as usize + side * c[2] as usize)
+            } else {
+                let h = c[0].wrapping_mul(HASH_PRIMES[0])
+                    ^ c[1].wrapping_mul(HASH_PRIMES[1])
+                    ^ c[2].wrapping_mul(HASH_PRIMES[2]);
+                h as usize & (level.size - 1)
+            };
+        }
+        (idx, frac)
+    }
+
+    /// Trilinear weights of the 8 corners.
+    fn weights(frac: &[f64; 3]) -> [f64; 8] {
+        std::array::from_fn(|k| {
+            (0..3)
+                .map(|i| {
+                    if (k >> i) & 1 == 1 {
+                        frac[i]
+                    } else {
+                        1.0 - frac[i]
+                    }
+                })
+                .product()
+        })
+    }
+}
+
+impl<T: Float> Encoding<T> for HashGrid<T> {
+    fn input_dim(&self) -> usize {
+        3
+    }
+
+    fn output_dim(&self) -> usize {
+        self.levels.len() * self.config.features
+    }
+
+    fn encode_into(
+        &self,
+        x: &ArrayView2<'_, T>,
+        out: &mut ArrayViewMut2<'_, T>,
+    ) -> Result<(), EncodingError> {
+        self.check(x.dim(), out.dim(), "hash grid output")?;
+        let f = self.config.features;
+        for (row, mut o) in x.rows().into_iter().zip(out.rows_mut()) {
+            let (u, _) = self.unit([row[0], row[1], row[2]]);
+            for (l, level) in self.levels.iter().enumerate() {
+                let (idx, frac) = Self::corners(level, &u);
+                let w = Self::weights(&frac);
+                for j in 0..f {
+                    let mut acc = 0.0_f64;
+                    for k in 0..8 {
+                        acc += w[k]
+                            * self.params[level.offset + idx[k] * f + j]
+                                .to_f64()
+                                .unwrap_or(0.0);
+                    }
+                    o[l * f + j] = T::from(acc).unwrap_or_else(T::zero);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn backward(
+        &self,
+        x: &ArrayView2<'_, T>,
+        d_out: &ArrayView2<'_, T>,
+        d_params: &mut [T],
+    ) -> Result<Array2<T>, EncodingError> {
+        self.check(x.dim(), d_out.dim(), "hash grid output gradient")?;
+        if d_params.len() != self.params.len() {
+            return Err(EncodingError::Shape {
+                what: "hash grid parameter gradients",
+                expected: (self.params.len(), 1),
+                got: (d_params.len(), 1),
+            });
+        }
+        let f = self.config.features;
+        let mut dx = Array2::zeros(x.dim());
+        for ((row, g), mut dxr) in x.rows().into_iter().zip(d_out.rows()).zip(dx.rows_mut()) {
+            let (u, inside) = self.unit([row[0], row[1], row[2]]);
+            let mut du = [0.0_f64; 3];
+            for (l, level) in self.levels.iter().enumerate() {
+                let (idx, frac) = Self::corners(level, &u);
+                let w = Self::weights(&frac);
+                let n = f64::from(level.resolution);
+                for j in 0..f {
+                    let gj = g[l * f + j].to_f64().unwrap_or(0.0);
+                    if gj == 0.0 {
+                        continue;
+                    }
+                    for k in 0..8 {
+                        let slot = &mut d_params[level.offset + idx[k] * f + j];
+                        *slot = *slot + T::from(w[k] * gj).unwrap_or_else(T::zero);
+                        let value = self.params[level.offset + idx[k] * f + j]
+                            .to_f64()
+                            .unwrap_or(0.0);
+                        // d w_k / d frac_i: the other two factors, signed by the corner's side.
+                        for (i, d) in du.iter_mut().enumerate() {
+                            let mut dw = if (k >> i) & 1 == 1 { 1.0 } else { -1.0 };
+                            for (m, fr) in frac.iter().enumerate() {
+                                if m != i {
+                                    dw *= if (k >> m) & 1 == 1 { *fr } else { 1.0 - fr };
+                                }
+                            }
+                            *d += dw * n * value * gj;
+                        }
+                    }
+                }
+            }
+            for i in 0..3 {
+                if inside[i] {
+                    let span = self.config.aabb_max[i] - self.config.aabb_min[i];
+                    dxr[i] = T::from(du[i] / span).unwrap_or_else(T::zero);
+                }
+            }
+        }
+        Ok(dx)
+    }
+
+    fn num_params(&self) -> usize {
+        self.params.len()
+    }
+
+    fn params(&self) -> &[T] {
+        &self.params
+    }
+
+    fn params_mut(&mut self) -> &mut [T] {
+        &mut self.params
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn small() -> HashGrid<f64> {
+        // Levels 2, 3, 5, 8 with T = 5 (32 entries): the first two dense, the rest hashed.
+        let mut g = HashGrid::<f64>::new(
+            HashGridConfig {
+                levels: 4,
+                features: 2,
+                log2_table_size: 6,
+                base_resolution: 2,
+                finest_resolution: 8,
+                aabb_min: [-1.0, -2.0, 0.0],
+                aabb_max: [1.0, 2.0, 3.0],
+            },
+            7,
+        )
+        .unwrap();
+        // Larger entries than the init so that input gradients are well above rounding.
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        for p in g.params_mut() {
+            *p = rng.random_range(-1.0..1.0);
+        }
+        g
+    }
+
+    fn points() -> Array2<f64> {
+        Array2::from_shape_fn((6, 3), |(i, j)| {
+            let base = [0.13, -0.71, 1.37];
+            base[j] + 0.173 * i as f64 * (j as f64 + 1.0) - 0.3
+        })
+    }
+
+    #[test]
+    fn layout_dense_then_hashed() {
+        let g = small();
+        assert_eq!(g.resolutions(), vec![2, 3, 5, 8]);
+        let dense: Vec<bool> = g.levels.iter().map(|l| l.dense).collect();
+        assert_eq!(dense, vec![true, true, false, false]);
+        assert_eq!(g.num_params(), 2 * (27 + 64 + 64 + 64));
+        assert_eq!(Encoding::<f64>::output_dim(&g), 8);
+    }
+
+    #[test]
+    fn interpolates_corner_values_exactly() {
+        let g = small();
+        // At a grid corner of level 0 (resolution 2): the corner's features.
+        let x = Array2::from_shape_vec((1, 3), vec![0.0, 0.0, 1.5]).unwrap();
+        let y = g.encode(&x.view()).unwrap();
+        let level = g.levels[0];
+        let corner = 1 + 3 * (1 + 3);
+        for j in 0..2 {
+            assert!((y[[0, j]] - g.params[level.offset + corner * 2 + j]).abs() < 1e-15);
+        }
+    }
+
+    /// Central differences of a random linear functional, for every table entry touched and
+    /// every input coordinate.
+    #[test]
+    fn backward_matches_finite_differences() {
+        let mut g = small();
+        let x = points();
+        let w = Array2::from_shape_fn((6, 8), |(i, j)| ((i * 7 + j * 3) % 11) as f64 / 11.0 - 0.4);
+        let loss = |g: &HashGrid<f64>, x: &Array2<f64>| (g.encode(&x.view()).unwrap() * &w).sum();
+        let mut dp = vec![0.0; g.num_params()];
+        let dx = g.backward(&x.view(), &w.view(), &mut dp).unwrap();
+        let h = 1e-6;
+        let touched: Vec<usize> = (0..dp.len()).filter(|&i| dp[i] != 0.0).collect();
+        assert!(touched.len() > 20);
+        for &i in &touched {
+            let p0 = g.params[i];
+            g.params[i] = p0 + h;
+            let lp = loss(&g, &x);
+            g.params[i] = p0 - h;
+            let lm = loss(&g, &x);
+            g.params[i] = p0;
+            let numeric = (lp - lm) / (2.0 * h);
+            assert!(
+                (numeric - dp[i]).abs() < 1e-7,
+                "entry {i}: {numeric} vs {}",
+                dp[i]
+            );
+        }
+        // An untouched entry has no effect.
+        let untouched = (0..dp.len()).find(|&i| dp[i] == 0.0).unwrap();
+        g.params[untouched] += 1.0;
+        assert_eq!(loss(&g, &x), loss(&small(), &x));
+        let g = small();
+        for r in 0..6 {
+            for c in 0..3 {
+                let (mut xp, mut xm) = (x.clone(), x.clone());
+                xp[[r, c]] += h;
+                xm[[r, c]] -= h;
+                let numeric = (loss(&g, &xp) - loss(&g, &xm)) / (2.0 * h);
+                assert!(
+                    (numeric - dx[[r, c]]).abs() < 1e-5 * (1.0 + numeric.abs()),
+                    "x[{r},{c}]: {numeric} vs {}",
+                    dx[[r, c]]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn outside_the_box_clamps_and_nan_is_safe() {
+        let g = small();
+        let x = Array2::from_shape_vec((2, 3), vec![5.0, -9.0, 1.0, f64::NAN, 0.0, 1.0]).unwrap();
+        let y = g.encode(&x.view()).unwrap();
+        assert!(y.iter().all(|v| v.is_finite()));
+        let mut dp = vec![0.0; g.num_params()];
+        let dx = g
+            .backward(&x.view(), &Array2::ones((2, 8)).view(), &mut dp)
+            .unwrap();
+        // Clamped axes get no input gradient.
+        assert_eq!((dx[[0, 0]], dx[[0, 1]]), (0.0, 0.0));
+        assert!(
+            HashGrid::<f32>::new(
+                HashGridConfig {
+                    levels: 0,
+                    ..Default::default()
+                },
+                0
+            )
+            .is_err()
+        );
+        assert!(
+            HashGrid::<f32>::new(
+                HashGridConfig {
+                    aabb_max: [1.0, 1.0, -2.0],
+                    ..Default::default()
+                },
+                0
+            )
+            .is_err()
+        );
+    }
+}
