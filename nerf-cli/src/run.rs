@@ -135,7 +135,15 @@ impl Run {
         }
         let metadata =
             serde_json::to_string(&serde_json::json!({ "run": self.config, "train": train }))?;
-        nerf_mlp::save_checkpoint(&checkpoint_path(dir), &Checkpoint { networks, metadata })?;
+        let arrays = vec![];
+        nerf_mlp::save_checkpoint(
+            &checkpoint_path(dir),
+            &Checkpoint {
+                networks,
+                arrays,
+                metadata,
+            },
+        )?;
         Ok(())
     }
 
@@ -189,6 +197,7 @@ impl Run {
             },
             background: self.config.background,
             chunk_rays: 256,
+            march: None,
         }
     }
 

@@ -21,11 +21,25 @@ pub struct NetworkState<T> {
     pub adam: Option<Adam<T>>,
 }
 
+/// A named flat parameter array (a trainable encoding's table, an occupancy grid) with its
+/// optimizer state, if any.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ArrayState<T> {
+    /// The name; stored as `NAME.values`.
+    pub name: String,
+    /// The values.
+    pub values: Vec<T>,
+    /// Their Adam state.
+    pub adam: Option<Adam<T>>,
+}
+
 /// What a checkpoint file holds.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Checkpoint<T> {
     /// The networks.
     pub networks: Vec<NetworkState<T>>,
+    /// Other parameter arrays.
+    pub arrays: Vec<ArrayState<T>>,
     /// Caller-defined metadata (the CLI stores its run state as JSON here).
     pub metadata: String,
 }
@@ -39,7 +53,16 @@ struct Header {
     version: u32,
     dtype: String,
     networks: Vec<NetworkHeader>,
+    #[serde(default)]
+    arrays: Vec<ArrayHeader>,
     metadata: String,
+}
+
+#[derive(Serialize, Deserialize)]
+struct ArrayHeader {
+    name: String,
+    len: u64,
+    adam: Option<AdamHeader>,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -100,6 +123,18 @@ pub fn save_checkpoint<T: Scalar>(path: &Path, checkpoint: &Checkpoint<T>) -> Re
                 }),
             })
             .collect(),
+        arrays: checkpoint
+            .arrays
+            .iter()
+            .map(|a| ArrayHeader {
+                name: a.name.clone(),
+                len: a.values.len() as u64,
+                adam: a.adam.as_ref().map(|adam| AdamHeader {
+                    config: *adam.config(),
+                    step: adam.step_count(),
+                }),
+            })
+            .collect(),
         metadata: checkpoint.metadata.clone(),
     };
     let json =
@@ -128,6 +163,19 @@ pub fn save_checkpoint<T: Scalar>(path: &Path, checkpoint: &Checkpoint<T>) -> Re
                 let (m, v) = adam.moments();
                 put(w, &format!("{}.adam_m", net.name), &[m.len() as u64], m)?;
                 put(w, &format!("{}.adam_v", net.name), &[v.len() as u64], v)?;
+            }
+        }
+        for a in &checkpoint.arrays {
+            put(
+                w,
+                &format!("{}.values", a.name),
+                &[a.values.len() as u64],
+                &a.values,
+            )?;
+            if let Some(adam) = &a.adam {
+                let (m, v) = adam.moments();
+                put(w, &format!("{}.adam_m", a.name), &[m.len() as u64], m)?;
+                put(w, &format!("{}.adam_v", a.name), &[v.len() as u64], v)?;
             }
         }
         Ok(())
@@ -270,8 +318,30 @@ pub fn load_checkpoint<T: Scalar>(path: &Path) -> Result<Checkpoint<T>, MlpError
             adam,
         });
     }
+    let mut arrays = Vec::new();
+    for a in header.arrays {
+        let n = [a.len];
+        let values = read_array(&mut archive, path, &format!("{}.values", a.name), &n)?;
+        let adam = match a.adam {
+            Some(h) => {
+                let m = read_array(&mut archive, path, &format!("{}.adam_m", a.name), &n)?;
+                let v = read_array(&mut archive, path, &format!("{}.adam_v", a.name), &n)?;
+                Some(
+                    Adam::from_state(h.config, m, v, h.step)
+                        .map_err(|e| MlpError::bad_file(path, e.to_string()))?,
+                )
+            }
+            None => None,
+        };
+        arrays.push(ArrayState {
+            name: a.name,
+            values,
+            adam,
+        });
+    }
     Ok(Checkpoint {
         networks,
+        arrays,
         metadata: header.metadata,
     })
 }

@@ -8,8 +8,10 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 use crate::composite::{Composite, DensityActivation, RaySamples, composite};
+use crate::occupancy::Marcher;
 use crate::sampling::{Spacing, merge_sorted, ray_rng, sample_pdf, stratified};
 use crate::{Ray, RenderError};
+use std::sync::Arc;
 
 /// A radiance field: a network with its position and (optional) direction encodings.
 #[derive(Clone, Copy)]
@@ -56,7 +58,16 @@ pub struct RenderConfig {
     /// Rays per network call; bounds memory (about 0.6 KiB per sample and thread for the
     /// original network at inference).
     pub chunk_rays: usize,
+    /// Ray marching through an occupancy grid instead of stratified + hierarchical sampling
+    /// (no fine pass; inference stops a ray once its transmittance is below
+    /// [`EARLY_STOP_TRANSMITTANCE`]).
+    pub march: Option<Arc<Marcher>>,
 }
+
+/// Inference stops marching a ray once this little light is left.
+pub const EARLY_STOP_TRANSMITTANCE: f32 = 1e-4;
+/// Samples per ray evaluated per round of early-terminated marching.
+const MARCH_ROUND: usize = 16;
 
 impl Default for RenderConfig {
     /// The original NeRF at test time on Blender scenes: near 2, far 6, 64 + 128 samples,
@@ -73,6 +84,7 @@ impl Default for RenderConfig {
             density_activation: DensityActivation::Relu,
             background: [1.0; 3],
             chunk_rays: 256,
+            march: None,
         }
     }
 }
@@ -167,6 +179,8 @@ fn composite_all(
     rngs: &mut [ChaCha8Rng],
     config: &RenderConfig,
     first_ray: usize,
+    steps: Option<&[f32]>,
+    background: [f32; 3],
 ) -> Result<Vec<Composite>, RenderError> {
     let mut offset = 0;
     let mut out = Vec::with_capacity(rays.len());
@@ -184,16 +198,107 @@ fn composite_all(
             raw_density: raw,
             rgb: &rgb[offset..offset + n],
             direction_norm: ray.direction_norm(),
+            step: steps.map(|s| s[r]),
         };
         out.push(composite(
             &samples,
-            config.background,
+            background,
             config.density_activation,
             first_ray + r,
         )?);
         offset += n;
     }
     Ok(out)
+}
+
+/// Marching through occupied cells in rounds of [`MARCH_ROUND`] samples per ray, each round
+/// composited on black and folded into the running colour, depth and transmittance; a ray
+/// stops once its transmittance is below [`EARLY_STOP_TRANSMITTANCE`] (at inference).
+fn render_chunk_marched(
+    field: &Field<'_>,
+    rays: &[Ray],
+    config: &RenderConfig,
+    marcher: &Marcher,
+    seed: u64,
+    first_ray: usize,
+) -> Result<Vec<RenderedRay>, RenderError> {
+    let mut rngs: Vec<ChaCha8Rng> = (0..rays.len())
+        .map(|i| ray_rng(seed, (first_ray + i) as u64))
+        .collect();
+    let planned: Vec<(Vec<f32>, f32)> = rays
+        .iter()
+        .zip(rngs.iter_mut())
+        .map(|(ray, rng)| {
+            marcher.samples(ray, config.near, config.far, config.perturb.then_some(rng))
+        })
+        .collect();
+    let n = rays.len();
+    let mut rgb = vec![[0.0_f64; 3]; n];
+    let mut depth = vec![0.0_f64; n];
+    let mut transmittance = vec![1.0_f64; n];
+    let mut weights: Vec<Vec<f32>> = vec![Vec::new(); n];
+    let mut next = vec![0usize; n];
+    let stop = if config.perturb {
+        0.0
+    } else {
+        f64::from(EARLY_STOP_TRANSMITTANCE)
+    };
+    loop {
+        let alive: Vec<usize> = (0..n)
+            .filter(|&r| {
+                next[r] < planned[r].0.len() && transmittance[r] >= stop.max(f64::MIN_POSITIVE)
+            })
+            .collect();
+        if alive.is_empty() {
+            break;
+        }
+        let seg_rays: Vec<Ray> = alive.iter().map(|&r| rays[r]).collect();
+        let seg_t: Vec<Vec<f32>> = alive
+            .iter()
+            .map(|&r| {
+                let ts = &planned[r].0;
+                ts[next[r]..(next[r] + MARCH_ROUND).min(ts.len())].to_vec()
+            })
+            .collect();
+        let steps: Vec<f32> = alive.iter().map(|&r| planned[r].1).collect();
+        let (mut density, seg_rgb) = query(field, &seg_rays, &seg_t)?;
+        let mut seg_rngs: Vec<ChaCha8Rng> = alive.iter().map(|&r| rngs[r].clone()).collect();
+        let parts = composite_all(
+            &seg_rays,
+            &seg_t,
+            &mut density,
+            &seg_rgb,
+            &mut seg_rngs,
+            config,
+            first_ray,
+            Some(&steps),
+            [0.0; 3],
+        )?;
+        for ((&r, part), (ts, rng)) in alive.iter().zip(parts).zip(seg_t.iter().zip(seg_rngs)) {
+            let t_prev = transmittance[r];
+            for c in 0..3 {
+                rgb[r][c] += t_prev * f64::from(part.rgb[c]);
+            }
+            depth[r] += t_prev * f64::from(part.depth);
+            weights[r].extend(part.weights.iter().map(|w| (f64::from(*w) * t_prev) as f32));
+            transmittance[r] = t_prev * (1.0 - f64::from(part.opacity)).max(0.0);
+            next[r] += ts.len();
+            rngs[r] = rng;
+        }
+    }
+    Ok((0..n)
+        .map(|r| RenderedRay {
+            coarse: Composite {
+                rgb: std::array::from_fn(|c| {
+                    (rgb[r][c] + transmittance[r] * f64::from(config.background[c])) as f32
+                }),
+                depth: depth[r] as f32,
+                opacity: (1.0 - transmittance[r]) as f32,
+                weights: std::mem::take(&mut weights[r]),
+            },
+            fine: None,
+        })
+        .collect())
 }
 
 fn render_chunk(
@@ -228,6 +333,8 @@ fn render_chunk(
         &mut rngs,
         config,
         first_ray,
+        None,
+        config.background,
     )?;
     let fine_out = match fine {
         Some(field) if config.fine_samples > 0 && config.coarse_samples >= 3 => {
@@ -252,6 +359,8 @@ fn render_chunk(
                 &mut rngs,
                 config,
                 first_ray,
+                None,
+                config.background,
             )?)
         }
         _ => None,
@@ -292,7 +401,10 @@ pub fn render_rays(
     let chunks: Vec<Vec<RenderedRay>> = rays
         .par_chunks(config.chunk_rays)
         .enumerate()
-        .map(|(c, chunk)| render_chunk(coarse, fine, chunk, config, seed, c * config.chunk_rays))
+        .map(|(c, chunk)| match &config.march {
+            Some(m) => render_chunk_marched(coarse, chunk, config, m, seed, c * config.chunk_rays),
+            None => render_chunk(coarse, fine, chunk, config, seed, c * config.chunk_rays),
+        })
         .collect::<Result<_, _>>()?;
     Ok(chunks.into_iter().flatten().collect())
 }

@@ -134,8 +134,21 @@ impl PassBuffers {
         scale: f32,
         first_ray: usize,
         grads: &mut FieldGradients,
+        steps: Option<&[f32]>,
     ) -> Result<(f64, Vec<Vec<f32>>), RenderError> {
         let n: usize = t.iter().map(Vec::len).sum();
+        if n == 0 {
+            // No ray has a sample (all in empty space): each shows the background.
+            let se = targets
+                .iter()
+                .map(|tg| {
+                    (0..3)
+                        .map(|k| f64::from(config.background[k] - tg[k]).powi(2))
+                        .sum::<f64>()
+                })
+                .sum();
+            return Ok((se, vec![Vec::new(); rays.len()]));
+        }
         ensure(&mut self.points, (n, 3));
         ensure(&mut self.dirs, (n, 3));
         fill_samples(rays, t, &mut self.points, &mut self.dirs);
@@ -188,6 +201,7 @@ impl PassBuffers {
                 raw_density: &self.raw[offset..offset + len],
                 rgb: &rgb[offset..offset + len],
                 direction_norm: ray.direction_norm(),
+                step: steps.map(|s| s[r]),
             };
             let ray_index = first_ray + r;
             let c = composite(
@@ -315,19 +329,33 @@ fn lane_step(
         let mut rngs: Vec<ChaCha8Rng> = (0..rays.len())
             .map(|i| ray_rng(seed, (first + i) as u64))
             .collect();
-        let t_coarse: Vec<Vec<f32>> = rngs
-            .iter_mut()
-            .map(|rng| {
-                stratified(
-                    config.near,
-                    config.far,
-                    config.coarse_samples,
-                    config.spacing,
-                    config.perturb.then_some(rng),
-                )
-            })
-            .collect();
-        lane.samples += rays.len() * config.coarse_samples;
+        let (t_coarse, steps): (Vec<Vec<f32>>, Option<Vec<f32>>) = match &config.march {
+            Some(m) => {
+                let (t, s) = rays
+                    .iter()
+                    .zip(rngs.iter_mut())
+                    .map(|(ray, rng)| {
+                        m.samples(ray, config.near, config.far, config.perturb.then_some(rng))
+                    })
+                    .unzip();
+                (t, Some(s))
+            }
+            None => (
+                rngs.iter_mut()
+                    .map(|rng| {
+                        stratified(
+                            config.near,
+                            config.far,
+                            config.coarse_samples,
+                            config.spacing,
+                            config.perturb.then_some(rng),
+                        )
+                    })
+                    .collect(),
+                None,
+            ),
+        };
+        lane.samples += t_coarse.iter().map(Vec::len).sum::<usize>();
         let (se, weights) = lane.coarse.run(
             coarse,
             rays,
@@ -338,10 +366,12 @@ fn lane_step(
             scale,
             first,
             &mut lane.grad_coarse,
+            steps.as_deref(),
         )?;
         lane.squared_error[0] += se;
-        if let Some(field) = fine.filter(|_| config.fine_samples > 0 && config.coarse_samples >= 3)
-        {
+        if let Some(field) = fine.filter(|_| {
+            config.march.is_none() && config.fine_samples > 0 && config.coarse_samples >= 3
+        }) {
             let t_fine: Vec<Vec<f32>> = t_coarse
                 .iter()
                 .zip(&weights)
@@ -368,6 +398,7 @@ fn lane_step(
                 scale,
                 first,
                 &mut lane.grad_fine,
+                None,
             )?;
             lane.squared_error[1] += se;
         }
@@ -403,7 +434,9 @@ pub fn train_step(
     let per_lane = rays.len().div_ceil(lanes);
     // The mean over rays and channels.
     let scale = 1.0 / (3.0 * rays.len() as f32);
-    let fine = fine.filter(|_| config.fine_samples > 0 && config.coarse_samples >= 3);
+    let fine = fine.filter(|_| {
+        config.march.is_none() && config.fine_samples > 0 && config.coarse_samples >= 3
+    });
     workspace
         .lanes
         .par_iter_mut()

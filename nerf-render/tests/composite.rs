@@ -35,6 +35,7 @@ fn loss(r: &Ray, act: DensityActivation, g: ([f32; 3], f32, f32)) -> f64 {
         raw_density: &r.raw,
         rgb: &r.rgb,
         direction_norm: 1.3,
+        step: None,
     };
     let c = composite(&s, [0.2, 0.5, 0.9], act, 0).unwrap();
     (0..3)
@@ -65,6 +66,7 @@ fn backward_matches_finite_differences() {
             raw_density: &r.raw,
             rgb: &r.rgb,
             direction_norm: 1.3,
+            step: None,
         };
         let grads = composite_backward(&s, [0.2, 0.5, 0.9], act, 0, g.0, g.1, g.2).unwrap();
         let h = 1e-2;
@@ -143,6 +145,7 @@ fn extremes_stay_finite() {
                 raw_density: &raw,
                 rgb: &colours,
                 direction_norm: 1.0,
+                step: None,
             };
             let c = composite(&s, bg, DensityActivation::Relu, 0).unwrap();
             let g =
@@ -157,6 +160,7 @@ fn extremes_stay_finite() {
         raw_density: &[0.0; 4],
         rgb: &colours,
         direction_norm: 1.0,
+        step: None,
     };
     let c = composite(&s, [0.25, 0.5, 0.75], DensityActivation::Relu, 0).unwrap();
     assert_eq!(
@@ -169,6 +173,7 @@ fn extremes_stay_finite() {
         raw_density: &[f32::INFINITY, 5.0, 5.0, 5.0],
         rgb: &colours,
         direction_norm: 1.0,
+        step: None,
     };
     let c = composite(&s, bg, DensityActivation::Relu, 0).unwrap();
     assert_eq!(c.weights, vec![1.0, 0.0, 0.0, 0.0]);
@@ -182,6 +187,7 @@ fn extremes_stay_finite() {
         raw_density: &[1e-30, 0.0],
         rgb: &colours[..2],
         direction_norm: 1.0,
+        step: None,
     };
     let c = composite(&s, bg, DensityActivation::Relu, 0).unwrap();
     assert!((c.weights[0] - 1e-30).abs() < 1e-36, "{}", c.weights[0]);
@@ -194,6 +200,7 @@ fn nan_from_the_network_is_reported() {
         raw_density: &[0.1, f32::NAN, 0.1],
         rgb: &[[0.5; 3]; 3],
         direction_norm: 1.0,
+        step: None,
     };
     let err = composite(&s, [1.0; 3], DensityActivation::Relu, 17).unwrap_err();
     assert!(
@@ -213,6 +220,7 @@ fn nan_from_the_network_is_reported() {
         raw_density: &[0.1, 0.1],
         rgb: &[[0.5; 3], [0.5, f32::NAN, 0.5]],
         direction_norm: 1.0,
+        step: None,
     };
     let err = composite(&s, [1.0; 3], DensityActivation::Relu, 3).unwrap_err();
     assert!(
@@ -232,6 +240,7 @@ fn nan_from_the_network_is_reported() {
         raw_density: &[0.1],
         rgb: &[[0.5; 3]; 2],
         direction_norm: 1.0,
+        step: None,
     };
     assert!(matches!(
         composite(&s, [1.0; 3], DensityActivation::Relu, 0),
@@ -251,7 +260,7 @@ proptest! {
         let mut t: Vec<f32> = (0..raw.len()).map(|_| rng.random_range(2.0..6.0)).collect();
         t.sort_by(f32::total_cmp);
         let rgb: Vec<[f32; 3]> = (0..raw.len()).map(|_| [rng.random(), rng.random(), rng.random()]).collect();
-        let s = RaySamples { t: &t, raw_density: &raw, rgb: &rgb, direction_norm: norm };
+        let s = RaySamples { t: &t, raw_density: &raw, rgb: &rgb, direction_norm: norm, step: None };
         for act in [DensityActivation::Relu, DensityActivation::Softplus] {
             let c = composite(&s, [1.0; 3], act, 0).unwrap();
             prop_assert!(c.weights.iter().all(|&w| w >= 0.0));

@@ -235,3 +235,136 @@ fn adam_fits_a_constant_colour() {
     let (first, last) = (losses[0], *losses.last().unwrap());
     assert!(last < first / 100.0, "loss {first} -> {last}");
 }
+
+/// A hash grid and spherical harmonics field, marched through an occupancy grid: the hash
+/// table's gradient (a scatter-add per lane) against central differences, and against a
+/// single lane.
+#[test]
+fn marched_hash_grid_gradients() {
+    use nerf_encoding::{HashGrid, HashGridConfig, SphericalHarmonics};
+    use nerf_render::{Aabb, Marcher, OccupancyGrid};
+    use std::sync::Arc;
+    let s = setup();
+    let mut grid = HashGrid::<f32>::new(
+        HashGridConfig {
+            levels: 4,
+            features: 2,
+            log2_table_size: 10,
+            base_resolution: 4,
+            finest_resolution: 16,
+            aabb_min: [-1.5; 3],
+            aabb_max: [1.5; 3],
+        },
+        1,
+    )
+    .unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    for p in grid.params_mut() {
+        *p = rng.random_range(-0.5..0.5);
+    }
+    let sh = SphericalHarmonics::new(4).unwrap();
+    let config = MlpConfig {
+        width: 16,
+        depth: 1,
+        colour_width: 16,
+        ..MlpConfig::small(8, 16)
+    };
+    let mut mlp = Mlp::<f32>::new(config, 2).unwrap();
+    let alpha = mlp.layers().iter().position(|l| l.name == "alpha").unwrap();
+    mlp.layer_params_mut(alpha).1.fill(1.0);
+    let aabb = Aabb {
+        min: [-1.5; 3],
+        max: [1.5; 3],
+    };
+    let mut occupancy = OccupancyGrid::new(aabb, 8, 0.01);
+    // Half the cells empty, so marching skips some.
+    let dens: Vec<f32> = (0..512)
+        .map(|i| if i % 2 == 0 { 1.0 } else { 0.0 })
+        .collect();
+    occupancy.update(&dens, 0.9).unwrap();
+    let cfg = RenderConfig {
+        fine_samples: 0,
+        perturb: true,
+        raw_noise_std: 0.0,
+        density_activation: DensityActivation::Softplus,
+        chunk_rays: 4,
+        march: Some(Arc::new(Marcher {
+            grid: occupancy,
+            step: 0.05,
+            max_samples: 512,
+            dense: false,
+        })),
+        ..RenderConfig::default()
+    };
+    let mut ws1 = TrainWorkspace::new(1);
+    let mut ws3 = TrainWorkspace::new(3);
+    let (st1, st3) = {
+        let f = Field {
+            mlp: &mlp,
+            position_encoding: &grid,
+            direction_encoding: Some(&sh as &dyn Encoding<f32>),
+        };
+        (
+            train_step(&f, None, &s.rays, &s.targets, &cfg, 3, &mut ws1).unwrap(),
+            train_step(&f, None, &s.rays, &s.targets, &cfg, 3, &mut ws3).unwrap(),
+        )
+    };
+    assert_eq!(st1.loss, st3.loss);
+    assert!(
+        st1.samples > 0 && st1.samples < s.rays.len() * 100,
+        "{}",
+        st1.samples
+    );
+    let g1 = &ws1.coarse.position_encoding;
+    let g3 = &ws3.coarse.position_encoding;
+    let scale = g1.iter().map(|x| x.abs()).fold(0.0_f32, f32::max);
+    assert!(scale > 0.0);
+    let worst = g1
+        .iter()
+        .zip(g3)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f32::max);
+    assert!(
+        worst <= 1e-5 * scale,
+        "lanes changed the hash gradient by {worst}"
+    );
+    // Directional derivative along (gradient + random) against central differences.
+    let grad = g1.clone();
+    let unit = |v: Vec<f32>| {
+        let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+        v.into_iter().map(|x| x / n).collect::<Vec<f32>>()
+    };
+    let r = unit(grad.iter().map(|_| rng.random::<f32>() - 0.5).collect());
+    let v = unit(
+        unit(grad.clone())
+            .iter()
+            .zip(&r)
+            .map(|(g, r)| g + r)
+            .collect(),
+    );
+    let analytic: f64 = grad
+        .iter()
+        .zip(&v)
+        .map(|(g, x)| f64::from(*g) * f64::from(*x))
+        .sum();
+    let h = 2e-3_f32;
+    let mut eval = |sign: f32| {
+        let p0 = grid.params().to_vec();
+        for (p, x) in grid.params_mut().iter_mut().zip(&v) {
+            *p += sign * h * x;
+        }
+        let f = Field {
+            mlp: &mlp,
+            position_encoding: &grid,
+            direction_encoding: Some(&sh as &dyn Encoding<f32>),
+        };
+        let l = loss(&f, None, &s.rays, &s.targets, &cfg, 3)
+            .unwrap()
+            .coarse_mse;
+        grid.params_mut().copy_from_slice(&p0);
+        l
+    };
+    let numeric = (eval(1.0) - eval(-1.0)) / (2.0 * f64::from(h));
+    let rel = (numeric - analytic).abs() / analytic.abs();
+    assert!(rel < 0.02, "analytic {analytic}, numeric {numeric}");
+}

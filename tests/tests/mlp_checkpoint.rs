@@ -4,8 +4,8 @@
 
 use ndarray::Array2;
 use nerf_mlp::{
-    Adam, AdamConfig, Checkpoint, Mlp, MlpConfig, MlpError, NetworkState, load_checkpoint,
-    save_checkpoint,
+    Adam, AdamConfig, ArrayState, Checkpoint, Mlp, MlpConfig, MlpError, NetworkState,
+    load_checkpoint, save_checkpoint,
 };
 use npyz::WriterBuilder;
 use rand::{Rng, SeedableRng};
@@ -35,6 +35,7 @@ fn trained_state(seed: u64) -> (NetworkState<f32>, Array2<f32>, Array2<f32>) {
 fn save_single(path: &std::path::Path, state: NetworkState<f32>) {
     let ckpt = Checkpoint {
         networks: vec![state],
+        arrays: vec![],
         metadata: String::new(),
     };
     save_checkpoint(path, &ckpt).unwrap();
@@ -50,8 +51,24 @@ fn save_load_is_bit_identical() {
         mlp: Mlp::<f32>::new(MlpConfig::tiny(9), 2).unwrap(),
         adam: None,
     };
+    let mut grid_adam = Adam::new(AdamConfig::default(), 5).unwrap();
+    grid_adam
+        .step(&mut [0.5; 5], &[0.1, -0.2, 0.0, 0.3, 1.0], 1e-2)
+        .unwrap();
     let ckpt = Checkpoint {
         networks: vec![state.clone(), tiny.clone()],
+        arrays: vec![
+            ArrayState {
+                name: "hash_grid".into(),
+                values: vec![1.0, -2.5, 3.25, f32::MIN_POSITIVE, 7.0],
+                adam: Some(grid_adam),
+            },
+            ArrayState {
+                name: "occupancy".into(),
+                values: vec![0.0; 3],
+                adam: None,
+            },
+        ],
         metadata: r#"{"step": 3}"#.into(),
     };
     save_checkpoint(&path, &ckpt).unwrap();

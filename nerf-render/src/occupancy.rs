@@ -1,0 +1,375 @@
+//! Skipping empty space: a scene box from the cameras, an occupancy grid over it updated from
+//! the network's density (instant-ngp's scheme: decayed maximum, threshold), and ray marching
+//! that samples only occupied cells.
+
+use nerf_pose::nalgebra::{Point3, Vector3};
+use nerf_pose::{CameraToWorld, Intrinsics};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::{Ray, RenderError};
+
+/// An axis-aligned box.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Aabb {
+    /// Lower corner.
+    pub min: [f32; 3],
+    /// Upper corner.
+    pub max: [f32; 3],
+}
+
+impl Aabb {
+    /// The length of the diagonal.
+    pub fn diagonal(&self) -> f32 {
+        (0..3)
+            .map(|i| (self.max[i] - self.min[i]).powi(2))
+            .sum::<f32>()
+            .sqrt()
+    }
+
+    /// The `t` interval where `ray` is inside the box (slab method), if any.
+    pub fn ray_interval(&self, ray: &Ray) -> Option<(f32, f32)> {
+        let (mut t0, mut t1) = (f32::NEG_INFINITY, f32::INFINITY);
+        for i in 0..3 {
+            let (o, d) = (ray.origin[i], ray.direction[i]);
+            if d.abs() < 1e-12 {
+                if o < self.min[i] || o > self.max[i] {
+                    return None;
+                }
+                continue;
+            }
+            let (a, b) = ((self.min[i] - o) / d, (self.max[i] - o) / d);
+            t0 = t0.max(a.min(b));
+            t1 = t1.min(a.max(b));
+        }
+        (t0 <= t1).then_some((t0, t1))
+    }
+}
+
+/// The region the cameras look at: voxels of a 64^3 grid over everything the frusta reach
+/// (between `near` and `far`) that at least `min_fraction` of the cameras see, as a box grown
+/// by one voxel. Objects outside it are never sampled, so `min_fraction` should be small
+/// enough that every part of the scene is seen by that many cameras (0.5 for the Blender
+/// scenes' hemispheres of inward-looking cameras).
+///
+/// # Errors
+/// [`RenderError::Invalid`] for no cameras, bad bounds, or when no voxel is seen often
+/// enough.
+pub fn scene_bounds(
+    cameras: &[(CameraToWorld, Intrinsics)],
+    near: f64,
+    far: f64,
+    min_fraction: f64,
+) -> Result<Aabb, RenderError> {
+    if cameras.is_empty() || !(0.0 < near && near < far && far.is_finite()) {
+        return Err(RenderError::Invalid(format!(
+            "scene bounds need cameras and 0 < near < far (got {} cameras, {near}..{far})",
+            cameras.len()
+        )));
+    }
+    // Everything any frustum reaches: the corners at near and far.
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for (c2w, k) in cameras {
+        for (x, y) in [
+            (0.0, 0.0),
+            (f64::from(k.width), 0.0),
+            (0.0, f64::from(k.height)),
+            (f64::from(k.width), f64::from(k.height)),
+        ] {
+            let d =
+                c2w.direction_to_world(&Vector3::new((x - k.cx) / k.fx, -(y - k.cy) / k.fy, -1.0));
+            for t in [near, far] {
+                let p = c2w.position() + d * t;
+                for i in 0..3 {
+                    lo[i] = lo[i].min(p[i]);
+                    hi[i] = hi[i].max(p[i]);
+                }
+            }
+        }
+    }
+    const RES: usize = 64;
+    let need = (min_fraction.clamp(0.0, 1.0) * cameras.len() as f64)
+        .ceil()
+        .max(1.0) as usize;
+    let cell = |i: usize, v: usize| lo[i] + (hi[i] - lo[i]) * (v as f64 + 0.5) / RES as f64;
+    let w2c: Vec<_> = cameras.iter().map(|(c, k)| (c.inverse(), k)).collect();
+    let mut found_lo = [f64::INFINITY; 3];
+    let mut found_hi = [f64::NEG_INFINITY; 3];
+    for z in 0..RES {
+        for y in 0..RES {
+            for x in 0..RES {
+                let p = Point3::new(cell(0, x), cell(1, y), cell(2, z));
+                let seen = w2c
+                    .iter()
+                    .filter(|(w, k)| {
+                        // OpenGL camera frame: -z forward.
+                        let q = w.world_to_camera(&p);
+                        let depth = -q.z;
+                        if !(near..=far).contains(&depth) {
+                            return false;
+                        }
+                        let u = k.fx * q.x / depth + k.cx;
+                        let v = -k.fy * q.y / depth + k.cy;
+                        (0.0..=f64::from(k.width)).contains(&u)
+                            && (0.0..=f64::from(k.height)).contains(&v)
+                    })
+                    .count();
+                if seen >= need {
+                    for (i, c) in [p.x, p.y, p.z].into_iter().enumerate() {
+                        found_lo[i] = found_lo[i].min(c);
+                        found_hi[i] = found_hi[i].max(c);
+                    }
+                }
+            }
+        }
+    }
+    if !found_lo[0].is_finite() {
+        return Err(RenderError::Invalid(format!(
+            "no region is seen by {need} of the {} cameras",
+            cameras.len()
+        )));
+    }
+    let pad: [f64; 3] = std::array::from_fn(|i| (hi[i] - lo[i]) / RES as f64);
+    Ok(Aabb {
+        min: std::array::from_fn(|i| (found_lo[i] - pad[i]) as f32),
+        max: std::array::from_fn(|i| (found_hi[i] + pad[i]) as f32),
+    })
+}
+
+/// A grid of `res^3` cells over a box: each cell's decayed maximum density, and whether it is
+/// occupied (worth sampling).
+#[derive(Debug, Clone, PartialEq)]
+pub struct OccupancyGrid {
+    /// The box.
+    pub aabb: Aabb,
+    /// Cells per side.
+    pub resolution: usize,
+    /// Per cell (x fastest): the running density estimate.
+    pub density: Vec<f32>,
+    /// Per cell: occupied.
+    pub occupied: Vec<bool>,
+    /// Density above which a cell is occupied.
+    pub threshold: f32,
+}
+
+impl OccupancyGrid {
+    /// A grid with every cell occupied (nothing is known yet). `threshold` is the density
+    /// whose opacity over one marching step is 0.01 in instant-ngp's rule: `0.01 / step`.
+    pub fn new(aabb: Aabb, resolution: usize, threshold: f32) -> Self {
+        let n = resolution.pow(3);
+        Self {
+            aabb,
+            resolution,
+            density: vec![f32::INFINITY; n],
+            occupied: vec![true; n],
+            threshold,
+        }
+    }
+
+    /// The cell holding `p`, if inside.
+    pub fn cell_of(&self, p: [f32; 3]) -> Option<usize> {
+        let r = self.resolution;
+        let mut idx = [0usize; 3];
+        for i in 0..3 {
+            let u = (p[i] - self.aabb.min[i]) / (self.aabb.max[i] - self.aabb.min[i]);
+            if !(0.0..1.0).contains(&u) {
+                return None;
+            }
+            idx[i] = ((u * r as f32) as usize).min(r - 1);
+        }
+        Some(idx[0] + r * (idx[1] + r * idx[2]))
+    }
+
+    /// One random point per cell (from `rng`), row-major like the cells.
+    pub fn sample_points(&self, rng: &mut ChaCha8Rng) -> Vec<[f32; 3]> {
+        let r = self.resolution;
+        let size: [f32; 3] =
+            std::array::from_fn(|i| (self.aabb.max[i] - self.aabb.min[i]) / r as f32);
+        (0..r.pow(3))
+            .map(|c| {
+                let v = [c % r, (c / r) % r, c / (r * r)];
+                std::array::from_fn(|i| {
+                    self.aabb.min[i] + (v[i] as f32 + rng.random::<f32>()) * size[i]
+                })
+            })
+            .collect()
+    }
+
+    /// Folds in new densities (one per cell, from [`Self::sample_points`]): the estimate
+    /// becomes `max(decay * old, new)` and a cell is occupied when it exceeds
+    /// `min(threshold, mean estimate)`. Returns the occupied fraction.
+    ///
+    /// # Errors
+    /// [`RenderError::Invalid`] when the count differs from the cells; a NaN density is
+    /// [`RenderError::NonFinite`].
+    pub fn update(&mut self, densities: &[f32], decay: f32) -> Result<f32, RenderError> {
+        if densities.len() != self.density.len() {
+            return Err(RenderError::Invalid(format!(
+                "{} densities for {} cells",
+                densities.len(),
+                self.density.len()
+            )));
+        }
+        if let Some(i) = densities.iter().position(|d| d.is_nan()) {
+            return Err(RenderError::NonFinite {
+                what: "occupancy density",
+                ray: i,
+                sample: 0,
+                value: f32::NAN,
+            });
+        }
+        for (old, &new) in self.density.iter_mut().zip(densities) {
+            let decayed = if old.is_finite() { *old * decay } else { 0.0 };
+            *old = decayed.max(new);
+        }
+        let mean =
+            self.density.iter().map(|&d| f64::from(d)).sum::<f64>() / self.density.len() as f64;
+        let cut = self.threshold.min(mean as f32);
+        let mut count = 0;
+        for (o, &d) in self.occupied.iter_mut().zip(&self.density) {
+            *o = d > cut;
+            count += usize::from(*o);
+        }
+        Ok(count as f32 / self.occupied.len() as f32)
+    }
+
+    /// The occupied fraction.
+    pub fn occupancy(&self) -> f32 {
+        self.occupied.iter().filter(|&&o| o).count() as f32 / self.occupied.len() as f32
+    }
+}
+
+/// How rays are marched through an occupancy grid.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Marcher {
+    /// The grid.
+    pub grid: OccupancyGrid,
+    /// Step between samples, in world units.
+    pub step: f32,
+    /// At most this many samples per ray.
+    pub max_samples: usize,
+    /// Ignore the grid (sample every step inside the box): the dense reference.
+    pub dense: bool,
+}
+
+impl Marcher {
+    /// The depths `t` along `ray` of the samples in occupied cells, at centres of steps of
+    /// `step` world units inside the box and `[near, far]` (the first step jittered by `rng`
+    /// when given), and the interval in `t` each sample stands for.
+    pub fn samples(
+        &self,
+        ray: &Ray,
+        near: f32,
+        far: f32,
+        rng: Option<&mut ChaCha8Rng>,
+    ) -> (Vec<f32>, f32) {
+        let norm = ray.direction_norm();
+        let dt = self.step / norm;
+        let Some((t0, t1)) = self.grid.aabb.ray_interval(ray) else {
+            return (Vec::new(), dt);
+        };
+        let (start, end) = (t0.max(near), t1.min(far));
+        if start >= end {
+            return (Vec::new(), dt);
+        }
+        let jitter = rng.map_or(0.5, |r| r.random::<f32>());
+        let mut out = Vec::new();
+        let mut t = start + jitter * dt;
+        while t < end && out.len() < self.max_samples {
+            let p = ray.at(t);
+            if self.dense || self.grid.cell_of(p).is_some_and(|c| self.grid.occupied[c]) {
+                out.push(t);
+            }
+            t += dt;
+        }
+        (out, dt)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nerf_pose::pose_spherical;
+    use rand::SeedableRng;
+
+    #[test]
+    fn box_intervals() {
+        let b = Aabb {
+            min: [-1.0; 3],
+            max: [1.0; 3],
+        };
+        let ray = Ray {
+            origin: [0.0, 0.0, -5.0],
+            direction: [0.0, 0.0, 2.0],
+        };
+        assert_eq!(b.ray_interval(&ray), Some((2.0, 3.0)));
+        let miss = Ray {
+            origin: [3.0, 0.0, -5.0],
+            direction: [0.0, 0.0, 1.0],
+        };
+        assert_eq!(b.ray_interval(&miss), None);
+    }
+
+    #[test]
+    fn bounds_of_inward_cameras_hold_the_centre_and_not_the_cameras() {
+        let k = Intrinsics::pinhole(50.0, 50.0, 25.0, 25.0, 50, 50);
+        let cameras: Vec<_> = (0..24)
+            .map(|i| (pose_spherical(15.0 * f64::from(i), -30.0, 4.0), k))
+            .collect();
+        let b = scene_bounds(&cameras, 2.0, 6.0, 0.5).unwrap();
+        for i in 0..3 {
+            assert!(b.min[i] < -0.5 && b.max[i] > 0.5, "{b:?}");
+            assert!(b.max[i] - b.min[i] < 6.0, "{b:?}");
+        }
+        assert!(scene_bounds(&[], 2.0, 6.0, 0.5).is_err());
+    }
+
+    #[test]
+    fn marching_skips_empty_cells_and_updates_decay() {
+        let aabb = Aabb {
+            min: [-1.0; 3],
+            max: [1.0; 3],
+        };
+        let mut grid = OccupancyGrid::new(aabb, 4, 1.0);
+        // Only cells with x >= 0.5 dense.
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let pts = grid.sample_points(&mut rng);
+        let dens: Vec<f32> = pts
+            .iter()
+            .map(|p| if p[0] >= 0.5 { 10.0 } else { 0.0 })
+            .collect();
+        let frac = grid.update(&dens, 0.95).unwrap();
+        assert!((frac - 0.25).abs() < 1e-6, "{frac}");
+        let marcher = Marcher {
+            grid: grid.clone(),
+            step: 0.01,
+            max_samples: 10_000,
+            dense: false,
+        };
+        let ray = Ray {
+            origin: [-3.0, 0.1, 0.1],
+            direction: [2.0, 0.0, 0.0],
+        };
+        let (t, dt) = marcher.samples(&ray, 0.1, 10.0, None);
+        assert!((dt - 0.005).abs() < 1e-7);
+        assert!(
+            t.iter().all(|&t| ray.at(t)[0] >= 0.5 - 1e-5),
+            "{:?}",
+            &t[..3]
+        );
+        assert_eq!(t.len(), 50);
+        let dense = Marcher {
+            dense: true,
+            ..marcher
+        };
+        assert_eq!(dense.samples(&ray, 0.1, 10.0, None).0.len(), 200);
+        // Decay: with zero density the estimate falls and the cells empty out.
+        let zeros = vec![0.0; 64];
+        for _ in 0..100 {
+            grid.update(&zeros, 0.9).unwrap();
+        }
+        assert!(grid.density.iter().all(|&d| d < 1.0));
+        assert!(grid.update(&[0.0; 3], 0.9).is_err());
+    }
+}
