@@ -47,6 +47,20 @@ pub struct TrainConfig {
     pub max_restarts: u32,
     pub lanes: usize,
     pub chunk_rays: usize,
+    pub position_encoding: String,
+    pub hash_levels: usize,
+    pub hash_features: usize,
+    pub hash_log2_table_size: u32,
+    pub hash_base_resolution: u32,
+    pub hash_finest_resolution: u32,
+    pub direction_encoding: String,
+    pub occupancy_grid: bool,
+    pub occupancy_resolution: usize,
+    pub occupancy_every: u64,
+    pub occupancy_decay: f32,
+    pub march_steps: usize,
+    pub max_samples: usize,
+    pub bounds_fraction: f64,
 }
 
 /// One line of documentation per field, in file order.
@@ -210,6 +224,47 @@ impl TrainConfig {
             max_restarts: 5,
             lanes: 0,
             chunk_rays: 256,
+            position_encoding: "frequency".into(),
+            hash_levels: 16,
+            hash_features: 2,
+            hash_log2_table_size: 17,
+            hash_base_resolution: 16,
+            hash_finest_resolution: 512,
+            direction_encoding: "frequency".into(),
+            occupancy_grid: false,
+            occupancy_resolution: 64,
+            occupancy_every: 16,
+            occupancy_decay: 0.95,
+            march_steps: 256,
+            max_samples: 512,
+            bounds_fraction: 0.5,
+        }
+    }
+
+    /// What the scene requires, on a CPU: instant-ngp's hash grid (16 levels x 2 features,
+    /// 2^17 entries, resolutions 16 to 512) over a box from the cameras, a one-layer 64-wide
+    /// density network and a colour branch of 64 on degree-4 spherical harmonics, rays
+    /// marched through a 64^3 occupancy grid (256 steps across the box), no fine network.
+    pub fn fast() -> Self {
+        Self {
+            preset: "fast".into(),
+            width: 64,
+            depth: 1,
+            skips: vec![],
+            colour_width: 64,
+            view_directions: true,
+            fine_samples: 0,
+            density: "softplus".into(),
+            rays_per_step: 2048,
+            learning_rate: 1e-2,
+            lr_decay_steps: 10_000.0,
+            eval_every: 100,
+            centre_crop_steps: 0,
+            restart_check_step: 0,
+            position_encoding: "hash".into(),
+            direction_encoding: "sh".into(),
+            occupancy_grid: true,
+            ..Self::tiny()
         }
     }
 
@@ -239,7 +294,8 @@ impl TrainConfig {
         match name {
             "tiny" => Ok(Self::tiny()),
             "paper" => Ok(Self::paper()),
-            other => bail!("unknown preset {other:?}: the presets are tiny, paper"),
+            "fast" => Ok(Self::fast()),
+            other => bail!("unknown preset {other:?}: the presets are tiny, fast, paper"),
         }
     }
 
@@ -317,6 +373,15 @@ impl TrainConfig {
                 self.far
             );
         }
+        if !["frequency", "hash"].contains(&self.position_encoding.as_str()) {
+            bail!("position_encoding {:?}: use \"frequency\" or \"hash\"", self.position_encoding);
+        }
+        if !["frequency", "sh"].contains(&self.direction_encoding.as_str()) {
+            bail!("direction_encoding {:?}: use \"frequency\" or \"sh\"", self.direction_encoding);
+        }
+        if self.occupancy_grid && (self.occupancy_resolution == 0 || self.march_steps == 0 || self.max_samples == 0) {
+            bail!("occupancy_resolution, march_steps and max_samples must be at least 1");
+        }
         if self.position_frequencies == 0 && !self.include_input {
             bail!("position_frequencies = 0 needs include_input = true (the unencoded model)");
         }
@@ -346,7 +411,7 @@ mod tests {
 
     #[test]
     fn every_field_is_documented_and_the_file_reads_back() {
-        for config in [TrainConfig::tiny(), TrainConfig::paper()] {
+        for config in [TrainConfig::tiny(), TrainConfig::paper(), TrainConfig::fast()] {
             let table = toml::Table::try_from(&config).unwrap();
             assert_eq!(table.len(), FIELD_DOCS.len());
             let text = config.to_documented_toml().unwrap();

@@ -7,10 +7,15 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use ndarray::{Array2, Array3};
-use nerf_encoding::PositionalEncoding;
-use nerf_mlp::{Adam, Checkpoint, Mlp, NetworkState};
+use std::sync::Arc;
+
+use nerf_encoding::{Encoding, HashGrid, HashGridConfig, PositionalEncoding, SphericalHarmonics};
+use nerf_mlp::{Adam, ArrayState, Checkpoint, Mlp, NetworkState};
 use nerf_pose::{CameraToWorld, Intrinsics};
-use nerf_render::{DensityActivation, Field, RenderConfig, Spacing, camera_rays, render_rays};
+use nerf_render::{
+    Aabb, DensityActivation, Field, Marcher, OccupancyGrid, RenderConfig, Spacing, camera_rays,
+    render_rays,
+};
 use serde::{Deserialize, Serialize};
 
 /// How a run's networks are queried and rendered.
@@ -37,6 +42,29 @@ pub struct RunConfig {
     pub pixel_offset: f64,
     /// `relu` (the original) or `softplus`.
     pub density: String,
+    /// The position encoding: absent, the frequency encoding above; else a hash grid.
+    #[serde(default)]
+    pub hash_grid: Option<HashGridConfig>,
+    /// Directions by spherical harmonics of this degree instead of the frequency encoding.
+    #[serde(default)]
+    pub spherical_harmonics: Option<usize>,
+    /// Ray marching through an occupancy grid instead of stratified + hierarchical samples.
+    #[serde(default)]
+    pub march: Option<MarchConfig>,
+}
+
+/// The occupancy grid and marching settings of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MarchConfig {
+    /// The scene box (from the training cameras).
+    pub aabb_min: [f32; 3],
+    pub aabb_max: [f32; 3],
+    /// Cells per side.
+    pub resolution: usize,
+    /// Step between samples, world units.
+    pub step: f32,
+    /// Samples per ray at most.
+    pub max_samples: usize,
 }
 
 impl RunConfig {
@@ -53,6 +81,9 @@ impl RunConfig {
             background: [1.0; 3],
             pixel_offset: nerf_render::PIXEL_CORNER,
             density: "relu".into(),
+            hash_grid: None,
+            spherical_harmonics: None,
+            march: None,
         }
     }
 }
@@ -65,8 +96,10 @@ pub struct Run {
     pub config: RunConfig,
     pub coarse: Mlp<f32>,
     pub fine: Option<Mlp<f32>>,
-    position_encoding: PositionalEncoding,
-    direction_encoding: PositionalEncoding,
+    pub position_encoding: Box<dyn Encoding<f32>>,
+    direction_encoding: Box<dyn Encoding<f32>>,
+    /// The occupancy grid and marching settings, when the run marches.
+    pub marcher: Option<Arc<Marcher>>,
 }
 
 /// One rendered view.
@@ -83,11 +116,36 @@ pub fn checkpoint_path(run: &Path) -> PathBuf {
 }
 
 impl Run {
+    /// A run with fresh encodings (a hash grid initialised from `seed`) and, when it marches,
+    /// an occupancy grid with every cell occupied.
     pub fn new(config: RunConfig, coarse: Mlp<f32>, fine: Option<Mlp<f32>>) -> Result<Self> {
-        let position_encoding =
-            PositionalEncoding::new(3, config.position_frequencies, config.include_input, 1.0)?;
-        let direction_encoding =
-            PositionalEncoding::new(3, config.direction_frequencies, config.include_input, 1.0)?;
+        Self::with_seed(config, coarse, fine, 0)
+    }
+
+    pub fn with_seed(
+        config: RunConfig,
+        coarse: Mlp<f32>,
+        fine: Option<Mlp<f32>>,
+        seed: u64,
+    ) -> Result<Self> {
+        let position_encoding: Box<dyn Encoding<f32>> = match &config.hash_grid {
+            Some(h) => Box::new(HashGrid::<f32>::new(h.clone(), seed)?),
+            None => Box::new(PositionalEncoding::new(
+                3,
+                config.position_frequencies,
+                config.include_input,
+                1.0,
+            )?),
+        };
+        let direction_encoding: Box<dyn Encoding<f32>> = match config.spherical_harmonics {
+            Some(degree) => Box::new(SphericalHarmonics::new(degree)?),
+            None => Box::new(PositionalEncoding::new(
+                3,
+                config.direction_frequencies,
+                config.include_input,
+                1.0,
+            )?),
+        };
         for mlp in std::iter::once(&coarse).chain(&fine) {
             if mlp.config().position_dim != position_encoding.output_dim() {
                 bail!(
@@ -96,18 +154,40 @@ impl Run {
                     position_encoding.output_dim()
                 );
             }
+            if mlp.config().uses_directions()
+                && mlp.config().direction_dim != direction_encoding.output_dim()
+            {
+                bail!(
+                    "the network takes {} direction inputs but the encoding gives {}",
+                    mlp.config().direction_dim,
+                    direction_encoding.output_dim()
+                );
+            }
         }
+        let marcher = config.march.as_ref().map(|m| {
+            let aabb = Aabb {
+                min: m.aabb_min,
+                max: m.aabb_max,
+            };
+            Arc::new(Marcher {
+                grid: OccupancyGrid::new(aabb, m.resolution, 0.01 / m.step),
+                step: m.step,
+                max_samples: m.max_samples,
+                dense: false,
+            })
+        });
         Ok(Self {
             config,
             coarse,
             fine,
             position_encoding,
             direction_encoding,
+            marcher,
         })
     }
 
     pub fn save(&self, dir: &Path) -> Result<()> {
-        self.save_state(dir, [None, None], serde_json::Value::Null)
+        self.save_state(dir, [None, None, None], serde_json::Value::Null)
     }
 
     /// Writes the checkpoint (atomically) with the networks' Adam states (coarse, fine) and
@@ -115,12 +195,12 @@ impl Run {
     pub fn save_state(
         &self,
         dir: &Path,
-        adam: [Option<Adam<f32>>; 2],
+        adam: [Option<Adam<f32>>; 3],
         train: serde_json::Value,
     ) -> Result<()> {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("{}: cannot create", dir.display()))?;
-        let [adam_coarse, adam_fine] = adam;
+        let [adam_coarse, adam_fine, adam_encoding] = adam;
         let mut networks = vec![NetworkState {
             name: "coarse".into(),
             mlp: self.coarse.clone(),
@@ -135,7 +215,26 @@ impl Run {
         }
         let metadata =
             serde_json::to_string(&serde_json::json!({ "run": self.config, "train": train }))?;
-        let arrays = vec![];
+        let mut arrays = vec![];
+        if self.position_encoding.num_params() > 0 {
+            arrays.push(ArrayState {
+                name: "position_encoding".into(),
+                values: self.position_encoding.params().to_vec(),
+                adam: adam_encoding,
+            });
+        }
+        if let Some(m) = &self.marcher {
+            arrays.push(ArrayState {
+                name: "occupancy_density".into(),
+                values: m.grid.density.clone(),
+                adam: None,
+            });
+            arrays.push(ArrayState {
+                name: "occupancy_occupied".into(),
+                values: m.grid.occupied.iter().map(|&o| f32::from(u8::from(o))).collect(),
+                adam: None,
+            });
+        }
         nerf_mlp::save_checkpoint(
             &checkpoint_path(dir),
             &Checkpoint {
@@ -149,7 +248,7 @@ impl Run {
 
     /// The run, its Adam states (coarse, fine) and the training state of its metadata
     /// (`null` for a run that was not trained here).
-    pub fn load_state(dir: &Path) -> Result<(Self, [Option<Adam<f32>>; 2], serde_json::Value)> {
+    pub fn load_state(dir: &Path) -> Result<(Self, [Option<Adam<f32>>; 3], serde_json::Value)> {
         let path = checkpoint_path(dir);
         let ckpt = nerf_mlp::load_checkpoint::<f32>(&path)?;
         let meta: serde_json::Value = serde_json::from_str(&ckpt.metadata)
@@ -158,7 +257,7 @@ impl Run {
             .with_context(|| format!("{}: no run settings in the metadata", path.display()))?;
         let mut coarse = None;
         let mut fine = None;
-        let mut adam = [None, None];
+        let mut adam = [None, None, None];
         for net in ckpt.networks {
             match net.name.as_str() {
                 "coarse" => {
@@ -173,7 +272,42 @@ impl Run {
             }
         }
         let coarse = coarse.with_context(|| format!("{}: no coarse network", path.display()))?;
-        let run = Self::new(config, coarse, fine).with_context(|| format!("{}", path.display()))?;
+        let mut run =
+            Self::new(config, coarse, fine).with_context(|| format!("{}", path.display()))?;
+        let mut density = None;
+        let mut occupied = None;
+        let mut table = false;
+        for a in ckpt.arrays {
+            match a.name.as_str() {
+                "position_encoding" => {
+                    let want = run.position_encoding.num_params();
+                    if a.values.len() != want {
+                        bail!(
+                            "{}: position encoding has {} parameters, the run's needs {want}",
+                            path.display(),
+                            a.values.len()
+                        );
+                    }
+                    run.position_encoding.params_mut().copy_from_slice(&a.values);
+                    adam[2] = a.adam;
+                    table = true;
+                }
+                "occupancy_density" => density = Some(a.values),
+                "occupancy_occupied" => occupied = Some(a.values),
+                _ => {}
+            }
+        }
+        if run.position_encoding.num_params() > 0 && !table {
+            bail!("{}: no position encoding table in the checkpoint", path.display());
+        }
+        if let (Some(m), Some(d), Some(o)) = (run.marcher.as_mut(), density, occupied) {
+            let grid = &mut Arc::make_mut(m).grid;
+            if d.len() != grid.density.len() || o.len() != grid.occupied.len() {
+                bail!("{}: the occupancy grid has the wrong size", path.display());
+            }
+            grid.density = d;
+            grid.occupied = o.iter().map(|&v| v > 0.5).collect();
+        }
         Ok((run, adam, meta["train"].clone()))
     }
 
@@ -197,18 +331,18 @@ impl Run {
             },
             background: self.config.background,
             chunk_rays: 256,
-            march: None,
+            march: self.marcher.clone(),
         }
     }
 
     pub fn field<'a>(&'a self, mlp: &'a Mlp<f32>) -> Field<'a> {
         Field {
             mlp,
-            position_encoding: &self.position_encoding,
+            position_encoding: self.position_encoding.as_ref(),
             direction_encoding: mlp
                 .config()
                 .uses_directions()
-                .then_some(&self.direction_encoding as &dyn nerf_encoding::Encoding<f32>),
+                .then_some(self.direction_encoding.as_ref()),
         }
     }
 
@@ -294,4 +428,37 @@ pub fn write_png(path: &Path, rgb: &Array3<f32>) -> Result<()> {
     img.write_to(&mut bytes, image::ImageFormat::Png)
         .with_context(|| format!("{}: cannot encode", path.display()))?;
     write_atomically(path, bytes.get_ref())
+}
+
+/// The coarse network's density `sigma` (activated) at `points`, in parallel chunks.
+pub fn densities(run: &Run, points: &[[f32; 3]]) -> Result<Vec<f32>> {
+    use rayon::prelude::*;
+    let field = run.field(&run.coarse);
+    let activation = run.render_config().density_activation;
+    let chunks: Vec<Vec<f32>> = points
+        .par_chunks(8192)
+        .map(|chunk| -> Result<Vec<f32>> {
+            let p = Array2::from_shape_fn((chunk.len(), 3), |(i, c)| chunk[i][c]);
+            let enc = field.position_encoding.encode(&p.view())?;
+            let out = match field.direction_encoding {
+                Some(d) => {
+                    let dirs = Array2::from_shape_fn((chunk.len(), 3), |(_, c)| {
+                        if c == 2 { 1.0 } else { 0.0 }
+                    });
+                    let de = d.encode(&dirs.view())?;
+                    field.mlp.forward(&enc.view(), Some(&de.view()))?
+                }
+                None => field.mlp.forward(&enc.view(), None)?,
+            };
+            Ok(out
+                .density
+                .iter()
+                .map(|&raw| match activation {
+                    DensityActivation::Relu => raw.max(0.0),
+                    _ => raw.max(0.0) + (-raw.abs()).exp().ln_1p(),
+                })
+                .collect())
+        })
+        .collect::<Result<_>>()?;
+    Ok(chunks.concat())
 }

@@ -9,13 +9,14 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use nerf_colmap::{Dataset, LoadOptions};
+use nerf_encoding::HashGridConfig;
 use nerf_mlp::{Adam, AdamConfig, ExponentialDecay, Mlp, MlpConfig};
 use nerf_render::{Ray, RenderConfig, TrainWorkspace, pixel_ray, ray_rng, train_step};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::config::TrainConfig;
-use crate::run::{Run, RunConfig, checkpoint_path};
+use crate::run::{MarchConfig, Run, RunConfig, checkpoint_path};
 
 #[derive(Debug, clap::Args)]
 pub struct TrainArgs {
@@ -77,14 +78,17 @@ pub struct LogRow {
     pub heldout_psnr: Option<f64>,
     pub learning_rate: f64,
     pub restart: u32,
+    /// Network queries per ray in the step (coarse plus fine, or marched samples).
+    pub samples_per_ray: f64,
 }
 
-pub const LOG_HEADER: &str = "step,seconds,loss,train_psnr,heldout_psnr,learning_rate,restart";
+pub const LOG_HEADER: &str =
+    "step,seconds,loss,train_psnr,heldout_psnr,learning_rate,restart,samples_per_ray";
 
 impl LogRow {
     fn to_csv(&self) -> String {
         format!(
-            "{},{:.3},{:.8},{:.4},{},{:.6e},{}",
+            "{},{:.3},{:.8},{:.4},{},{:.6e},{},{:.2}",
             self.step,
             self.seconds,
             self.loss,
@@ -92,13 +96,14 @@ impl LogRow {
             self.heldout_psnr
                 .map_or(String::new(), |p| format!("{p:.4}")),
             self.learning_rate,
-            self.restart
+            self.restart,
+            self.samples_per_ray
         )
     }
 
     pub fn parse(line: &str) -> Option<Self> {
         let f: Vec<&str> = line.split(',').collect();
-        if f.len() != 7 {
+        if f.len() != 8 {
             return None;
         }
         Some(Self {
@@ -113,6 +118,7 @@ impl LogRow {
             },
             learning_rate: f[5].parse().ok()?,
             restart: f[6].parse().ok()?,
+            samples_per_ray: f[7].parse().ok()?,
         })
     }
 }
@@ -124,16 +130,21 @@ pub fn read_log(path: &Path) -> Vec<LogRow> {
         .unwrap_or_default()
 }
 
-/// Networks for a configuration, initialised from `seed`.
+/// Networks (and a hash grid) for a configuration, initialised from `seed`.
 fn fresh_run(config: &TrainConfig, run_config: RunConfig, seed: u64) -> Result<Run> {
     let pe = |l: usize| 3 * (usize::from(config.include_input) + 2 * l);
+    let position_dim = match &run_config.hash_grid {
+        Some(h) => h.levels * h.features,
+        None => pe(config.position_frequencies),
+    };
+    let direction_dim = match (config.view_directions, run_config.spherical_harmonics) {
+        (false, _) => 0,
+        (true, Some(degree)) => degree * degree,
+        (true, None) => pe(config.direction_frequencies),
+    };
     let mlp_config = MlpConfig {
-        position_dim: pe(config.position_frequencies),
-        direction_dim: if config.view_directions {
-            pe(config.direction_frequencies)
-        } else {
-            0
-        },
+        position_dim,
+        direction_dim,
         width: config.width,
         depth: config.depth,
         skips: config.skips.clone(),
@@ -141,26 +152,85 @@ fn fresh_run(config: &TrainConfig, run_config: RunConfig, seed: u64) -> Result<R
         ..MlpConfig::original(0, 0)
     };
     let coarse = Mlp::new(mlp_config.clone(), seed.wrapping_mul(2))?;
-    let fine = if config.fine_samples > 0 {
+    let fine = if config.fine_samples > 0 && !config.occupancy_grid {
         Some(Mlp::new(mlp_config, seed.wrapping_mul(2).wrapping_add(1))?)
     } else {
         None
     };
-    Run::new(run_config, coarse, fine)
+    Run::with_seed(run_config, coarse, fine, seed.wrapping_mul(2).wrapping_add(7))
 }
 
-fn fresh_adam(config: &TrainConfig, run: &Run) -> Result<[Option<Adam<f32>>; 2]> {
+fn fresh_adam(config: &TrainConfig, run: &Run) -> Result<[Option<Adam<f32>>; 3]> {
     let adam = AdamConfig {
         learning_rate: config.learning_rate,
         ..AdamConfig::default()
     };
+    let encoding = run.position_encoding.num_params();
     Ok([
         Some(Adam::new(adam, run.coarse.num_params())?),
         match &run.fine {
             Some(f) => Some(Adam::new(adam, f.num_params())?),
             None => None,
         },
+        if encoding > 0 {
+            Some(Adam::new(adam, encoding)?)
+        } else {
+            None
+        },
     ])
+}
+
+/// The run settings for a configuration on a dataset: bounds, encodings, marching.
+fn run_config_for(c: &TrainConfig, data: &Dataset, train_views: &[usize]) -> Result<RunConfig> {
+    let near = if c.near > 0.0 { c.near } else { data.near };
+    let far = if c.far > 0.0 { c.far } else { data.far };
+    let needs_box = c.position_encoding == "hash" || c.occupancy_grid;
+    let aabb = if needs_box {
+        let cameras: Vec<_> = train_views
+            .iter()
+            .map(|&i| (data.views[i].c2w, data.views[i].intrinsics))
+            .collect();
+        Some(nerf_render::scene_bounds(&cameras, near, far, c.bounds_fraction)?)
+    } else {
+        None
+    };
+    let hash_grid = match (&aabb, c.position_encoding.as_str()) {
+        (Some(b), "hash") => Some(HashGridConfig {
+            levels: c.hash_levels,
+            features: c.hash_features,
+            log2_table_size: c.hash_log2_table_size,
+            base_resolution: c.hash_base_resolution,
+            finest_resolution: c.hash_finest_resolution,
+            aabb_min: b.min.map(f64::from),
+            aabb_max: b.max.map(f64::from),
+        }),
+        _ => None,
+    };
+    let march = match &aabb {
+        Some(b) if c.occupancy_grid => Some(MarchConfig {
+            aabb_min: b.min,
+            aabb_max: b.max,
+            resolution: c.occupancy_resolution,
+            step: b.diagonal() / c.march_steps as f32,
+            max_samples: c.max_samples,
+        }),
+        _ => None,
+    };
+    Ok(RunConfig {
+        position_frequencies: c.position_frequencies,
+        direction_frequencies: c.direction_frequencies,
+        include_input: c.include_input,
+        near: near as f32,
+        far: far as f32,
+        coarse_samples: c.coarse_samples,
+        fine_samples: if c.occupancy_grid { 0 } else { c.fine_samples },
+        background: data.background,
+        pixel_offset: nerf_render::PIXEL_CENTRE,
+        density: c.density.clone(),
+        hash_grid,
+        spherical_harmonics: (c.direction_encoding == "sh").then_some(4),
+        march,
+    })
 }
 
 /// The training and held-out views of a dataset: its `train` and `test` splits, else every
@@ -184,7 +254,7 @@ pub fn split_views(data: &Dataset) -> (Vec<usize>, Vec<usize>) {
 /// Everything the loop works on.
 pub struct Trainer {
     pub run: Run,
-    pub adam: [Option<Adam<f32>>; 2],
+    pub adam: [Option<Adam<f32>>; 3],
     pub state: TrainState,
     pub data: Dataset,
     pub train_views: Vec<usize>,
@@ -304,21 +374,59 @@ impl Trainer {
             return Err(diverged(self, &format!("the loss is {}", stats.loss)));
         }
         let lr = self.learning_rate();
-        let [adam_c, adam_f] = &mut self.adam;
-        let (Some(adam_c), ws) = (adam_c.as_mut(), &self.workspace) else {
+        let [adam_c, adam_f, adam_e] = &mut self.adam;
+        let (Some(adam_c), ws) = (adam_c.as_mut(), &mut self.workspace) else {
             bail!("internal: no optimizer state");
         };
+        // The encoding is shared by the coarse and fine fields.
+        if !ws.fine.position_encoding.is_empty() {
+            let fine = std::mem::take(&mut ws.fine.position_encoding);
+            for (a, b) in ws.coarse.position_encoding.iter_mut().zip(&fine) {
+                *a += b;
+            }
+        }
         let result = adam_c
             .step(self.run.coarse.params_mut(), &ws.coarse.mlp, lr)
             .and_then(|()| match (&mut self.run.fine, adam_f.as_mut()) {
                 (Some(f), Some(a)) => a.step(f.params_mut(), &ws.fine.mlp, lr),
                 _ => Ok(()),
+            })
+            .and_then(|()| match adam_e.as_mut() {
+                Some(a) => a.step_sparse(
+                    self.run.position_encoding.params_mut(),
+                    &ws.coarse.position_encoding,
+                    lr,
+                ),
+                None => Ok(()),
             });
         if let Err(e) = result {
             return Err(diverged(self, &e.to_string()));
         }
         self.state.step += 1;
+        let every = self.state.config.occupancy_every.max(1);
+        if self.run.marcher.is_some() && self.state.step % every == 0 {
+            self.update_occupancy()?;
+        }
         Ok(stats)
+    }
+
+    /// Re-estimates the occupancy grid from the network's density at one random point per
+    /// cell (seeded by the step).
+    fn update_occupancy(&mut self) -> Result<()> {
+        let Some(marcher) = self.run.marcher.clone() else {
+            return Ok(());
+        };
+        let mut rng = ray_rng(self.seed() ^ 0x0cc0_9a4c, self.state.step);
+        let points = marcher.grid.sample_points(&mut rng);
+        let sigma = crate::run::densities(&self.run, &points)?;
+        let decay = self.state.config.occupancy_decay;
+        if let Some(m) = self.run.marcher.as_mut() {
+            Arc::make_mut(m)
+                .grid
+                .update(&sigma, decay)
+                .map_err(|e| diverged(self, &e.to_string()))?;
+        }
+        Ok(())
     }
 
     fn learning_rate(&self) -> f64 {
@@ -410,7 +518,7 @@ pub fn prepare(args: &TrainArgs) -> Result<Trainer> {
             lanes: 0,
             data: args.data.clone(),
         };
-        (None, [None, None], state)
+        (None, [None, None, None], state)
     };
     let c = &mut state.config;
     if let Some(d) = args.downscale {
@@ -459,18 +567,7 @@ pub fn prepare(args: &TrainArgs) -> Result<Trainer> {
         );
     }
     let c = &state.config;
-    let run_config = RunConfig {
-        position_frequencies: c.position_frequencies,
-        direction_frequencies: c.direction_frequencies,
-        include_input: c.include_input,
-        near: if c.near > 0.0 { c.near } else { data.near } as f32,
-        far: if c.far > 0.0 { c.far } else { data.far } as f32,
-        coarse_samples: c.coarse_samples,
-        fine_samples: c.fine_samples,
-        background: data.background,
-        pixel_offset: nerf_render::PIXEL_CENTRE,
-        density: c.density.clone(),
-    };
+    let run_config = run_config_for(c, &data, &train_views)?;
     if state.lanes == 0 {
         state.lanes = if c.lanes > 0 {
             c.lanes
@@ -481,7 +578,7 @@ pub fn prepare(args: &TrainArgs) -> Result<Trainer> {
     let (run, adam) = match run {
         Some(run) => {
             let adam = match adam {
-                [Some(a), f] => [Some(a), f],
+                [Some(a), f, e] => [Some(a), f, e],
                 _ => bail!(
                     "{}: the checkpoint has no optimizer state to resume from",
                     checkpoint_path(&dir).display()
@@ -620,6 +717,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
                 heldout_psnr: heldout,
                 learning_rate: lr,
                 restart: t.state.restarts,
+                samples_per_ray: stats.samples as f64 / c.rays_per_step as f64,
             };
             writeln!(log_file, "{}", row.to_csv())
                 .with_context(|| format!("{}: cannot write", log_path.display()))?;
@@ -628,11 +726,16 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         let rays_s = window.iter().map(|w| w.1 as f64).sum::<f64>()
             / window.iter().map(|w| w.0).sum::<f64>();
         bar.set_message(format!(
-            "step {step} loss {:.5} psnr {:.2} dB held-out {} {:.0} rays/s",
+            "step {step} loss {:.5} psnr {:.2} dB held-out {} {:.0} rays/s {:.0} samples/ray{}",
             stats.loss,
             stats.psnr(),
             last_heldout.map_or("-".into(), |p| format!("{p:.2} dB")),
-            rays_s
+            rays_s,
+            stats.samples as f64 / c.rays_per_step as f64,
+            t.run
+                .marcher
+                .as_ref()
+                .map_or(String::new(), |m| format!(" occupancy {:.1}%", 100.0 * m.grid.occupancy()))
         ));
         if c.steps > 0 {
             bar.set_position(step);
@@ -643,10 +746,11 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             crate::plot::training_curves(&t.dir.join("curve.png"), &t.log)?;
             bar.suspend(|| {
                 eprintln!(
-                    "step {step} ({:.0} s): loss {:.5}, train PSNR {:.2} dB, held-out PSNR {p:.2} dB, {rays_s:.0} rays/s",
+                    "step {step} ({:.0} s): loss {:.5}, train PSNR {:.2} dB, held-out PSNR {p:.2} dB, {rays_s:.0} rays/s, {:.1} samples/ray",
                     t.state.seconds,
                     stats.loss,
-                    stats.psnr()
+                    stats.psnr(),
+                    stats.samples as f64 / c.rays_per_step as f64
                 );
             });
             if step == c.restart_check_step

@@ -284,16 +284,13 @@ impl<T: Float> Encoding<T> for HashGrid<T> {
             let (u, _) = self.unit([row[0], row[1], row[2]]);
             for (l, level) in self.levels.iter().enumerate() {
                 let (idx, frac) = Self::corners(level, &u);
-                let w = Self::weights(&frac);
+                let w = Self::weights(&frac).map(|v| T::from(v).unwrap_or_else(T::zero));
                 for j in 0..f {
-                    let mut acc = 0.0_f64;
+                    let mut acc = T::zero();
                     for k in 0..8 {
-                        acc += w[k]
-                            * self.params[level.offset + idx[k] * f + j]
-                                .to_f64()
-                                .unwrap_or(0.0);
+                        acc = acc + w[k] * self.params[level.offset + idx[k] * f + j];
                     }
-                    o[l * f + j] = T::from(acc).unwrap_or_else(T::zero);
+                    o[l * f + j] = acc;
                 }
             }
         }
@@ -355,6 +352,41 @@ impl<T: Float> Encoding<T> for HashGrid<T> {
             }
         }
         Ok(dx)
+    }
+
+    fn backward_params(
+        &self,
+        x: &ArrayView2<'_, T>,
+        d_out: &ArrayView2<'_, T>,
+        d_params: &mut [T],
+    ) -> Result<(), EncodingError> {
+        self.check(x.dim(), d_out.dim(), "hash grid output gradient")?;
+        if d_params.len() != self.params.len() {
+            return Err(EncodingError::Shape {
+                what: "hash grid parameter gradients",
+                expected: (self.params.len(), 1),
+                got: (d_params.len(), 1),
+            });
+        }
+        let f = self.config.features;
+        for (row, g) in x.rows().into_iter().zip(d_out.rows()) {
+            let (u, _) = self.unit([row[0], row[1], row[2]]);
+            for (l, level) in self.levels.iter().enumerate() {
+                let (idx, frac) = Self::corners(level, &u);
+                let w = Self::weights(&frac).map(|v| T::from(v).unwrap_or_else(T::zero));
+                for j in 0..f {
+                    let gj = g[l * f + j];
+                    if gj == T::zero() {
+                        continue;
+                    }
+                    for k in 0..8 {
+                        let slot = &mut d_params[level.offset + idx[k] * f + j];
+                        *slot = *slot + w[k] * gj;
+                    }
+                }
+            }
+        }
+        Ok(())
     }
 
     fn num_params(&self) -> usize {
@@ -453,6 +485,12 @@ mod tests {
                 "entry {i}: {numeric} vs {}",
                 dp[i]
             );
+        }
+        // The parameter-only pass gives the same parameter gradient.
+        let mut dp2 = vec![0.0; g.num_params()];
+        g.backward_params(&x.view(), &w.view(), &mut dp2).unwrap();
+        for (a, b) in dp.iter().zip(&dp2) {
+            assert!((a - b).abs() < 1e-12);
         }
         // An untouched entry has no effect.
         let untouched = (0..dp.len()).find(|&i| dp[i] == 0.0).unwrap();

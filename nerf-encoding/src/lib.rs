@@ -84,6 +84,21 @@ pub trait Encoding<T: Float>: Send + Sync {
         d_params: &mut [T],
     ) -> Result<Array2<T>, EncodingError>;
 
+    /// The parameter half of [`Encoding::backward`]: adds `dL/d(parameters)` into
+    /// `d_params` without computing `dL/dx` (training needs only this; a trainable encoding
+    /// overrides it with a cheaper pass).
+    ///
+    /// # Errors
+    /// As [`Encoding::backward`].
+    fn backward_params(
+        &self,
+        x: &ArrayView2<'_, T>,
+        d_out: &ArrayView2<'_, T>,
+        d_params: &mut [T],
+    ) -> Result<(), EncodingError> {
+        self.backward(x, d_out, d_params).map(|_| ())
+    }
+
     /// The number of trainable parameters (0 for a fixed encoding).
     fn num_params(&self) -> usize {
         0

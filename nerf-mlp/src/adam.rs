@@ -168,6 +168,55 @@ impl<T: Scalar> Adam<T> {
         }
         Ok(())
     }
+
+    /// A lazy ("sparse") update for large tables of which a step touches few entries (a hash
+    /// grid): only entries with a non-zero gradient change, and only their moments decay.
+    /// The bias correction uses the global step count.
+    ///
+    /// # Errors
+    /// As [`Adam::step`].
+    pub fn step_sparse(
+        &mut self,
+        params: &mut [T],
+        grads: &[T],
+        learning_rate: f64,
+    ) -> Result<(), MlpError> {
+        let n = self.m.len();
+        if params.len() != n || grads.len() != n {
+            return Err(MlpError::Shape {
+                what: "Adam parameters / gradients",
+                expected: (n, n),
+                got: (params.len(), grads.len()),
+            });
+        }
+        if let Some(index) = grads.iter().position(|g| !g.is_finite()) {
+            return Err(MlpError::NonFinite {
+                what: "gradient",
+                index,
+            });
+        }
+        self.step += 1;
+        let t = self.step as f64;
+        let c = &self.config;
+        let lr_t = learning_rate * (1.0 - c.beta2.powf(t)).sqrt() / (1.0 - c.beta1.powf(t));
+        let cast = |x: f64| T::from(x).unwrap_or_else(T::zero);
+        let (b1, b2, eps, lr_t) = (cast(c.beta1), cast(c.beta2), cast(c.epsilon), cast(lr_t));
+        let (one_b1, one_b2) = (T::one() - b1, T::one() - b2);
+        for (((p, &g), m), v) in params
+            .iter_mut()
+            .zip(grads)
+            .zip(&mut self.m)
+            .zip(&mut self.v)
+        {
+            if g == T::zero() {
+                continue;
+            }
+            *m = b1 * *m + one_b1 * g;
+            *v = b2 * *v + one_b2 * g * g;
+            *p -= lr_t * *m / (v.sqrt() + eps);
+        }
+        Ok(())
+    }
 }
 
 /// The original NeRF's schedule: `lr(step) = initial * rate^(step / decay_steps)`
@@ -209,6 +258,22 @@ mod tests {
     /// t=2: m = 0.045 - 0.1 = -0.055, v = 0.00024975 + 0.001 = 0.00124975,
     ///      lr_t = 0.1 * sqrt(1 - 0.998001) / (1 - 0.81) = 0.1 * 0.0447102 / 0.19 = 0.0235317,
     ///      p = 0.9000006 + 0.0235317 * 0.055 / (0.0353518 + 1e-7) = 0.9000006 + 0.0366104
+    #[test]
+    fn sparse_step_leaves_untouched_entries_alone() {
+        let mut dense = Adam::<f64>::new(AdamConfig::default(), 3).unwrap();
+        let mut sparse = dense.clone();
+        let (mut p, mut q) = ([1.0, 2.0, 3.0], [1.0, 2.0, 3.0]);
+        dense.step(&mut p, &[0.5, 0.0, -1.0], 0.1).unwrap();
+        sparse.step_sparse(&mut q, &[0.5, 0.0, -1.0], 0.1).unwrap();
+        // Touched entries as the dense step; the untouched one (and its moments) unchanged.
+        assert_eq!((p[0], p[2]), (q[0], q[2]));
+        assert_eq!(q[1], 2.0);
+        sparse.step_sparse(&mut q, &[0.0, 0.0, 0.0], 0.1).unwrap();
+        assert_eq!(q[1], 2.0);
+        assert_eq!(sparse.step_count(), 2);
+        assert!(sparse.step_sparse(&mut q, &[f64::NAN, 0.0, 0.0], 0.1).is_err());
+    }
+
     #[test]
     fn two_steps_match_hand_computation() {
         let mut adam = Adam::<f64>::new(AdamConfig::default(), 1).unwrap();

@@ -240,7 +240,7 @@ impl PassBuffers {
             &mut grads.mlp,
         )?;
         if field.position_encoding.num_params() > 0 {
-            field.position_encoding.backward(
+            field.position_encoding.backward_params(
                 &self.points.view(),
                 &inputs.position.view(),
                 &mut grads.position_encoding,
