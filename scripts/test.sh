@@ -2,7 +2,8 @@
 # The whole test suite: formatting, lints (warnings are errors), every test and doctest, and
 # the docs build without warnings.
 source "$(dirname "$0")/common.sh"
-ensure_packages "${BUILD_PACKAGES[@]}" "${PLOT_PACKAGES[@]}"
+# xvfb and xdotool: the real-window test of `nerf explore` (it skips without them outside CI).
+ensure_packages "${BUILD_PACKAGES[@]}" "${PLOT_PACKAGES[@]}" xvfb xdotool
 ensure_rust rustfmt clippy
 set -x
 cargo fmt --all -- --check

@@ -178,6 +178,47 @@ pub const FIELD_DOCS: &[(&str, &str)] = &[
         "chunk_rays",
         "Rays per network call inside a lane (bounds memory).",
     ),
+    (
+        "position_encoding",
+        "\"frequency\" (the original's sines and cosines) or \"hash\" (instant-ngp's multiresolution hash grid over the scene box).",
+    ),
+    ("hash_levels", "Hash grid levels L."),
+    ("hash_features", "Features per hash grid entry F."),
+    (
+        "hash_log2_table_size",
+        "Hash grid table size per level, log2 (T).",
+    ),
+    ("hash_base_resolution", "Coarsest hash grid resolution."),
+    ("hash_finest_resolution", "Finest hash grid resolution."),
+    (
+        "direction_encoding",
+        "\"frequency\" (direction_frequencies octaves) or \"sh\" (spherical harmonics, degree 4).",
+    ),
+    (
+        "occupancy_grid",
+        "March rays through an occupancy grid over the scene box (skips empty space; no fine network) instead of stratified + hierarchical sampling.",
+    ),
+    ("occupancy_resolution", "Occupancy grid cells per side."),
+    (
+        "occupancy_every",
+        "Update the occupancy grid from the network's density every this many steps.",
+    ),
+    (
+        "occupancy_decay",
+        "Decay of a cell's density estimate per update.",
+    ),
+    (
+        "march_steps",
+        "Marching steps across the scene box's diagonal (sets the step length).",
+    ),
+    (
+        "max_samples",
+        "At most this many samples per ray when marching.",
+    ),
+    (
+        "bounds_fraction",
+        "The scene box holds what at least this fraction of the training cameras see.",
+    ),
 ];
 
 impl TrainConfig {
@@ -235,7 +276,7 @@ impl TrainConfig {
             occupancy_resolution: 64,
             occupancy_every: 16,
             occupancy_decay: 0.95,
-            march_steps: 256,
+            march_steps: 128,
             max_samples: 512,
             bounds_fraction: 0.5,
         }
@@ -244,7 +285,8 @@ impl TrainConfig {
     /// What the scene requires, on a CPU: instant-ngp's hash grid (16 levels x 2 features,
     /// 2^17 entries, resolutions 16 to 512) over a box from the cameras, a one-layer 64-wide
     /// density network and a colour branch of 64 on degree-4 spherical harmonics, rays
-    /// marched through a 64^3 occupancy grid (256 steps across the box), no fine network.
+    /// marched through a 64^3 occupancy grid (128 steps across the box), no fine network,
+    /// 2048 rays per step at a learning rate of 1e-2 (instant-ngp's).
     pub fn fast() -> Self {
         Self {
             preset: "fast".into(),
@@ -374,12 +416,20 @@ impl TrainConfig {
             );
         }
         if !["frequency", "hash"].contains(&self.position_encoding.as_str()) {
-            bail!("position_encoding {:?}: use \"frequency\" or \"hash\"", self.position_encoding);
+            bail!(
+                "position_encoding {:?}: use \"frequency\" or \"hash\"",
+                self.position_encoding
+            );
         }
         if !["frequency", "sh"].contains(&self.direction_encoding.as_str()) {
-            bail!("direction_encoding {:?}: use \"frequency\" or \"sh\"", self.direction_encoding);
+            bail!(
+                "direction_encoding {:?}: use \"frequency\" or \"sh\"",
+                self.direction_encoding
+            );
         }
-        if self.occupancy_grid && (self.occupancy_resolution == 0 || self.march_steps == 0 || self.max_samples == 0) {
+        if self.occupancy_grid
+            && (self.occupancy_resolution == 0 || self.march_steps == 0 || self.max_samples == 0)
+        {
             bail!("occupancy_resolution, march_steps and max_samples must be at least 1");
         }
         if self.position_frequencies == 0 && !self.include_input {
@@ -411,7 +461,11 @@ mod tests {
 
     #[test]
     fn every_field_is_documented_and_the_file_reads_back() {
-        for config in [TrainConfig::tiny(), TrainConfig::paper(), TrainConfig::fast()] {
+        for config in [
+            TrainConfig::tiny(),
+            TrainConfig::paper(),
+            TrainConfig::fast(),
+        ] {
             let table = toml::Table::try_from(&config).unwrap();
             assert_eq!(table.len(), FIELD_DOCS.len());
             let text = config.to_documented_toml().unwrap();

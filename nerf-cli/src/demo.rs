@@ -70,6 +70,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         limit: None,
         downscale: None,
         out: None,
+        dense: false,
     })?;
     let gif = run_dir.join("orbit.gif");
     crate::views::render(&RenderArgs {

@@ -2,9 +2,11 @@
 //! together, prints, and reads the environment.
 #![allow(clippy::print_stdout, clippy::print_stderr)]
 
+mod bench;
 mod colmap2nerf;
 mod config;
 mod demo;
+mod explore;
 mod plot;
 mod poses;
 mod progress;
@@ -35,6 +37,10 @@ enum Command {
     ImportWeights(views::ImportArgs),
     /// Train a NeRF on a dataset (any supported format).
     Train(train::TrainArgs),
+    /// Measure the speed/accuracy trade: presets x time budgets (bench.csv, bench.md, bench.png).
+    Bench(bench::BenchArgs),
+    /// Fly through a trained scene (a window with WASD keys, or headless with --keys).
+    Explore(explore::ExploreArgs),
     /// Draw a dataset's cameras in 3-D (PNG or SVG).
     Poses(poses::PosesArgs),
     /// Write the built-in procedural scene as a Blender scene folder.
@@ -57,6 +63,8 @@ fn main() -> std::process::ExitCode {
         Command::Train(args) => train::run(&args),
         Command::Scene(args) => scene(&args),
         Command::Poses(args) => poses::run(&args),
+        Command::Bench(args) => bench::run(&args),
+        Command::Explore(args) => explore::run(&args),
         Command::Render(args) => views::render(&args),
         Command::Eval(args) => views::eval(&args),
         Command::Metrics(args) => views::metrics(&args),

@@ -231,7 +231,12 @@ impl Run {
             });
             arrays.push(ArrayState {
                 name: "occupancy_occupied".into(),
-                values: m.grid.occupied.iter().map(|&o| f32::from(u8::from(o))).collect(),
+                values: m
+                    .grid
+                    .occupied
+                    .iter()
+                    .map(|&o| f32::from(u8::from(o)))
+                    .collect(),
                 adam: None,
             });
         }
@@ -288,7 +293,9 @@ impl Run {
                             a.values.len()
                         );
                     }
-                    run.position_encoding.params_mut().copy_from_slice(&a.values);
+                    run.position_encoding
+                        .params_mut()
+                        .copy_from_slice(&a.values);
                     adam[2] = a.adam;
                     table = true;
                 }
@@ -298,7 +305,10 @@ impl Run {
             }
         }
         if run.position_encoding.num_params() > 0 && !table {
-            bail!("{}: no position encoding table in the checkpoint", path.display());
+            bail!(
+                "{}: no position encoding table in the checkpoint",
+                path.display()
+            );
         }
         if let (Some(m), Some(d), Some(o)) = (run.marcher.as_mut(), density, occupied) {
             let grid = &mut Arc::make_mut(m).grid;
@@ -435,30 +445,32 @@ pub fn densities(run: &Run, points: &[[f32; 3]]) -> Result<Vec<f32>> {
     use rayon::prelude::*;
     let field = run.field(&run.coarse);
     let activation = run.render_config().density_activation;
-    let chunks: Vec<Vec<f32>> = points
-        .par_chunks(8192)
-        .map(|chunk| -> Result<Vec<f32>> {
-            let p = Array2::from_shape_fn((chunk.len(), 3), |(i, c)| chunk[i][c]);
-            let enc = field.position_encoding.encode(&p.view())?;
-            let out = match field.direction_encoding {
-                Some(d) => {
-                    let dirs = Array2::from_shape_fn((chunk.len(), 3), |(_, c)| {
-                        if c == 2 { 1.0 } else { 0.0 }
-                    });
-                    let de = d.encode(&dirs.view())?;
-                    field.mlp.forward(&enc.view(), Some(&de.view()))?
-                }
-                None => field.mlp.forward(&enc.view(), None)?,
-            };
-            Ok(out
-                .density
-                .iter()
-                .map(|&raw| match activation {
-                    DensityActivation::Relu => raw.max(0.0),
-                    _ => raw.max(0.0) + (-raw.abs()).exp().ln_1p(),
-                })
-                .collect())
-        })
-        .collect::<Result<_>>()?;
+    let chunks: Vec<Vec<f32>> =
+        points
+            .par_chunks(8192)
+            .map(|chunk| -> Result<Vec<f32>> {
+                let p = Array2::from_shape_fn((chunk.len(), 3), |(i, c)| chunk[i][c]);
+                let enc = field.position_encoding.encode(&p.view())?;
+                let out =
+                    match field.direction_encoding {
+                        Some(d) => {
+                            let dirs = Array2::from_shape_fn((chunk.len(), 3), |(_, c)| {
+                                if c == 2 { 1.0 } else { 0.0 }
+                            });
+                            let de = d.encode(&dirs.view())?;
+                            field.mlp.forward(&enc.view(), Some(&de.view()))?
+                        }
+                        None => field.mlp.forward(&enc.view(), None)?,
+                    };
+                Ok(out
+                    .density
+                    .iter()
+                    .map(|&raw| match activation {
+                        DensityActivation::Relu => raw.max(0.0),
+                        _ => raw.max(0.0) + (-raw.abs()).exp().ln_1p(),
+                    })
+                    .collect())
+            })
+            .collect::<Result<_>>()?;
     Ok(chunks.concat())
 }

@@ -157,7 +157,12 @@ fn fresh_run(config: &TrainConfig, run_config: RunConfig, seed: u64) -> Result<R
     } else {
         None
     };
-    Run::with_seed(run_config, coarse, fine, seed.wrapping_mul(2).wrapping_add(7))
+    Run::with_seed(
+        run_config,
+        coarse,
+        fine,
+        seed.wrapping_mul(2).wrapping_add(7),
+    )
 }
 
 fn fresh_adam(config: &TrainConfig, run: &Run) -> Result<[Option<Adam<f32>>; 3]> {
@@ -190,7 +195,12 @@ fn run_config_for(c: &TrainConfig, data: &Dataset, train_views: &[usize]) -> Res
             .iter()
             .map(|&i| (data.views[i].c2w, data.views[i].intrinsics))
             .collect();
-        Some(nerf_render::scene_bounds(&cameras, near, far, c.bounds_fraction)?)
+        Some(nerf_render::scene_bounds(
+            &cameras,
+            near,
+            far,
+            c.bounds_fraction,
+        )?)
     } else {
         None
     };
@@ -732,10 +742,10 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             last_heldout.map_or("-".into(), |p| format!("{p:.2} dB")),
             rays_s,
             stats.samples as f64 / c.rays_per_step as f64,
-            t.run
-                .marcher
-                .as_ref()
-                .map_or(String::new(), |m| format!(" occupancy {:.1}%", 100.0 * m.grid.occupancy()))
+            t.run.marcher.as_ref().map_or(String::new(), |m| format!(
+                " occupancy {:.1}%",
+                100.0 * m.grid.occupancy()
+            ))
         ));
         if c.steps > 0 {
             bar.set_position(step);

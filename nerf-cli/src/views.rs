@@ -146,6 +146,10 @@ pub struct EvalArgs {
     /// Output folder (default RUN/eval).
     #[arg(long)]
     pub(crate) out: Option<PathBuf>,
+    /// For a marching run: ignore the occupancy grid and sample every step inside the box
+    /// (the dense reference the grid must agree with).
+    #[arg(long)]
+    pub(crate) dense: bool,
 }
 
 /// `render | ground truth | |error| x 4` side by side.
@@ -160,7 +164,13 @@ fn side_by_side(render: &Array3<f32>, truth: &Array3<f32>) -> Array3<f32> {
 }
 
 pub fn eval(args: &EvalArgs) -> Result<()> {
-    let lr = load_run(&args.run)?;
+    let mut lr = load_run(&args.run)?;
+    if args.dense {
+        match lr.run.marcher.as_mut() {
+            Some(m) => std::sync::Arc::make_mut(m).dense = true,
+            None => bail!("--dense: this run does not march through an occupancy grid"),
+        }
+    }
     let data_path = lr.data_path(args.data.as_ref())?;
     let downscale = lr.downscale(args.downscale);
     let bg = lr.run.config.background;
@@ -209,6 +219,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
         "preset": lr.preset(),
         "steps": lr.steps(),
         "downscale": downscale,
+        "occupancy_grid": lr.run.marcher.as_ref().map(|m| !m.dense),
         "width": k.width,
         "height": k.height,
         "views": rows.len(),

@@ -330,3 +330,85 @@ fn ctrl_c_checkpoints_and_resume_continues() {
 fn losses_if_any(log: &Path) -> usize {
     std::fs::read_to_string(log).map_or(0, |t| t.lines().count().saturating_sub(1))
 }
+
+/// The fast preset (hash grid, spherical harmonics, occupancy grid) learns, resumes with the
+/// same losses (its table, Adam state and occupancy grid are in the checkpoint), and
+/// rendering through the grid agrees with dense marching within 0.2 dB.
+#[test]
+fn fast_preset_learns_resumes_and_the_grid_matches_dense_sampling() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = scene(tmp.path());
+    let fast: &[&str] = &[
+        "--preset",
+        "fast",
+        "--set",
+        "hash_log2_table_size=12",
+        "--set",
+        "hash_finest_resolution=64",
+        "--set",
+        "occupancy_resolution=16",
+        "--set",
+        "occupancy_every=4",
+        "--set",
+        "rays_per_step=256",
+        "--set",
+        "log_every=1",
+        "--set",
+        "eval_every=0",
+        "--set",
+        "lanes=2",
+    ];
+    let run = |dir: &Path, extra: &[&str]| {
+        let mut args = vec!["train", "--data", &scene, "--out"];
+        let d = s(dir);
+        args.push(&d);
+        args.extend_from_slice(fast);
+        args.extend_from_slice(extra);
+        nerf(&args)
+    };
+    let straight = tmp.path().join("straight");
+    ok(&run(&straight, &["--steps", "40"]));
+    let split = tmp.path().join("split");
+    ok(&run(&split, &["--steps", "22"]));
+    ok(&nerf(&[
+        "train",
+        "--data",
+        &scene,
+        "--out",
+        &s(&split),
+        "--resume",
+        "--steps",
+        "40",
+    ]));
+    assert_eq!(
+        losses(&straight),
+        losses(&split),
+        "resumed fast run differs"
+    );
+    let rows = losses(&straight);
+    let first: f64 = rows[0].1.parse().unwrap();
+    let last: f64 = rows.last().unwrap().1.parse().unwrap();
+    assert!(last < 0.5 * first, "loss {first} -> {last}");
+    ok(&nerf(&["eval", "--run", &s(&straight)]));
+    ok(&nerf(&[
+        "eval",
+        "--run",
+        &s(&straight),
+        "--dense",
+        "--out",
+        &s(&straight.join("dense")),
+    ]));
+    let psnr = |p: &Path| -> f64 {
+        let m: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap();
+        m["mean_psnr"].as_f64().unwrap()
+    };
+    let (grid, dense) = (
+        psnr(&straight.join("eval/metrics.json")),
+        psnr(&straight.join("dense/metrics.json")),
+    );
+    assert!(
+        (grid - dense).abs() <= 0.2,
+        "grid {grid:.3} dB vs dense {dense:.3} dB"
+    );
+}

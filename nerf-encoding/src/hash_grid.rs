@@ -248,6 +248,27 @@ impl<T: Float> HashGrid<T> {
         (idx, frac)
     }
 
+    /// The 8 corner indices and trilinear weights of level `level` around `u`, in `T`.
+    #[inline]
+    fn corner_weights(level: &Level, u: &[f64; 3]) -> ([usize; 8], [T; 8]) {
+        let (idx, frac) = Self::corners(level, u);
+        let fr = frac.map(|v| T::from(v).unwrap_or_else(T::zero));
+        let one = T::one();
+        let (x1, y1, z1) = (fr[0], fr[1], fr[2]);
+        let (x0, y0, z0) = (one - x1, one - y1, one - z1);
+        let w = [
+            x0 * y0 * z0,
+            x1 * y0 * z0,
+            x0 * y1 * z0,
+            x1 * y1 * z0,
+            x0 * y0 * z1,
+            x1 * y0 * z1,
+            x0 * y1 * z1,
+            x1 * y1 * z1,
+        ];
+        (idx, w)
+    }
+
     /// Trilinear weights of the 8 corners.
     fn weights(frac: &[f64; 3]) -> [f64; 8] {
         std::array::from_fn(|k| {
@@ -280,17 +301,28 @@ impl<T: Float> Encoding<T> for HashGrid<T> {
     ) -> Result<(), EncodingError> {
         self.check(x.dim(), out.dim(), "hash grid output")?;
         let f = self.config.features;
+        let params = &self.params[..];
         for (row, mut o) in x.rows().into_iter().zip(out.rows_mut()) {
             let (u, _) = self.unit([row[0], row[1], row[2]]);
-            for (l, level) in self.levels.iter().enumerate() {
-                let (idx, frac) = Self::corners(level, &u);
-                let w = Self::weights(&frac).map(|v| T::from(v).unwrap_or_else(T::zero));
-                for j in 0..f {
-                    let mut acc = T::zero();
+            let write = |o: &mut [T]| {
+                for (l, level) in self.levels.iter().enumerate() {
+                    let (idx, w) = Self::corner_weights(level, &u);
+                    let out = &mut o[l * f..(l + 1) * f];
+                    out.fill(T::zero());
                     for k in 0..8 {
-                        acc = acc + w[k] * self.params[level.offset + idx[k] * f + j];
+                        let base = level.offset + idx[k] * f;
+                        for (slot, &p) in out.iter_mut().zip(&params[base..base + f]) {
+                            *slot = *slot + w[k] * p;
+                        }
                     }
-                    o[l * f + j] = acc;
+                }
+            };
+            match o.as_slice_mut() {
+                Some(slice) => write(slice),
+                None => {
+                    let mut tmp = vec![T::zero(); self.levels.len() * f];
+                    write(&mut tmp);
+                    o.iter_mut().zip(tmp).for_each(|(d, v)| *d = v);
                 }
             }
         }
@@ -369,18 +401,19 @@ impl<T: Float> Encoding<T> for HashGrid<T> {
             });
         }
         let f = self.config.features;
+        let mut g_row = vec![T::zero(); self.levels.len() * f];
         for (row, g) in x.rows().into_iter().zip(d_out.rows()) {
             let (u, _) = self.unit([row[0], row[1], row[2]]);
+            g_row.iter_mut().zip(g.iter()).for_each(|(d, &v)| *d = v);
             for (l, level) in self.levels.iter().enumerate() {
-                let (idx, frac) = Self::corners(level, &u);
-                let w = Self::weights(&frac).map(|v| T::from(v).unwrap_or_else(T::zero));
-                for j in 0..f {
-                    let gj = g[l * f + j];
-                    if gj == T::zero() {
-                        continue;
-                    }
-                    for k in 0..8 {
-                        let slot = &mut d_params[level.offset + idx[k] * f + j];
+                let gl = &g_row[l * f..(l + 1) * f];
+                if gl.iter().all(|&v| v == T::zero()) {
+                    continue;
+                }
+                let (idx, w) = Self::corner_weights(level, &u);
+                for k in 0..8 {
+                    let base = level.offset + idx[k] * f;
+                    for (slot, &gj) in d_params[base..base + f].iter_mut().zip(gl) {
                         *slot = *slot + w[k] * gj;
                     }
                 }

@@ -271,7 +271,11 @@ mod tests {
         sparse.step_sparse(&mut q, &[0.0, 0.0, 0.0], 0.1).unwrap();
         assert_eq!(q[1], 2.0);
         assert_eq!(sparse.step_count(), 2);
-        assert!(sparse.step_sparse(&mut q, &[f64::NAN, 0.0, 0.0], 0.1).is_err());
+        assert!(
+            sparse
+                .step_sparse(&mut q, &[f64::NAN, 0.0, 0.0], 0.1)
+                .is_err()
+        );
     }
 
     #[test]

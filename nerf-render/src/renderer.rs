@@ -238,7 +238,7 @@ fn render_chunk_marched(
     let mut transmittance = vec![1.0_f64; n];
     let mut weights: Vec<Vec<f32>> = vec![Vec::new(); n];
     let mut next = vec![0usize; n];
-    let stop = if config.perturb {
+    let stop = if config.perturb || marcher.dense {
         0.0
     } else {
         f64::from(EARLY_STOP_TRANSMITTANCE)

@@ -1,0 +1,329 @@
+//! `nerf explore`: fly through a trained scene. A desktop window (minifb, X11) with WASD keys,
+//! progressive rendering (a quarter-resolution preview while keys are held, refined to full
+//! resolution when idle, cancelled when the pose changes), or a headless mode that applies
+//! the same controller to a string of keys and writes one frame and pose per key.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use ndarray::Array3;
+use nerf_pose::{CameraToWorld, Intrinsics, Move, Turn, fly, turn};
+
+use crate::run::{Run, write_atomically, write_png};
+use crate::views::PoseFile;
+
+#[derive(Debug, clap::Args)]
+pub struct ExploreArgs {
+    /// The run folder.
+    #[arg(long)]
+    run: PathBuf,
+    /// The dataset whose first training camera starts the flight (default: the run's).
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// Headless: apply these keys in turn (w a s d q e, j l yaw, i k pitch, + - step, r reset)
+    /// and write one frame and its pose JSON per key into --out.
+    #[arg(long)]
+    keys: Option<String>,
+    /// Where headless frames (and P-key snapshots) go.
+    #[arg(long, default_value = "explore")]
+    out: PathBuf,
+    /// Preview resolution divisor while keys are held.
+    #[arg(long, default_value_t = 4)]
+    preview: u32,
+    /// Move step in scene units (default: 5% of the camera's distance from the origin).
+    #[arg(long)]
+    step: Option<f64>,
+    /// Turn step in degrees.
+    #[arg(long, default_value_t = 5.0)]
+    turn: f64,
+    /// Downscale factor of the rendered view (default: the training one).
+    #[arg(long)]
+    downscale: Option<u32>,
+}
+
+/// What a key does.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Action {
+    Move(Move),
+    Turn(Turn),
+    Faster,
+    Slower,
+    Reset,
+    Save,
+}
+
+/// The headless key letters (the window maps its keys onto the same actions).
+pub fn action_of(c: char) -> Option<Action> {
+    Some(match c.to_ascii_lowercase() {
+        'w' => Action::Move(Move::Forward),
+        's' => Action::Move(Move::Backward),
+        'a' => Action::Move(Move::Left),
+        'd' => Action::Move(Move::Right),
+        'q' => Action::Move(Move::Down),
+        'e' => Action::Move(Move::Up),
+        'j' => Action::Turn(Turn::Left),
+        'l' => Action::Turn(Turn::Right),
+        'i' => Action::Turn(Turn::Up),
+        'k' => Action::Turn(Turn::Down),
+        '+' | '=' => Action::Faster,
+        '-' => Action::Slower,
+        'r' => Action::Reset,
+        'p' => Action::Save,
+        _ => return None,
+    })
+}
+
+/// The flight state: the pose, its start, and the step sizes.
+#[derive(Debug, Clone)]
+pub struct Flight {
+    pub pose: CameraToWorld,
+    pub start: CameraToWorld,
+    pub step: f64,
+    pub turn_deg: f64,
+}
+
+impl Flight {
+    /// Applies an action; whether the pose changed.
+    pub fn apply(&mut self, a: Action) -> bool {
+        let before = self.pose;
+        match a {
+            Action::Move(m) => self.pose = fly(&self.pose, m, self.step),
+            Action::Turn(t) => self.pose = turn(&self.pose, t, self.turn_deg.to_radians()),
+            Action::Faster => self.step *= 1.5,
+            Action::Slower => self.step /= 1.5,
+            Action::Reset => self.pose = self.start,
+            Action::Save => {}
+        }
+        self.pose != before
+    }
+
+    pub fn status(&self, fps: f64) -> String {
+        let p = self.pose.position();
+        format!(
+            "{fps:.1} fps  position ({:.2}, {:.2}, {:.2})  step {:.3}  [WASD QE move, arrows turn, +/- step, R reset, P save, Esc quit]",
+            p.x, p.y, p.z, self.step
+        )
+    }
+}
+
+struct Setup {
+    run: Run,
+    flight: Flight,
+    k: Intrinsics,
+    downscale: u32,
+}
+
+fn setup(args: &ExploreArgs) -> Result<Setup> {
+    let (run, _, train) = Run::load_state(&args.run)?;
+    let state = serde_json::from_value::<crate::train::TrainState>(train).ok();
+    let data_path = match (&args.data, &state) {
+        (Some(d), _) => d.clone(),
+        (None, Some(s)) => s.data.clone(),
+        (None, None) => bail!("--data is required: this run does not record its dataset"),
+    };
+    let downscale = args
+        .downscale
+        .or(state.as_ref().map(|s| s.config.downscale))
+        .unwrap_or(1)
+        .max(1);
+    let data = nerf_colmap::load(
+        &data_path,
+        &nerf_colmap::LoadOptions {
+            downscale,
+            cameras_only: true,
+            ..nerf_colmap::LoadOptions::default()
+        },
+    )?;
+    let (train_views, _) = crate::train::split_views(&data);
+    let first = &data.views[*train_views.first().context("the dataset has no views")?];
+    let step = args
+        .step
+        .unwrap_or(0.05 * first.c2w.position().coords.norm().max(1e-3));
+    Ok(Setup {
+        run,
+        flight: Flight {
+            pose: first.c2w,
+            start: first.c2w,
+            step,
+            turn_deg: args.turn,
+        },
+        k: first.intrinsics,
+        downscale,
+    })
+}
+
+pub fn run(args: &ExploreArgs) -> Result<()> {
+    let mut s = setup(args)?;
+    match &args.keys {
+        Some(keys) => headless(args, &mut s, keys),
+        None => window(args, &mut s),
+    }
+}
+
+fn headless(args: &ExploreArgs, s: &mut Setup, keys: &str) -> Result<()> {
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("{}: cannot create", args.out.display()))?;
+    let mut written = 0;
+    for (i, c) in keys.chars().enumerate() {
+        let Some(action) = action_of(c) else {
+            bail!("--keys: {c:?} (key {i}) is not a key (w a s d q e j l i k + - r p)");
+        };
+        s.flight.apply(action);
+        let r = s.run.render(&s.flight.pose, &s.k, s.downscale)?;
+        let name = format!("frame_{i:03}");
+        write_png(&args.out.join(format!("{name}.png")), &r.rgb)?;
+        let json = serde_json::to_string_pretty(&PoseFile::new(&s.flight.pose, &s.k))?;
+        write_atomically(&args.out.join(format!("{name}.json")), json.as_bytes())?;
+        written += 1;
+    }
+    println!(
+        "wrote {written} frames and poses to {} (step {:.3})",
+        args.out.display(),
+        s.flight.step
+    );
+    Ok(())
+}
+
+/// An RGB image as the window's 0RGB pixels, nearest-neighbour scaled to `w x h`.
+fn to_buffer(rgb: &Array3<f32>, w: usize, h: usize, out: &mut [u32]) {
+    let (ih, iw, _) = rgb.dim();
+    for y in 0..h {
+        let sy = (y * ih / h).min(ih - 1);
+        for x in 0..w {
+            let sx = (x * iw / w).min(iw - 1);
+            let c = |k: usize| (rgb[[sy, sx, k]].clamp(0.0, 1.0) * 255.0).round() as u32;
+            out[y * w + x] = (c(0) << 16) | (c(1) << 8) | c(2);
+        }
+    }
+}
+
+/// Draws the status line into the top of the buffer (plotters text on an RGB copy).
+fn overlay(buffer: &mut [u32], w: usize, h: usize, text: &str) -> Result<()> {
+    use plotters::prelude::*;
+    crate::plot::ensure_font()?;
+    let band = 18.min(h);
+    let mut rgb = vec![0u8; w * band * 3];
+    {
+        let root =
+            BitMapBackend::with_buffer(&mut rgb, (w as u32, band as u32)).into_drawing_area();
+        root.fill(&BLACK.mix(0.85))
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        root.draw(&Text::new(
+            text.to_owned(),
+            (4, 2),
+            ("sans-serif", 13).into_font().color(&WHITE),
+        ))
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+        root.present().map_err(|e| anyhow::anyhow!("{e}"))?;
+    }
+    for (i, px) in buffer[..w * band].iter_mut().enumerate() {
+        let (r, g, b) = (rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]);
+        *px = (u32::from(r) << 16) | (u32::from(g) << 8) | u32::from(b);
+    }
+    Ok(())
+}
+
+fn window(args: &ExploreArgs, s: &mut Setup) -> Result<()> {
+    use minifb::{Key, KeyRepeat, Window, WindowOptions};
+    let (w, h) = (s.k.width as usize, s.k.height as usize);
+    let scale = (640 / w.max(1)).clamp(1, 8);
+    let (ww, wh) = (w * scale, h * scale);
+    let mut win = Window::new("nerf explore", ww, wh, WindowOptions::default()).map_err(|e| {
+        anyhow::anyhow!(
+            "cannot open a window ({e}); without a display use --keys for the headless mode"
+        )
+    })?;
+    win.set_target_fps(60);
+    let mut buffer = vec![0u32; ww * wh];
+    let preview_k = s.k.downscaled(args.preview.max(1));
+    let mut refined = false;
+    let mut fps = 0.0;
+    let mut saved = 0;
+    let bindings: [(Key, Action); 14] = [
+        (Key::W, Action::Move(Move::Forward)),
+        (Key::S, Action::Move(Move::Backward)),
+        (Key::A, Action::Move(Move::Left)),
+        (Key::D, Action::Move(Move::Right)),
+        (Key::Q, Action::Move(Move::Down)),
+        (Key::E, Action::Move(Move::Up)),
+        (Key::Left, Action::Turn(Turn::Left)),
+        (Key::Right, Action::Turn(Turn::Right)),
+        (Key::Up, Action::Turn(Turn::Up)),
+        (Key::Down, Action::Turn(Turn::Down)),
+        (Key::Equal, Action::Faster),
+        (Key::NumPadPlus, Action::Faster),
+        (Key::Minus, Action::Slower),
+        (Key::R, Action::Reset),
+    ];
+    let mut last_mouse: Option<(f32, f32)> = None;
+    let mut first = true;
+    while win.is_open() && !win.is_key_down(Key::Escape) {
+        let mut changed = first;
+        first = false;
+        for (key, action) in bindings {
+            let held = matches!(action, Action::Move(_) | Action::Turn(_));
+            let pressed = if held {
+                win.is_key_down(key)
+            } else {
+                win.is_key_pressed(key, KeyRepeat::No)
+            };
+            if pressed {
+                changed |= s.flight.apply(action);
+            }
+        }
+        // Mouse drag turns (yaw with x, pitch with y).
+        let mouse = win.get_mouse_pos(minifb::MouseMode::Clamp);
+        if win.get_mouse_down(minifb::MouseButton::Left) {
+            if let (Some((x0, y0)), Some((x1, y1))) = (last_mouse, mouse) {
+                let (dx, dy) = (f64::from(x1 - x0), f64::from(y1 - y0));
+                if dx.abs() + dy.abs() > 0.0 {
+                    let deg = 0.3;
+                    s.flight.pose = turn(&s.flight.pose, Turn::Right, (dx * deg).to_radians());
+                    s.flight.pose = turn(&s.flight.pose, Turn::Down, (dy * deg).to_radians());
+                    changed = true;
+                }
+            }
+            last_mouse = mouse;
+        } else {
+            last_mouse = None;
+        }
+        let start = Instant::now();
+        if changed {
+            // Preview while moving.
+            let r = s.run.render(
+                &s.flight.pose,
+                &preview_k,
+                s.downscale * args.preview.max(1),
+            )?;
+            to_buffer(&r.rgb, ww, wh, &mut buffer);
+            fps = 1.0 / start.elapsed().as_secs_f64().max(1e-6);
+            refined = false;
+        } else if !refined {
+            // Idle: refine to full resolution, abandoned if a key goes down meanwhile.
+            let pose = s.flight.pose;
+            let r = s.run.render(&pose, &s.k, s.downscale)?;
+            win.update();
+            let interrupted = bindings.iter().any(|(k, _)| win.is_key_down(*k));
+            if !interrupted {
+                to_buffer(&r.rgb, ww, wh, &mut buffer);
+                refined = true;
+            }
+        }
+        if win.is_key_pressed(Key::P, KeyRepeat::No) {
+            std::fs::create_dir_all(&args.out)
+                .with_context(|| format!("{}: cannot create", args.out.display()))?;
+            let r = s.run.render(&s.flight.pose, &s.k, s.downscale)?;
+            let path = args.out.join(format!("snapshot_{saved:03}.png"));
+            write_png(&path, &r.rgb)?;
+            let json = serde_json::to_string_pretty(&PoseFile::new(&s.flight.pose, &s.k))?;
+            write_atomically(&path.with_extension("json"), json.as_bytes())?;
+            eprintln!("saved {}", path.display());
+            saved += 1;
+        }
+        overlay(&mut buffer, ww, wh, &s.flight.status(fps))?;
+        win.update_with_buffer(&buffer, ww, wh)
+            .map_err(|e| anyhow::anyhow!("window: {e}"))?;
+    }
+    Ok(())
+}
