@@ -18,6 +18,9 @@ use nerf_render::{
 };
 use serde::{Deserialize, Serialize};
 
+/// Adam states of the coarse network, the fine network and the position encoding.
+pub type Optimizers = [Option<Adam<f32>>; 3];
+
 /// How a run's networks are queried and rendered.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunConfig {
@@ -192,12 +195,7 @@ impl Run {
 
     /// Writes the checkpoint (atomically) with the networks' Adam states (coarse, fine) and
     /// the training state under `train` in the metadata.
-    pub fn save_state(
-        &self,
-        dir: &Path,
-        adam: [Option<Adam<f32>>; 3],
-        train: serde_json::Value,
-    ) -> Result<()> {
+    pub fn save_state(&self, dir: &Path, adam: Optimizers, train: serde_json::Value) -> Result<()> {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("{}: cannot create", dir.display()))?;
         let [adam_coarse, adam_fine, adam_encoding] = adam;
@@ -253,7 +251,7 @@ impl Run {
 
     /// The run, its Adam states (coarse, fine) and the training state of its metadata
     /// (`null` for a run that was not trained here).
-    pub fn load_state(dir: &Path) -> Result<(Self, [Option<Adam<f32>>; 3], serde_json::Value)> {
+    pub fn load_state(dir: &Path) -> Result<(Self, Optimizers, serde_json::Value)> {
         let path = checkpoint_path(dir);
         let ckpt = nerf_mlp::load_checkpoint::<f32>(&path)?;
         let meta: serde_json::Value = serde_json::from_str(&ckpt.metadata)

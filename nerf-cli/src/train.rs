@@ -414,7 +414,7 @@ impl Trainer {
         }
         self.state.step += 1;
         let every = self.state.config.occupancy_every.max(1);
-        if self.run.marcher.is_some() && self.state.step % every == 0 {
+        if self.run.marcher.is_some() && self.state.step.is_multiple_of(every) {
             self.update_occupancy()?;
         }
         Ok(stats)

@@ -173,6 +173,7 @@ fn check(
 mod tests {
     use super::*;
 
+    #[allow(clippy::needless_range_loop)]
     /// The basis is orthonormal on the sphere: a Fibonacci-sphere quadrature of the Gram
     /// matrix is the identity.
     #[test]

@@ -171,6 +171,7 @@ fn query(
 }
 
 /// Composites every ray of a chunk from the flat per-sample outputs.
+#[allow(clippy::too_many_arguments)]
 fn composite_all(
     rays: &[Ray],
     t: &[Vec<f32>],
@@ -276,8 +277,8 @@ fn render_chunk_marched(
         )?;
         for ((&r, part), (ts, rng)) in alive.iter().zip(parts).zip(seg_t.iter().zip(seg_rngs)) {
             let t_prev = transmittance[r];
-            for c in 0..3 {
-                rgb[r][c] += t_prev * f64::from(part.rgb[c]);
+            for (acc, v) in rgb[r].iter_mut().zip(part.rgb) {
+                *acc += t_prev * f64::from(v);
             }
             depth[r] += t_prev * f64::from(part.depth);
             weights[r].extend(part.weights.iter().map(|w| (f64::from(*w) * t_prev) as f32));
