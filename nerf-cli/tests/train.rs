@@ -412,3 +412,47 @@ fn fast_preset_learns_resumes_and_the_grid_matches_dense_sampling() {
         "grid {grid:.3} dB vs dense {dense:.3} dB"
     );
 }
+
+/// A learning rate far too high: training stops with the step and a clear message, keeps the
+/// last good checkpoint, and does not panic.
+#[test]
+fn divergence_stops_with_the_step_and_keeps_the_checkpoint() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = scene(tmp.path());
+    let run = tmp.path().join("run");
+    let out = train(
+        &scene,
+        &run,
+        &[
+            "--steps",
+            "50",
+            "--set",
+            "learning_rate=1e30",
+            "--set",
+            "checkpoint_every=1",
+        ],
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(err.contains("training diverged at step"), "{err}");
+    assert!(err.contains("last good checkpoint"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(run.join("checkpoint.npz").is_file());
+}
+
+#[test]
+fn poses_are_drawn_as_png_and_svg() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = scene(tmp.path());
+    for name in ["poses.png", "poses.svg"] {
+        let out = tmp.path().join(name);
+        ok(&nerf(&["poses", "--data", &scene, "--out", &s(&out)]));
+        assert!(std::fs::metadata(&out).unwrap().len() > 1000, "{name}");
+    }
+    let svg = std::fs::read_to_string(tmp.path().join("poses.svg")).unwrap();
+    assert!(
+        svg.starts_with("<svg") && svg.contains("14 cameras"),
+        "{}",
+        &svg[..200]
+    );
+}
