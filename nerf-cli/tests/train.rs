@@ -228,7 +228,8 @@ fn restarts_when_held_out_psnr_stays_low() {
     assert_eq!(err.matches("restarting from seed").count(), 2, "{err}");
     let log = std::fs::read_to_string(run.join("log.csv")).unwrap();
     let last = log.lines().last().unwrap();
-    assert!(last.starts_with("6,") && last.ends_with(",2"), "{log}");
+    let fields: Vec<&str> = last.split(',').collect();
+    assert!(fields[0] == "6" && fields[6] == "2", "{log}");
 }
 
 #[test]
