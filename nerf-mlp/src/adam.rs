@@ -135,38 +135,7 @@ impl<T: Scalar> Adam<T> {
         grads: &[T],
         learning_rate: f64,
     ) -> Result<(), MlpError> {
-        let n = self.m.len();
-        if params.len() != n || grads.len() != n {
-            return Err(MlpError::Shape {
-                what: "Adam parameters / gradients",
-                expected: (n, n),
-                got: (params.len(), grads.len()),
-            });
-        }
-        if let Some(index) = grads.iter().position(|g| !g.is_finite()) {
-            return Err(MlpError::NonFinite {
-                what: "gradient",
-                index,
-            });
-        }
-        self.step += 1;
-        let t = self.step as f64;
-        let c = &self.config;
-        let lr_t = learning_rate * (1.0 - c.beta2.powf(t)).sqrt() / (1.0 - c.beta1.powf(t));
-        let cast = |x: f64| T::from(x).unwrap_or_else(T::zero);
-        let (b1, b2, eps, lr_t) = (cast(c.beta1), cast(c.beta2), cast(c.epsilon), cast(lr_t));
-        let (one_b1, one_b2) = (T::one() - b1, T::one() - b2);
-        for (((p, &g), m), v) in params
-            .iter_mut()
-            .zip(grads)
-            .zip(&mut self.m)
-            .zip(&mut self.v)
-        {
-            *m = b1 * *m + one_b1 * g;
-            *v = b2 * *v + one_b2 * g * g;
-            *p -= lr_t * *m / (v.sqrt() + eps);
-        }
-        Ok(())
+        self.update(params, grads, learning_rate, false)
     }
 
     /// A lazy ("sparse") update for large tables of which a step touches few entries (a hash
@@ -180,6 +149,17 @@ impl<T: Scalar> Adam<T> {
         params: &mut [T],
         grads: &[T],
         learning_rate: f64,
+    ) -> Result<(), MlpError> {
+        self.update(params, grads, learning_rate, true)
+    }
+
+    /// One update; with `lazy`, entries whose gradient is exactly zero are left alone.
+    fn update(
+        &mut self,
+        params: &mut [T],
+        grads: &[T],
+        learning_rate: f64,
+        lazy: bool,
     ) -> Result<(), MlpError> {
         let n = self.m.len();
         if params.len() != n || grads.len() != n {
@@ -208,7 +188,7 @@ impl<T: Scalar> Adam<T> {
             .zip(&mut self.m)
             .zip(&mut self.v)
         {
-            if g == T::zero() {
+            if lazy && g == T::zero() {
                 continue;
             }
             *m = b1 * *m + one_b1 * g;
