@@ -660,6 +660,14 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         t.dir.join("config.toml").display(),
         summary.join(", ")
     );
+    if !args.resume {
+        let poses = t.dir.join("poses.png");
+        if let Err(e) =
+            crate::poses::scene_of(&args.data).and_then(|s| crate::poses::write(&poses, &s))
+        {
+            eprintln!("warning: {}: {e:#}", poses.display());
+        }
+    }
 
     let stop = Arc::new(AtomicBool::new(false));
     {

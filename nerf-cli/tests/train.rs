@@ -122,6 +122,7 @@ fn resumed_run_reproduces_the_uninterrupted_losses() {
         "{config}"
     );
     assert!(straight.join("curve.png").is_file());
+    assert!(straight.join("poses.png").is_file());
 }
 
 #[test]
