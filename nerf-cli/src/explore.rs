@@ -115,18 +115,10 @@ struct Setup {
 }
 
 fn setup(args: &ExploreArgs) -> Result<Setup> {
-    let (run, _, train) = Run::load_state(&args.run)?;
-    let state = serde_json::from_value::<crate::train::TrainState>(train).ok();
-    let data_path = match (&args.data, &state) {
-        (Some(d), _) => d.clone(),
-        (None, Some(s)) => s.data.clone(),
-        (None, None) => bail!("--data is required: this run does not record its dataset"),
-    };
-    let downscale = args
-        .downscale
-        .or(state.as_ref().map(|s| s.config.downscale))
-        .unwrap_or(1)
-        .max(1);
+    let loaded = crate::views::load_run(&args.run)?;
+    let data_path = loaded.data_path(args.data.as_ref())?;
+    let downscale = loaded.downscale(args.downscale);
+    let run = loaded.run;
     let data = nerf_colmap::load(
         &data_path,
         &nerf_colmap::LoadOptions {

@@ -37,12 +37,12 @@ pub fn import_weights(args: &ImportArgs) -> Result<()> {
 }
 
 /// A run with what it was trained on (when `nerf train` made it).
-struct LoadedRun {
-    run: Run,
+pub(crate) struct LoadedRun {
+    pub(crate) run: Run,
     state: Option<TrainState>,
 }
 
-fn load_run(dir: &Path) -> Result<LoadedRun> {
+pub(crate) fn load_run(dir: &Path) -> Result<LoadedRun> {
     let (run, _, train) = Run::load_state(dir)?;
     let state = serde_json::from_value::<TrainState>(train).ok();
     Ok(LoadedRun { run, state })
@@ -50,7 +50,7 @@ fn load_run(dir: &Path) -> Result<LoadedRun> {
 
 impl LoadedRun {
     /// `--data`, else the dataset the run was trained on.
-    fn data_path(&self, data: Option<&PathBuf>) -> Result<PathBuf> {
+    pub(crate) fn data_path(&self, data: Option<&PathBuf>) -> Result<PathBuf> {
         match (data, &self.state) {
             (Some(d), _) => Ok(d.clone()),
             (None, Some(s)) => Ok(s.data.clone()),
@@ -59,7 +59,7 @@ impl LoadedRun {
     }
 
     /// `--downscale`, else the training downscale (1 for imported weights).
-    fn downscale(&self, downscale: Option<u32>) -> u32 {
+    pub(crate) fn downscale(&self, downscale: Option<u32>) -> u32 {
         downscale
             .or(self.state.as_ref().map(|s| s.config.downscale))
             .unwrap_or(1)

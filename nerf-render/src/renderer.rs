@@ -69,6 +69,14 @@ pub const EARLY_STOP_TRANSMITTANCE: f32 = 1e-4;
 /// Samples per ray evaluated per round of early-terminated marching.
 const MARCH_ROUND: usize = 16;
 
+impl RenderConfig {
+    /// Whether a fine network gets hierarchical samples: not when marching, and only with
+    /// fine samples and at least 3 coarse ones (the bins need interior midpoints).
+    pub fn uses_fine_pass(&self) -> bool {
+        self.march.is_none() && self.fine_samples > 0 && self.coarse_samples >= 3
+    }
+}
+
 impl Default for RenderConfig {
     /// The original NeRF at test time on Blender scenes: near 2, far 6, 64 + 128 samples,
     /// white background, no perturbation or noise.
@@ -338,7 +346,7 @@ fn render_chunk(
         config.background,
     )?;
     let fine_out = match fine {
-        Some(field) if config.fine_samples > 0 && config.coarse_samples >= 3 => {
+        Some(field) if config.uses_fine_pass() => {
             let t_fine: Vec<Vec<f32>> = t_coarse
                 .iter()
                 .zip(&coarse_out)

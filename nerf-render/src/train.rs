@@ -369,9 +369,7 @@ fn lane_step(
             steps.as_deref(),
         )?;
         lane.squared_error[0] += se;
-        if let Some(field) = fine.filter(|_| {
-            config.march.is_none() && config.fine_samples > 0 && config.coarse_samples >= 3
-        }) {
+        if let Some(field) = fine.filter(|_| config.uses_fine_pass()) {
             let t_fine: Vec<Vec<f32>> = t_coarse
                 .iter()
                 .zip(&weights)
@@ -434,9 +432,7 @@ pub fn train_step(
     let per_lane = rays.len().div_ceil(lanes);
     // The mean over rays and channels.
     let scale = 1.0 / (3.0 * rays.len() as f32);
-    let fine = fine.filter(|_| {
-        config.march.is_none() && config.fine_samples > 0 && config.coarse_samples >= 3
-    });
+    let fine = fine.filter(|_| config.uses_fine_pass());
     workspace
         .lanes
         .par_iter_mut()
