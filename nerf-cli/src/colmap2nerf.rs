@@ -176,8 +176,7 @@ pub fn run(args: &Args) -> Result<()> {
         }
         let report_path = args.out.join("alignment.json");
         let text = serde_json::to_string_pretty(&report)?;
-        std::fs::write(&report_path, text)
-            .with_context(|| format!("{}: cannot write", report_path.display()))?;
+        crate::run::write_atomically(&report_path, text.as_bytes())?;
         println!("  per-image errors: {}", report_path.display());
     }
     Ok(())

@@ -499,10 +499,32 @@ fn load_data(path: &Path, downscale: u32) -> Result<Dataset> {
     Ok(data)
 }
 
+/// Removes what a killed run left half-written in `dir`: temporary checkpoint files, which
+/// are never read (the checkpoint itself is only ever replaced whole, by a rename).
+fn remove_stale_temporaries(dir: &Path) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name();
+        if name.to_string_lossy().starts_with(".checkpoint.npz.tmp-") {
+            let _ = std::fs::remove_file(e.path());
+        }
+    }
+}
+
 /// Builds the trainer for `args`: a fresh run, or the checkpoint's with `--resume`.
 pub fn prepare(args: &TrainArgs) -> Result<Trainer> {
     let dir = args.out.clone();
     let (run, adam, mut state) = if args.resume {
+        if !checkpoint_path(&dir).is_file() {
+            anyhow::bail!(
+                "--resume: {} does not exist: {} has no checkpoint yet (start without --resume)",
+                checkpoint_path(&dir).display(),
+                dir.display()
+            );
+        }
+        remove_stale_temporaries(&dir);
         let (run, adam, train) = Run::load_state(&dir)
             .with_context(|| format!("--resume: cannot read the run in {}", dir.display()))?;
         let state: TrainState = serde_json::from_value(train).with_context(|| {
@@ -645,7 +667,14 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         .collect();
     eprintln!(
         "{} {}: {} training and {} held-out views of {}x{}, near {} far {}, {} lanes",
-        if args.resume { "resuming" } else { "training" },
+        if args.resume {
+            format!(
+                "resuming from step {} (restart {}) in",
+                t.state.step, t.state.restarts
+            )
+        } else {
+            "training".into()
+        },
         t.dir.display(),
         t.train_views.len(),
         t.heldout_views.len(),

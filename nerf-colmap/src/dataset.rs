@@ -318,55 +318,6 @@ fn holdout_splits(n: usize) -> BTreeMap<String, Vec<usize>> {
     BTreeMap::from([("train".to_owned(), train), ("test".to_owned(), test)])
 }
 
-/// Intrinsics of a frame: its own fields, else the file's, else `camera_angle_x` with the
-/// principal point at the centre; the size from the fields or the image file.
-fn frame_intrinsics(
-    json: &TransformsJson,
-    frame: &crate::TransformsFrame,
-    image: &Path,
-    source: &Path,
-) -> Result<Intrinsics, ColmapError> {
-    let (f, t) = (&frame.camera, &json.camera);
-    let pick = |a: Option<f64>, b: Option<f64>| a.or(b);
-    let (w, h) = match (f.w.or(t.w), f.h.or(t.h)) {
-        (Some(w), Some(h)) => (w, h),
-        _ => image::image_dimensions(image).map_err(|e| ColmapError::Model {
-            path: image.into(),
-            message: format!("cannot decode the image to read its size: {e}"),
-        })?,
-    };
-    let fx = match (
-        pick(f.fl_x, t.fl_x),
-        pick(f.camera_angle_x, t.camera_angle_x),
-    ) {
-        (Some(fx), _) => fx,
-        (None, Some(angle)) => 0.5 * f64::from(w) / (0.5 * angle).tan(),
-        (None, None) => {
-            return Err(ColmapError::Model {
-                path: source.into(),
-                message: format!(
-                    "frame {}: no focal length (fl_x or camera_angle_x)",
-                    frame.file_path
-                ),
-            });
-        }
-    };
-    let fy = pick(f.fl_y, t.fl_y).unwrap_or(fx);
-    let zero = |a: Option<f64>, b: Option<f64>| pick(a, b).unwrap_or(0.0);
-    Ok(Intrinsics {
-        fx,
-        fy,
-        cx: pick(f.cx, t.cx).unwrap_or(0.5 * f64::from(w)),
-        cy: pick(f.cy, t.cy).unwrap_or(0.5 * f64::from(h)),
-        width: w,
-        height: h,
-        k1: zero(f.k1, t.k1),
-        k2: zero(f.k2, t.k2),
-        p1: zero(f.p1, t.p1),
-        p2: zero(f.p2, t.p2),
-    })
-}
-
 /// The views of one transforms file; `file_path` without an extension gets `.png`.
 fn views_of(path: &Path) -> Result<Vec<View>, ColmapError> {
     let json = TransformsJson::read(path)?;
@@ -388,8 +339,16 @@ fn views_of(path: &Path) -> Result<Vec<View>, ColmapError> {
                     ),
                 });
             }
+            let (f, t) = (&frame.camera, &json.camera);
+            let size = match (f.w.or(t.w), f.h.or(t.h)) {
+                (Some(w), Some(h)) => (w, h),
+                _ => image::image_dimensions(&image).map_err(|e| ColmapError::Model {
+                    path: image.clone(),
+                    message: format!("cannot decode the image to read its size: {e}"),
+                })?,
+            };
             Ok(View {
-                intrinsics: frame_intrinsics(&json, frame, &image, path)?,
+                intrinsics: json.intrinsics(frame, size, path)?,
                 c2w: frame.pose(path)?,
                 path: image,
                 near: frame.near,
@@ -536,7 +495,22 @@ fn read_npy_f64<R: std::io::Read>(
 /// # Errors
 /// A missing array, wrong shapes, or poses that are not rigid.
 pub fn load_npz(path: &Path, options: &LoadOptions<'_>) -> Result<Dataset, ColmapError> {
-    let mut npz = npyz::npz::NpzArchive::open(path).map_err(|e| ColmapError::io(path, e))?;
+    let file = std::fs::File::open(path).map_err(|e| ColmapError::io(path, e))?;
+    load_npz_from(std::io::BufReader::new(file), path, options)
+}
+
+/// [`load_npz`] from any reader (an in-memory file, say); `path` only names the source in
+/// errors.
+///
+/// # Errors
+/// As [`load_npz`].
+pub fn load_npz_from<R: std::io::Read + std::io::Seek>(
+    reader: R,
+    path: &Path,
+    options: &LoadOptions<'_>,
+) -> Result<Dataset, ColmapError> {
+    let mut npz = npyz::npz::NpzArchive::new(reader)
+        .map_err(|e| npy_error(path, "not a readable npz archive (truncated?)", e))?;
     let mut get = |name: &str| -> Result<(Vec<u64>, Vec<f64>), ColmapError> {
         let file = npz
             .by_name(name)
@@ -564,7 +538,39 @@ pub fn load_npz(path: &Path, options: &LoadOptions<'_>) -> Result<Dataset, Colma
     let focal = *focal
         .first()
         .ok_or_else(|| npy_error(path, "focal", "empty"))?;
+    if !focal.is_finite() || focal <= 0.0 {
+        return Err(npy_error(
+            path,
+            "focal",
+            format!("{focal} is not a positive number"),
+        ));
+    }
+    let count = |shape: &[u64]| {
+        shape
+            .iter()
+            .try_fold(1usize, |acc, &d| acc.checked_mul(usize::try_from(d).ok()?))
+    };
+    if count(&ishape) != Some(pixels.len()) || count(&pshape) != Some(poses.len()) {
+        return Err(npy_error(path, "images", "array sizes overflow"));
+    }
+    if n == 0 || h == 0 || w == 0 {
+        return Err(npy_error(
+            path,
+            "images",
+            format!("shape {ishape:?} holds no pixels"),
+        ));
+    }
     let (n, h, w) = (n as usize, h as usize, w as usize);
+    let (Ok(w32), Ok(h32)) = (u32::try_from(w), u32::try_from(h)) else {
+        return Err(npy_error(path, "images", format!("{w}x{h} is too large")));
+    };
+    if let Some(bad) = pixels.iter().position(|p| !p.is_finite()) {
+        return Err(npy_error(
+            path,
+            "images",
+            format!("value {} at index {bad} is not finite", pixels[bad]),
+        ));
+    }
     let rows = pshape[1] as usize;
     let mut views = Vec::with_capacity(n);
     let mut images = Vec::with_capacity(n);
@@ -585,14 +591,7 @@ pub fn load_npz(path: &Path, options: &LoadOptions<'_>) -> Result<Dataset, Colma
             pixels[((i * h + y) * w + x) * 3 + c] as f32
         });
         images.push(downscale_image(&img.view(), factor as usize));
-        let k = Intrinsics::pinhole(
-            focal,
-            focal,
-            0.5 * w as f64,
-            0.5 * h as f64,
-            w as u32,
-            h as u32,
-        );
+        let k = Intrinsics::pinhole(focal, focal, 0.5 * w as f64, 0.5 * h as f64, w32, h32);
         views.push(View {
             path: path.into(),
             c2w,
@@ -623,16 +622,8 @@ pub fn load_npz(path: &Path, options: &LoadOptions<'_>) -> Result<Dataset, Colma
 pub fn load_llff(dir: &Path, options: &LoadOptions<'_>) -> Result<Dataset, ColmapError> {
     let path = dir.join("poses_bounds.npy");
     let bytes = std::fs::read(&path).map_err(|e| ColmapError::io(&path, e))?;
-    let file = npyz::NpyFile::new(&bytes[..]).map_err(|e| npy_error(&path, "poses_bounds", e))?;
-    let (shape, data) = read_npy_f64(file, &path, "poses_bounds")?;
-    let [n, 17] = shape[..] else {
-        return Err(npy_error(
-            &path,
-            "poses_bounds",
-            format!("shape {shape:?}, expected N x 17"),
-        ));
-    };
-    let n = n as usize;
+    let poses = parse_poses_bounds(&bytes, &path)?;
+    let n = poses.len();
     let folder = ["images_8", "images_4", "images"]
         .iter()
         .map(|f| dir.join(f))
@@ -662,36 +653,23 @@ pub fn load_llff(dir: &Path, options: &LoadOptions<'_>) -> Result<Dataset, Colma
         });
     }
     let mut views = Vec::with_capacity(n);
-    for (i, file) in files.into_iter().enumerate() {
-        let row = &data[i * 17..(i + 1) * 17];
-        let m = |r: usize, c: usize| row[r * 5 + c];
-        // [down, right, back] -> [right, up, back].
-        let r = Matrix3::from_fn(|rr, c| match c {
-            0 => m(rr, 1),
-            1 => -m(rr, 0),
-            _ => m(rr, 2),
-        });
-        let rotation = nerf_pose::rotation_from_matrix(&r, DEFAULT_RIGID_TOLERANCE)
-            .or_else(|_| nerf_pose::nearest_rotation(&r))
-            .map_err(|e| npy_error(&path, &format!("pose {i}"), e))?;
-        let c2w = CameraToWorld::from_parts(
-            UnitQuaternion::from(rotation),
-            Vector3::new(m(0, 3), m(1, 3), m(2, 3)),
-        );
-        let (full_h, full_w, focal) = (m(0, 4), m(1, 4), m(2, 4));
+    for (pose, file) in poses.into_iter().zip(files) {
         let (w, h) =
             image::image_dimensions(&file).map_err(|e| npy_error(&file, "image size", e))?;
-        let s = f64::from(w) / full_w;
-        if ((f64::from(h) / full_h) - s).abs() > 0.01 {
+        let s = f64::from(w) / pose.width;
+        if ((f64::from(h) / pose.height) - s).abs() > 0.01 {
             return Err(npy_error(
                 &file,
                 "image size",
-                format!("{w}x{h} is not a scaled copy of {full_w}x{full_h}"),
+                format!(
+                    "{w}x{h} is not a scaled copy of {}x{}",
+                    pose.width, pose.height
+                ),
             ));
         }
         let k = Intrinsics::pinhole(
-            focal * s,
-            focal * s,
+            pose.focal * s,
+            pose.focal * s,
             0.5 * f64::from(w),
             0.5 * f64::from(h),
             w,
@@ -699,13 +677,100 @@ pub fn load_llff(dir: &Path, options: &LoadOptions<'_>) -> Result<Dataset, Colma
         );
         views.push(View {
             path: file,
-            c2w,
+            c2w: pose.c2w,
             intrinsics: k,
-            near: Some(row[15]),
-            far: Some(row[16]),
+            near: Some(pose.near),
+            far: Some(pose.far),
         });
     }
     decode_with_holdout(views, (0.0, 1.0), options)
+}
+
+/// One row of an LLFF `poses_bounds.npy`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LlffPose {
+    /// Camera-to-world, OpenGL axes.
+    pub c2w: CameraToWorld,
+    /// Height of the images the poses were computed at, pixels.
+    pub height: f64,
+    /// Width, pixels.
+    pub width: f64,
+    /// Focal length at that size, pixels.
+    pub focal: f64,
+    /// Near bound.
+    pub near: f64,
+    /// Far bound.
+    pub far: f64,
+}
+
+/// Parses the bytes of an LLFF `poses_bounds.npy` (`N x 17`, f32 or f64): per row a 3x5
+/// `[R | t | hwf]` with columns `[down, right, back]`, converted to OpenGL
+/// `[right, up, back]`, then near and far. `path` only names the source in errors.
+///
+/// # Errors
+/// [`ColmapError::Model`] naming `path`: not an npy file, a shape other than `N x 17`, no
+/// rows, a non-finite value, a rotation that is not one, a size or focal that is not
+/// positive, bounds that are not `0 <= near < far`.
+pub fn parse_poses_bounds(bytes: &[u8], path: &Path) -> Result<Vec<LlffPose>, ColmapError> {
+    let file = npyz::NpyFile::new(bytes).map_err(|e| npy_error(path, "poses_bounds", e))?;
+    let (shape, data) = read_npy_f64(file, path, "poses_bounds")?;
+    let [n, 17] = shape[..] else {
+        return Err(npy_error(
+            path,
+            "poses_bounds",
+            format!("shape {shape:?}, expected N x 17"),
+        ));
+    };
+    if n == 0 || usize::try_from(n).ok().and_then(|n| n.checked_mul(17)) != Some(data.len()) {
+        return Err(npy_error(
+            path,
+            "poses_bounds",
+            format!("shape {shape:?} holds no poses"),
+        ));
+    }
+    data.chunks_exact(17)
+        .enumerate()
+        .map(|(i, row)| {
+            let bad = |message: String| npy_error(path, &format!("pose {i}"), message);
+            if let Some(j) = row.iter().position(|v| !v.is_finite()) {
+                return Err(bad(format!("value {j} is {}", row[j])));
+            }
+            let m = |r: usize, c: usize| row[r * 5 + c];
+            // [down, right, back] -> [right, up, back].
+            let r = Matrix3::from_fn(|rr, c| match c {
+                0 => m(rr, 1),
+                1 => -m(rr, 0),
+                _ => m(rr, 2),
+            });
+            let rotation = nerf_pose::rotation_from_matrix(&r, DEFAULT_RIGID_TOLERANCE)
+                .or_else(|_| nerf_pose::nearest_rotation(&r))
+                .map_err(|e| bad(e.to_string()))?;
+            let c2w = CameraToWorld::from_parts(
+                UnitQuaternion::from(rotation),
+                Vector3::new(m(0, 3), m(1, 3), m(2, 3)),
+            );
+            let (height, width, focal) = (m(0, 4), m(1, 4), m(2, 4));
+            if !(height >= 1.0 && width >= 1.0 && focal > 0.0) {
+                return Err(bad(format!(
+                    "height {height}, width {width} and focal {focal} must be positive"
+                )));
+            }
+            let (near, far) = (row[15], row[16]);
+            if !(near >= 0.0 && far > near) {
+                return Err(bad(format!(
+                    "bounds near {near}, far {far}: need 0 <= near < far"
+                )));
+            }
+            Ok(LlffPose {
+                c2w,
+                height,
+                width,
+                focal,
+                near,
+                far,
+            })
+        })
+        .collect()
 }
 
 impl Dataset {

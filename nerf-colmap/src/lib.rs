@@ -45,8 +45,9 @@ pub use convert::{
     ConvertOptions, NerfFrame, NerfScene, Recentre, colmap_to_nerf, intrinsics_from_colmap,
 };
 pub use dataset::{
-    Dataset, Format, LoadOptions, View, detect, downscale_image, load, load_blender, load_colmap,
-    load_llff, load_npz, load_transforms, read_image,
+    Dataset, Format, LlffPose, LoadOptions, View, detect, downscale_image, load, load_blender,
+    load_colmap, load_llff, load_npz, load_npz_from, load_transforms, parse_poses_bounds,
+    read_image,
 };
 pub use nerf_pose::Intrinsics;
 pub use transforms::{CameraFields, TransformsFrame, TransformsJson};
@@ -54,7 +55,9 @@ pub use transforms::{CameraFields, TransformsFrame, TransformsJson};
 pub use error::ColmapError;
 pub use model::{
     Camera, CameraModel, Image, Point2D, Point3D, Reconstruction, TrackElement,
-    read_cameras_binary, read_cameras_text, read_images_binary, read_images_text,
-    read_points3d_binary, read_points3d_text, write_cameras_binary, write_cameras_text,
-    write_images_binary, write_images_text, write_points3d_binary, write_points3d_text,
+    parse_cameras_binary, parse_cameras_text, parse_images_binary, parse_images_text,
+    parse_points3d_binary, parse_points3d_text, read_cameras_binary, read_cameras_text,
+    read_images_binary, read_images_text, read_points3d_binary, read_points3d_text,
+    write_cameras_binary, write_cameras_text, write_images_binary, write_images_text,
+    write_points3d_binary, write_points3d_text,
 };

@@ -140,12 +140,106 @@ impl TransformsJson {
     /// # Errors
     /// [`ColmapError::Io`], or [`ColmapError::Text`] with the line of a JSON error.
     pub fn read(path: &Path) -> Result<Self, ColmapError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ColmapError::io(path, e))?;
-        serde_json::from_str(&text).map_err(|e| ColmapError::Text {
+        let text = std::fs::read(path).map_err(|e| ColmapError::io(path, e))?;
+        Self::parse(&text, path)
+    }
+
+    /// Parses the bytes of a `transforms.json`; `path` only names the source in errors.
+    ///
+    /// # Errors
+    /// [`ColmapError::Text`] with the line of a JSON error.
+    pub fn parse(text: &[u8], path: &Path) -> Result<Self, ColmapError> {
+        serde_json::from_slice(text).map_err(|e| ColmapError::Text {
             path: path.to_path_buf(),
             line: e.line(),
             message: e.to_string(),
         })
+    }
+
+    /// The intrinsics of `frame`: its own fields, else the file's, else `camera_angle_x`
+    /// with the principal point at the centre; `image_size` (width, height) is used where
+    /// neither gives `w` and `h`.
+    ///
+    /// # Errors
+    /// [`ColmapError::Model`] naming `source` and the frame: no focal length, a focal length
+    /// that is not finite and positive, a zero size, a non-finite principal point or
+    /// distortion, a near/far pair that is not `0 <= near < far`.
+    pub fn intrinsics(
+        &self,
+        frame: &TransformsFrame,
+        image_size: (u32, u32),
+        source: &Path,
+    ) -> Result<Intrinsics, ColmapError> {
+        let bad = |message: String| ColmapError::Model {
+            path: source.to_path_buf(),
+            message: format!("frame {:?}: {message}", frame.file_path),
+        };
+        let (f, t) = (&frame.camera, &self.camera);
+        let pick = |a: Option<f64>, b: Option<f64>| a.or(b);
+        let w = f.w.or(t.w).unwrap_or(image_size.0);
+        let h = f.h.or(t.h).unwrap_or(image_size.1);
+        if w == 0 || h == 0 {
+            return Err(bad(format!("image size {w}x{h} is empty")));
+        }
+        let fx = match (
+            pick(f.fl_x, t.fl_x),
+            pick(f.camera_angle_x, t.camera_angle_x),
+        ) {
+            (Some(fx), _) => fx,
+            (None, Some(angle)) if angle > 0.0 && angle < std::f64::consts::PI => {
+                0.5 * f64::from(w) / (0.5 * angle).tan()
+            }
+            (None, Some(angle)) => {
+                return Err(bad(format!(
+                    "camera_angle_x {angle} is not an angle in (0, pi)"
+                )));
+            }
+            (None, None) => return Err(bad("no focal length (fl_x or camera_angle_x)".into())),
+        };
+        let fy = pick(f.fl_y, t.fl_y).unwrap_or(fx);
+        for (name, v) in [("fl_x", fx), ("fl_y", fy)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(bad(format!("{name} is {v}, not a positive number")));
+            }
+        }
+        let zero = |a: Option<f64>, b: Option<f64>| pick(a, b).unwrap_or(0.0);
+        let k = Intrinsics {
+            fx,
+            fy,
+            cx: pick(f.cx, t.cx).unwrap_or(0.5 * f64::from(w)),
+            cy: pick(f.cy, t.cy).unwrap_or(0.5 * f64::from(h)),
+            width: w,
+            height: h,
+            k1: zero(f.k1, t.k1),
+            k2: zero(f.k2, t.k2),
+            p1: zero(f.p1, t.p1),
+            p2: zero(f.p2, t.p2),
+        };
+        for (name, v) in [
+            ("cx", k.cx),
+            ("cy", k.cy),
+            ("k1", k.k1),
+            ("k2", k.k2),
+            ("p1", k.p1),
+            ("p2", k.p2),
+        ] {
+            if !v.is_finite() {
+                return Err(bad(format!("{name} is {v}")));
+            }
+        }
+        match (frame.near, frame.far) {
+            (Some(n), _) if !(n.is_finite() && n >= 0.0) => {
+                return Err(bad(format!("near is {n}, not a number >= 0")));
+            }
+            (_, Some(f)) if !(f.is_finite() && f > 0.0) => {
+                return Err(bad(format!("far is {f}, not a positive number")));
+            }
+            (Some(n), Some(f)) if n >= f => {
+                return Err(bad(format!("near {n} is not below far {f}")));
+            }
+            _ => {}
+        }
+        Ok(k)
     }
 
     /// Writes it (pretty-printed, atomically).

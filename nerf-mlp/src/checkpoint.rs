@@ -1,7 +1,10 @@
 //! Networks and optimizer state in one npz file, with the architecture recorded so that a
 //! loaded network needs no flags. Written atomically: a temporary file, then a rename.
 
-use std::io::{Cursor, Write};
+use std::borrow::Cow;
+use std::fs::File;
+use std::io::{BufWriter, Cursor, Seek, Write};
+
 use std::path::{Path, PathBuf};
 
 use npyz::WriterBuilder;
@@ -45,7 +48,33 @@ pub struct Checkpoint<T> {
 }
 
 const FORMAT: &str = "nerf-rs checkpoint";
-const VERSION: u32 = 1;
+const VERSION: u32 = 2;
+/// Version 1 files (no checksum) are still read.
+const OLDEST_VERSION: u32 = 1;
+/// Deflate inflates at most ~1032:1: a header that claims more parameters than this many
+/// times the file's size cannot be backed by the file, and is refused before allocating.
+const MAX_INFLATION: usize = 1100;
+
+/// CRC-32 of values as little-endian f64 bytes, whatever the scalar type.
+#[derive(Default)]
+struct Checksum {
+    crc: crc32fast::Hasher,
+    values: u64,
+}
+
+impl Checksum {
+    fn add<T: Scalar>(&mut self, data: &[T]) {
+        let mut buf = Vec::with_capacity(8 * 4096);
+        for chunk in data.chunks(4096) {
+            buf.clear();
+            for v in chunk {
+                buf.extend_from_slice(&v.to_f64().unwrap_or(f64::NAN).to_le_bytes());
+            }
+            self.crc.update(&buf);
+        }
+        self.values += data.len() as u64;
+    }
+}
 
 #[derive(Serialize, Deserialize)]
 struct Header {
@@ -56,6 +85,13 @@ struct Header {
     #[serde(default)]
     arrays: Vec<ArrayHeader>,
     metadata: String,
+    /// Version 2: the number of values in every array after the header, and the CRC-32 of
+    /// their little-endian bytes (as f64) in file order, so that a file cut short or
+    /// overwritten in part is never accepted.
+    #[serde(default)]
+    values: Option<u64>,
+    #[serde(default)]
+    crc32: Option<u32>,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -86,14 +122,20 @@ fn dtype_name<T: Scalar>() -> &'static str {
     }
 }
 
-fn put<T: npyz::AutoSerialize + Copy>(
-    w: &mut NpzWriter<Cursor<Vec<u8>>>,
+fn put<T: npyz::AutoSerialize + Copy, W: Write + Seek>(
+    w: &mut NpzWriter<W>,
     name: &str,
     shape: &[u64],
     data: &[T],
 ) -> std::io::Result<()> {
     let mut a = w
-        .array::<T>(name, npyz::zip::write::FileOptions::default())?
+        // Stored, not deflated: trained parameters hardly compress, and a checkpoint is
+        // written during training, where deflating 50 MB would cost seconds.
+        .array::<T>(
+            name,
+            npyz::zip::write::FileOptions::default()
+                .compression_method(npyz::zip::CompressionMethod::Stored),
+        )?
         .default_dtype()
         .shape(shape)
         .begin_nd()?;
@@ -136,64 +178,90 @@ pub fn save_checkpoint<T: Scalar>(path: &Path, checkpoint: &Checkpoint<T>) -> Re
             })
             .collect(),
         metadata: checkpoint.metadata.clone(),
+        values: None,
+        crc32: None,
+    };
+    // Every array after the header, in file order.
+    let mut entries: Vec<(String, Vec<u64>, Cow<'_, [T]>)> = Vec::new();
+    for net in &checkpoint.networks {
+        for layer in net.mlp.layers() {
+            let (kernel, bias) = net.mlp.layer_params(layer);
+            entries.push((
+                format!("{}.{}_kernel", net.name, layer.name),
+                vec![layer.fan_in as u64, layer.fan_out as u64],
+                Cow::Owned(kernel.iter().copied().collect()),
+            ));
+            entries.push((
+                format!("{}.{}_bias", net.name, layer.name),
+                vec![layer.fan_out as u64],
+                Cow::Owned(bias.to_vec()),
+            ));
+        }
+        if let Some(adam) = &net.adam {
+            let (m, v) = adam.moments();
+            entries.push((
+                format!("{}.adam_m", net.name),
+                vec![m.len() as u64],
+                Cow::Borrowed(m),
+            ));
+            entries.push((
+                format!("{}.adam_v", net.name),
+                vec![v.len() as u64],
+                Cow::Borrowed(v),
+            ));
+        }
+    }
+    for a in &checkpoint.arrays {
+        entries.push((
+            format!("{}.values", a.name),
+            vec![a.values.len() as u64],
+            Cow::Borrowed(&a.values[..]),
+        ));
+        if let Some(adam) = &a.adam {
+            let (m, v) = adam.moments();
+            entries.push((
+                format!("{}.adam_m", a.name),
+                vec![m.len() as u64],
+                Cow::Borrowed(m),
+            ));
+            entries.push((
+                format!("{}.adam_v", a.name),
+                vec![v.len() as u64],
+                Cow::Borrowed(v),
+            ));
+        }
+    }
+    let mut sum = Checksum::default();
+    for (_, _, data) in &entries {
+        sum.add(data);
+    }
+    let header = Header {
+        values: Some(sum.values),
+        crc32: Some(sum.crc.finalize()),
+        ..header
     };
     let json =
         serde_json::to_vec(&header).map_err(|e| MlpError::io(path, std::io::Error::other(e)))?;
-    let mut w = NpzWriter::new(Cursor::new(Vec::new()));
-    let write = |w: &mut NpzWriter<Cursor<Vec<u8>>>| -> std::io::Result<()> {
-        put(w, "header", &[json.len() as u64], &json)?;
-        for net in &checkpoint.networks {
-            for layer in net.mlp.layers() {
-                let (kernel, bias) = net.mlp.layer_params(layer);
-                let k: Vec<T> = kernel.iter().copied().collect();
-                put(
-                    w,
-                    &format!("{}.{}_kernel", net.name, layer.name),
-                    &[layer.fan_in as u64, layer.fan_out as u64],
-                    &k,
-                )?;
-                put(
-                    w,
-                    &format!("{}.{}_bias", net.name, layer.name),
-                    &[layer.fan_out as u64],
-                    &bias.to_vec(),
-                )?;
-            }
-            if let Some(adam) = &net.adam {
-                let (m, v) = adam.moments();
-                put(w, &format!("{}.adam_m", net.name), &[m.len() as u64], m)?;
-                put(w, &format!("{}.adam_v", net.name), &[v.len() as u64], v)?;
-            }
+    write_atomically(path, |file| {
+        let mut w = NpzWriter::new(file);
+        put(&mut w, "header", &[json.len() as u64], &json)?;
+        for (name, shape, data) in &entries {
+            put(&mut w, name, shape, data)?;
         }
-        for a in &checkpoint.arrays {
-            put(
-                w,
-                &format!("{}.values", a.name),
-                &[a.values.len() as u64],
-                &a.values,
-            )?;
-            if let Some(adam) = &a.adam {
-                let (m, v) = adam.moments();
-                put(w, &format!("{}.adam_m", a.name), &[m.len() as u64], m)?;
-                put(w, &format!("{}.adam_v", a.name), &[v.len() as u64], v)?;
-            }
-        }
-        Ok(())
-    };
-    write(&mut w).map_err(|e| MlpError::io(path, e))?;
-    let bytes = w
-        .zip_writer()
-        .finish()
-        .map_err(|e| MlpError::io(path, std::io::Error::other(e)))?
-        .into_inner();
-    write_atomically(path, &bytes)
+        let file = w.zip_writer().finish().map_err(std::io::Error::other)?;
+        file.flush()
+    })
 }
 
-/// Writes `bytes` to a temporary sibling of `path`, syncs it, and renames it over `path`.
+/// Streams `write`'s output into a temporary sibling of `path` (`.NAME.tmp-PID`), syncs it,
+/// and renames it over `path`: a crash at any moment leaves the old file or the new one.
 ///
 /// # Errors
 /// [`MlpError::Io`] naming the file.
-pub(crate) fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), MlpError> {
+pub(crate) fn write_atomically(
+    path: &Path,
+    write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>,
+) -> Result<(), MlpError> {
     let mut tmp: PathBuf = path.to_path_buf();
     let file_name = path
         .file_name()
@@ -201,9 +269,9 @@ pub(crate) fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), MlpError
         .unwrap_or_else(|| "checkpoint".into());
     tmp.set_file_name(format!(".{file_name}.tmp-{}", std::process::id()));
     let result = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
+        let mut f = BufWriter::with_capacity(1 << 20, File::create(&tmp)?);
+        write(&mut f)?;
+        f.into_inner().map_err(|e| e.into_error())?.sync_all()?;
         std::fs::rename(&tmp, path)
     })();
     if let Err(e) = result {
@@ -213,11 +281,12 @@ pub(crate) fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), MlpError
     Ok(())
 }
 
-fn read_array<T: npyz::Deserialize, R: std::io::Read + std::io::Seek>(
+fn read_array<T: Scalar, R: std::io::Read + std::io::Seek>(
     archive: &mut NpzArchive<R>,
     path: &Path,
     name: &str,
     shape: &[u64],
+    sum: &mut Checksum,
 ) -> Result<Vec<T>, MlpError> {
     let file = archive
         .by_name(name)
@@ -232,8 +301,11 @@ fn read_array<T: npyz::Deserialize, R: std::io::Read + std::io::Seek>(
             ),
         ));
     }
-    file.into_vec::<T>()
-        .map_err(|e| MlpError::bad_file(path, format!("array {name}: {e}")))
+    let values = file
+        .into_vec::<T>()
+        .map_err(|e| MlpError::bad_file(path, format!("array {name}: {e}")))?;
+    sum.add(&values);
+    Ok(values)
 }
 
 /// Reads a checkpoint written by [`save_checkpoint`] with the same scalar type.
@@ -243,8 +315,20 @@ fn read_array<T: npyz::Deserialize, R: std::io::Read + std::io::Seek>(
 /// the cause when it is not a nerf-rs checkpoint, is truncated, was written with another
 /// scalar type, or holds an array whose shape does not match the recorded architecture.
 pub fn load_checkpoint<T: Scalar>(path: &Path) -> Result<Checkpoint<T>, MlpError> {
-    let file = std::fs::File::open(path).map_err(|e| MlpError::io(path, e))?;
-    let mut archive = NpzArchive::new(std::io::BufReader::new(file)).map_err(|e| {
+    let bytes = std::fs::read(path).map_err(|e| MlpError::io(path, e))?;
+    parse_checkpoint(&bytes, path)
+}
+
+/// Parses the bytes of a checkpoint file with the checks of [`load_checkpoint`]; `path` only
+/// names the source in errors. Nothing is allocated beyond a bounded multiple of
+/// `bytes.len()`, whatever the header claims.
+///
+/// # Errors
+/// As [`load_checkpoint`], and a checksum or value count that does not match the header.
+pub fn parse_checkpoint<T: Scalar>(bytes: &[u8], path: &Path) -> Result<Checkpoint<T>, MlpError> {
+    let budget = bytes.len().saturating_mul(MAX_INFLATION) / std::mem::size_of::<T>();
+    let mut sum = Checksum::default();
+    let mut archive = NpzArchive::new(Cursor::new(bytes)).map_err(|e| {
         MlpError::bad_file(
             path,
             format!("not a readable npz archive (truncated?): {e}"),
@@ -259,11 +343,11 @@ pub fn load_checkpoint<T: Scalar>(path: &Path) -> Result<Checkpoint<T>, MlpError
         .map_err(|e| MlpError::bad_file(path, format!("header: {e}")))?;
     let header: Header = serde_json::from_slice(&json)
         .map_err(|e| MlpError::bad_file(path, format!("header is not valid: {e}")))?;
-    if header.format != FORMAT || header.version != VERSION {
+    if header.format != FORMAT || !(OLDEST_VERSION..=VERSION).contains(&header.version) {
         return Err(MlpError::bad_file(
             path,
             format!(
-                "format {:?} version {}, expected {FORMAT:?} version {VERSION}",
+                "format {:?} version {}, expected {FORMAT:?} version {OLDEST_VERSION} to {VERSION}",
                 header.format, header.version
             ),
         ));
@@ -279,6 +363,31 @@ pub fn load_checkpoint<T: Scalar>(path: &Path) -> Result<Checkpoint<T>, MlpError
         ));
     }
     let mut networks = Vec::new();
+    for net in &header.networks {
+        net.config
+            .validate()
+            .map_err(|e| MlpError::bad_file(path, format!("network {}: {e}", net.name)))?;
+    }
+    let claimed = header
+        .networks
+        .iter()
+        .map(|n| n.config.num_params().and_then(|p| p.checked_mul(3)))
+        .chain(
+            header
+                .arrays
+                .iter()
+                .map(|a| usize::try_from(a.len).ok().and_then(|l| l.checked_mul(3))),
+        )
+        .try_fold(0usize, |acc, n| acc.checked_add(n?));
+    if claimed.is_none_or(|c| c > budget) {
+        return Err(MlpError::bad_file(
+            path,
+            format!(
+                "the header claims more parameters than a file of {} bytes can hold (truncated or corrupt)",
+                bytes.len()
+            ),
+        ));
+    }
     for net in header.networks {
         let mut mlp = Mlp::<T>::zeros(net.config)
             .map_err(|e| MlpError::bad_file(path, format!("network {}: {e}", net.name)))?;
@@ -289,12 +398,14 @@ pub fn load_checkpoint<T: Scalar>(path: &Path) -> Result<Checkpoint<T>, MlpError
                 path,
                 &format!("{}.{}_kernel", net.name, layer.name),
                 &[layer.fan_in as u64, layer.fan_out as u64],
+                &mut sum,
             )?;
             let b: Vec<T> = read_array(
                 &mut archive,
                 path,
                 &format!("{}.{}_bias", net.name, layer.name),
                 &[layer.fan_out as u64],
+                &mut sum,
             )?;
             let (mut kernel, mut bias) = mlp.layer_params_mut(index);
             kernel.iter_mut().zip(k).for_each(|(d, s)| *d = s);
@@ -303,8 +414,20 @@ pub fn load_checkpoint<T: Scalar>(path: &Path) -> Result<Checkpoint<T>, MlpError
         let adam = match net.adam {
             Some(a) => {
                 let n = [mlp.num_params() as u64];
-                let m = read_array(&mut archive, path, &format!("{}.adam_m", net.name), &n)?;
-                let v = read_array(&mut archive, path, &format!("{}.adam_v", net.name), &n)?;
+                let m = read_array(
+                    &mut archive,
+                    path,
+                    &format!("{}.adam_m", net.name),
+                    &n,
+                    &mut sum,
+                )?;
+                let v = read_array(
+                    &mut archive,
+                    path,
+                    &format!("{}.adam_v", net.name),
+                    &n,
+                    &mut sum,
+                )?;
                 Some(
                     Adam::from_state(a.config, m, v, a.step)
                         .map_err(|e| MlpError::bad_file(path, e.to_string()))?,
@@ -321,11 +444,29 @@ pub fn load_checkpoint<T: Scalar>(path: &Path) -> Result<Checkpoint<T>, MlpError
     let mut arrays = Vec::new();
     for a in header.arrays {
         let n = [a.len];
-        let values = read_array(&mut archive, path, &format!("{}.values", a.name), &n)?;
+        let values = read_array(
+            &mut archive,
+            path,
+            &format!("{}.values", a.name),
+            &n,
+            &mut sum,
+        )?;
         let adam = match a.adam {
             Some(h) => {
-                let m = read_array(&mut archive, path, &format!("{}.adam_m", a.name), &n)?;
-                let v = read_array(&mut archive, path, &format!("{}.adam_v", a.name), &n)?;
+                let m = read_array(
+                    &mut archive,
+                    path,
+                    &format!("{}.adam_m", a.name),
+                    &n,
+                    &mut sum,
+                )?;
+                let v = read_array(
+                    &mut archive,
+                    path,
+                    &format!("{}.adam_v", a.name),
+                    &n,
+                    &mut sum,
+                )?;
                 Some(
                     Adam::from_state(h.config, m, v, h.step)
                         .map_err(|e| MlpError::bad_file(path, e.to_string()))?,
@@ -338,6 +479,18 @@ pub fn load_checkpoint<T: Scalar>(path: &Path) -> Result<Checkpoint<T>, MlpError
             values,
             adam,
         });
+    }
+    if header.version >= 2 {
+        let (values, crc) = (sum.values, sum.crc.finalize());
+        if header.values != Some(values) || header.crc32 != Some(crc) {
+            return Err(MlpError::bad_file(
+                path,
+                format!(
+                    "checksum mismatch: the header records {:?} values with CRC-32 {:?}, the file holds {values} with {crc} (a partly written or corrupted file)",
+                    header.values, header.crc32
+                ),
+            ));
+        }
     }
     Ok(Checkpoint {
         networks,

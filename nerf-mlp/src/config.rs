@@ -118,6 +118,44 @@ impl MlpConfig {
         Ok(())
     }
 
+    /// The number of parameters (weights and biases) of the network this describes, without
+    /// building it; `None` when it overflows `usize` (a corrupt description).
+    pub fn num_params(&self) -> Option<usize> {
+        let dense =
+            |fan_in: usize, fan_out: usize| fan_in.checked_mul(fan_out)?.checked_add(fan_out);
+        // Trunk layer 0 reads the position; layer l > 0 reads width plus the position when a
+        // skip follows layer l - 1.
+        let mut skips: Vec<usize> = self.skips.clone();
+        skips.sort_unstable();
+        skips.dedup();
+        let skips_inside = skips
+            .iter()
+            .filter(|&&s| s.checked_add(1).is_some_and(|n| n < self.depth))
+            .count();
+        let mut total = dense(self.position_dim, self.width)?;
+        let plain = dense(self.width, self.width)?;
+        let inner = self.depth.checked_sub(1)?;
+        total = total.checked_add(plain.checked_mul(inner)?)?;
+        total = total.checked_add(
+            self.position_dim
+                .checked_mul(self.width)?
+                .checked_mul(skips_inside)?,
+        )?;
+        let trunk = self.width.checked_add(self.skip_extra(self.depth - 1))?;
+        let heads = if self.uses_directions() {
+            dense(trunk, 1)?
+                .checked_add(dense(trunk, self.width)?)?
+                .checked_add(dense(
+                    self.width.checked_add(self.direction_dim)?,
+                    self.colour_width,
+                )?)?
+                .checked_add(dense(self.colour_width, 3)?)?
+        } else {
+            dense(trunk, 4)?
+        };
+        total.checked_add(heads)
+    }
+
     /// The input width of trunk layer `l`.
     pub(crate) fn trunk_input_dim(&self, l: usize) -> usize {
         if l == 0 {

@@ -41,7 +41,9 @@ mod tf_weights;
 
 pub use activation::Activation;
 pub use adam::{Adam, AdamConfig, ExponentialDecay};
-pub use checkpoint::{ArrayState, Checkpoint, NetworkState, load_checkpoint, save_checkpoint};
+pub use checkpoint::{
+    ArrayState, Checkpoint, NetworkState, load_checkpoint, parse_checkpoint, save_checkpoint,
+};
 pub use config::{Init, MlpConfig};
 pub use error::MlpError;
 pub use linalg::{Scalar, gemm_kernel, matmul, matmul_into};

@@ -1,7 +1,9 @@
 //! Property tests of the rotation and transform math and cross-crate tests of nerf-rs.
 //!
 //! The tests live in `tests/tests/*.rs` and run with `cargo test --workspace`. This library
-//! holds what they share: finding the real data sets.
+//! holds what they share: finding the real data sets, and the parsers the fuzz targets drive.
+
+pub mod fuzz;
 
 use std::path::PathBuf;
 

@@ -136,7 +136,25 @@ fn architecture_mismatch_is_an_error() {
     save_single(&path, state);
 
     // Copy every array, but record a wider network in the header.
-    let mut archive = npyz::npz::NpzArchive::open(&path).unwrap();
+    let forged = tmp.path().join("forged.npz");
+    rewrite(
+        &path,
+        &forged,
+        |json| json["networks"][0]["config"]["width"] = serde_json::json!(129),
+        |_, _| {},
+    );
+    let err = load_checkpoint::<f32>(&forged).unwrap_err().to_string();
+    assert!(err.contains("forged.npz") && err.contains("shape"), "{err}");
+}
+
+/// Copies the checkpoint at `from` to `to`, editing its JSON header and its arrays on the way.
+fn rewrite(
+    from: &std::path::Path,
+    to: &std::path::Path,
+    edit_header: impl FnOnce(&mut serde_json::Value),
+    mut edit_array: impl FnMut(&str, &mut Vec<f32>),
+) {
+    let mut archive = npyz::npz::NpzArchive::open(from).unwrap();
     let names: Vec<String> = archive.array_names().map(str::to_owned).collect();
     let header: Vec<u8> = archive
         .by_name("header")
@@ -145,10 +163,9 @@ fn architecture_mismatch_is_an_error() {
         .into_vec()
         .unwrap();
     let mut json: serde_json::Value = serde_json::from_slice(&header).unwrap();
-    json["networks"][0]["config"]["width"] = serde_json::json!(129);
+    edit_header(&mut json);
     let header = serde_json::to_vec(&json).unwrap();
-    let forged = tmp.path().join("forged.npz");
-    let mut w = npyz::npz::NpzWriter::create(&forged).unwrap();
+    let mut w = npyz::npz::NpzWriter::create(to).unwrap();
     let opts = npyz::zip::write::FileOptions::default();
     let mut a = w
         .array::<u8>("header", opts)
@@ -162,7 +179,8 @@ fn architecture_mismatch_is_an_error() {
     for name in names.iter().filter(|n| *n != "header") {
         let file = archive.by_name(name).unwrap().unwrap();
         let shape = file.shape().to_vec();
-        let data: Vec<f32> = file.into_vec().unwrap();
+        let mut data: Vec<f32> = file.into_vec().unwrap();
+        edit_array(name, &mut data);
         let mut a = w
             .array::<f32>(name, opts)
             .unwrap()
@@ -173,7 +191,105 @@ fn architecture_mismatch_is_an_error() {
         a.extend(data).unwrap();
         a.finish().unwrap();
     }
-    drop(w);
-    let err = load_checkpoint::<f32>(&forged).unwrap_err().to_string();
-    assert!(err.contains("forged.npz") && err.contains("shape"), "{err}");
+}
+
+/// One changed value anywhere is caught by the header's checksum.
+#[test]
+fn a_changed_value_fails_the_checksum() {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("ckpt.npz");
+    let (state, _, _) = trained_state(5);
+    save_single(&path, state);
+    let mut changed = 0;
+    let bad = tmp.path().join("bad.npz");
+    rewrite(
+        &path,
+        &bad,
+        |_| {},
+        |name, data| {
+            if name.ends_with("adam_v") && changed == 0 {
+                let mid = data.len() / 2;
+                data[mid] += 1e-3;
+                changed += 1;
+            }
+        },
+    );
+    assert_eq!(changed, 1);
+    let err = load_checkpoint::<f32>(&bad).unwrap_err().to_string();
+    assert!(
+        err.contains("bad.npz") && err.contains("checksum mismatch"),
+        "{err}"
+    );
+
+    // An untouched copy passes, and a version 1 file (no checksum) is still read.
+    let copy = tmp.path().join("copy.npz");
+    rewrite(&path, &copy, |_| {}, |_, _| {});
+    assert_eq!(
+        load_checkpoint::<f32>(&copy).unwrap(),
+        load_checkpoint::<f32>(&path).unwrap()
+    );
+    let v1 = tmp.path().join("v1.npz");
+    rewrite(
+        &path,
+        &v1,
+        |json| {
+            json["version"] = serde_json::json!(1);
+            json.as_object_mut().unwrap().remove("crc32");
+            json.as_object_mut().unwrap().remove("values");
+        },
+        |_, _| {},
+    );
+    assert!(load_checkpoint::<f32>(&v1).is_ok());
+}
+
+/// A header that claims a network far larger than the file is refused before allocating.
+#[test]
+fn a_header_claiming_a_huge_network_is_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("ckpt.npz");
+    let (state, _, _) = trained_state(6);
+    save_single(&path, state);
+    for (width, depth) in [(1u64 << 40, 2u64), (256, 1 << 40), (1 << 62, 1 << 62)] {
+        let huge = tmp.path().join("huge.npz");
+        rewrite(
+            &path,
+            &huge,
+            |json| {
+                json["networks"][0]["config"]["width"] = serde_json::json!(width);
+                json["networks"][0]["config"]["depth"] = serde_json::json!(depth);
+            },
+            |_, _| {},
+        );
+        let err = load_checkpoint::<f32>(&huge).unwrap_err().to_string();
+        assert!(
+            err.contains("huge.npz") && err.contains("more parameters than a file"),
+            "{err}"
+        );
+    }
+}
+
+proptest::proptest! {
+    /// The closed-form parameter count matches the network actually built.
+    #[test]
+    fn num_params_matches_the_built_network(
+        position_dim in 1usize..40,
+        direction_dim in 0usize..30,
+        width in 1usize..40,
+        depth in 1usize..6,
+        skips in proptest::collection::vec(0usize..6, 0..3),
+        colour_width in 1usize..20,
+    ) {
+        let skips: Vec<usize> = skips.into_iter().filter(|&s| s < depth).collect();
+        let config = MlpConfig {
+            position_dim,
+            direction_dim,
+            width,
+            depth,
+            skips,
+            colour_width,
+            ..MlpConfig::small(position_dim, direction_dim)
+        };
+        let built = Mlp::<f32>::zeros(config.clone()).unwrap().num_params();
+        proptest::prop_assert_eq!(config.num_params(), Some(built));
+    }
 }

@@ -133,12 +133,19 @@ fn read_file(path: &Path) -> Result<Vec<u8>, ColmapError> {
 /// [`ColmapError::Binary`] naming the offset: truncation, a count the file cannot hold, an
 /// unknown model id, a non-finite parameter, a duplicate id, trailing bytes.
 pub fn read_cameras_binary(path: &Path) -> Result<BTreeMap<u32, Camera>, ColmapError> {
-    let data = read_file(path)?;
-    let mut r = Reader {
-        path,
-        data: &data,
-        pos: 0,
-    };
+    parse_cameras_binary(&read_file(path)?, path)
+}
+
+/// Parses the bytes of a `cameras.bin` file with the checks of [`read_cameras_binary`]; `path` only
+/// names the source in errors.
+///
+/// # Errors
+/// As [`read_cameras_binary`].
+pub fn parse_cameras_binary(
+    data: &[u8],
+    path: &Path,
+) -> Result<BTreeMap<u32, Camera>, ColmapError> {
+    let mut r = Reader { path, data, pos: 0 };
     // The smallest camera (SIMPLE_PINHOLE): 4 + 4 + 8 + 8 + 3 * 8 bytes.
     let n = r.count("number of cameras", 48)?;
     let mut cameras = BTreeMap::new();
@@ -181,12 +188,16 @@ pub fn read_cameras_binary(path: &Path) -> Result<BTreeMap<u32, Camera>, ColmapE
 /// zero or non-finite quaternion, a non-finite translation, a name without NUL, a duplicate
 /// id, trailing bytes.
 pub fn read_images_binary(path: &Path) -> Result<BTreeMap<u32, Image>, ColmapError> {
-    let data = read_file(path)?;
-    let mut r = Reader {
-        path,
-        data: &data,
-        pos: 0,
-    };
+    parse_images_binary(&read_file(path)?, path)
+}
+
+/// Parses the bytes of a `images.bin` file with the checks of [`read_images_binary`]; `path` only
+/// names the source in errors.
+///
+/// # Errors
+/// As [`read_images_binary`].
+pub fn parse_images_binary(data: &[u8], path: &Path) -> Result<BTreeMap<u32, Image>, ColmapError> {
+    let mut r = Reader { path, data, pos: 0 };
     // The smallest image: 4 + 7 * 8 + 4 + 1 (empty name) + 8 bytes.
     let n = r.count("number of images", 73)?;
     let mut images = BTreeMap::new();
@@ -232,12 +243,19 @@ pub fn read_images_binary(path: &Path) -> Result<BTreeMap<u32, Image>, ColmapErr
 /// [`ColmapError::Binary`] naming the offset: truncation, a count the file cannot hold, a
 /// non-finite number, a duplicate id, trailing bytes.
 pub fn read_points3d_binary(path: &Path) -> Result<BTreeMap<u64, Point3D>, ColmapError> {
-    let data = read_file(path)?;
-    let mut r = Reader {
-        path,
-        data: &data,
-        pos: 0,
-    };
+    parse_points3d_binary(&read_file(path)?, path)
+}
+
+/// Parses the bytes of a `points3D.bin` file with the checks of [`read_points3d_binary`]; `path` only
+/// names the source in errors.
+///
+/// # Errors
+/// As [`read_points3d_binary`].
+pub fn parse_points3d_binary(
+    data: &[u8],
+    path: &Path,
+) -> Result<BTreeMap<u64, Point3D>, ColmapError> {
+    let mut r = Reader { path, data, pos: 0 };
     // The smallest point: 8 + 3 * 8 + 3 + 8 + 8 bytes.
     let n = r.count("number of 3-D points", 51)?;
     let mut points = BTreeMap::new();

@@ -12,11 +12,13 @@ pub use camera_model::CameraModel;
 use nerf_pose::{PoseError, WorldToCamera, unit_quaternion_from_colmap};
 
 pub use binary::{
-    read_cameras_binary, read_images_binary, read_points3d_binary, write_cameras_binary,
-    write_images_binary, write_points3d_binary,
+    parse_cameras_binary, parse_images_binary, parse_points3d_binary, read_cameras_binary,
+    read_images_binary, read_points3d_binary, write_cameras_binary, write_images_binary,
+    write_points3d_binary,
 };
 pub use text::{
-    read_cameras_text, read_images_text, read_points3d_text, write_cameras_text, write_images_text,
+    parse_cameras_text, parse_images_text, parse_points3d_text, read_cameras_text,
+    read_images_text, read_points3d_text, write_cameras_text, write_images_text,
     write_points3d_text,
 };
 

@@ -101,8 +101,16 @@ fn insert_unique<K: Ord + Copy + std::fmt::Display, V>(
 /// [`ColmapError::Text`] naming the line: too few fields, an unknown model, a parameter count
 /// that does not match the model, a non-finite parameter, a duplicate id.
 pub fn read_cameras_text(path: &Path) -> Result<BTreeMap<u32, Camera>, ColmapError> {
-    let text = read(path)?;
-    let mut lines = Lines::new(path, &text);
+    parse_cameras_text(&read(path)?, path)
+}
+
+/// Parses the text of a `cameras.txt` file with the checks of [`read_cameras_text`]; `path` only
+/// names the source in errors.
+///
+/// # Errors
+/// As [`read_cameras_text`].
+pub fn parse_cameras_text(text: &str, path: &Path) -> Result<BTreeMap<u32, Camera>, ColmapError> {
+    let mut lines = Lines::new(path, text);
     let mut cameras = BTreeMap::new();
     while let Some((n, line)) = lines.next_record() {
         let t: Vec<&str> = line.split_whitespace().collect();
@@ -141,8 +149,16 @@ pub fn read_cameras_text(path: &Path) -> Result<BTreeMap<u32, Camera>, ColmapErr
 /// non-finite translation, a points line not made of triples, a missing points line, a
 /// duplicate id.
 pub fn read_images_text(path: &Path) -> Result<BTreeMap<u32, Image>, ColmapError> {
-    let text = read(path)?;
-    let mut lines = Lines::new(path, &text);
+    parse_images_text(&read(path)?, path)
+}
+
+/// Parses the text of a `images.txt` file with the checks of [`read_images_text`]; `path` only
+/// names the source in errors.
+///
+/// # Errors
+/// As [`read_images_text`].
+pub fn parse_images_text(text: &str, path: &Path) -> Result<BTreeMap<u32, Image>, ColmapError> {
+    let mut lines = Lines::new(path, text);
     let mut images = BTreeMap::new();
     while let Some((n, line)) = lines.next_record() {
         let t = leading_fields(line, 9);
@@ -208,8 +224,16 @@ pub fn read_images_text(path: &Path) -> Result<BTreeMap<u32, Image>, ColmapError
 /// [`ColmapError::Text`] naming the line: missing fields, a colour outside 0..255, a track
 /// not made of pairs, a non-finite number, a duplicate id.
 pub fn read_points3d_text(path: &Path) -> Result<BTreeMap<u64, Point3D>, ColmapError> {
-    let text = read(path)?;
-    let mut lines = Lines::new(path, &text);
+    parse_points3d_text(&read(path)?, path)
+}
+
+/// Parses the text of a `points3D.txt` file with the checks of [`read_points3d_text`]; `path` only
+/// names the source in errors.
+///
+/// # Errors
+/// As [`read_points3d_text`].
+pub fn parse_points3d_text(text: &str, path: &Path) -> Result<BTreeMap<u64, Point3D>, ColmapError> {
+    let mut lines = Lines::new(path, text);
     let mut points = BTreeMap::new();
     while let Some((n, line)) = lines.next_record() {
         let t: Vec<&str> = line.split_whitespace().collect();
