@@ -23,7 +23,7 @@ for t in "${targets[@]}"; do
     mkdir -p "corpus/$t"
     status=ok
     cargo fuzz run "$t" "corpus/$t" "seeds/$t" -- \
-        -runs="$runs" -max_len=8192 -timeout=1 -rss_limit_mb=1024 \
+        -runs="$runs" -max_total_time=600 -max_len=8192 -timeout=1 -rss_limit_mb=1024 \
         -malloc_limit_mb="$malloc_mb" -print_final_stats=1 \
         >"logs/$t.log" 2>&1 || status=FAILED
     execs=$(grep -o 'stat::number_of_executed_units: *[0-9]*' "logs/$t.log" | grep -o '[0-9]*$' || echo "?")

@@ -119,6 +119,10 @@ struct SceneArgs {
     /// Held-out views.
     #[arg(long, default_value_t = 10)]
     test_views: usize,
+    /// Units: camera positions and near/far are multiplied by this (the images stay the
+    /// same): the scene in other units, for testing scale invariance.
+    #[arg(long, default_value_t = 1.0)]
+    scale: f64,
 }
 
 fn scene_config(args: &SceneArgs) -> nerf_scene::SceneConfig {
@@ -127,11 +131,15 @@ fn scene_config(args: &SceneArgs) -> nerf_scene::SceneConfig {
         height: args.size,
         train_views: args.train_views,
         test_views: args.test_views,
+        scale: args.scale,
         ..nerf_scene::SceneConfig::default()
     }
 }
 
 fn scene(args: &SceneArgs) -> Result<()> {
+    if !(args.scale.is_finite() && args.scale > 0.0) {
+        anyhow::bail!("--scale {}: need a positive number", args.scale);
+    }
     nerf_scene::write_blender(&scene_config(args), &args.out)?;
     println!(
         "wrote the procedural scene to {} ({} + {} views of {}x{})",

@@ -54,6 +54,28 @@ pub struct RunConfig {
     /// Ray marching through an occupancy grid instead of stratified + hierarchical samples.
     #[serde(default)]
     pub march: Option<MarchConfig>,
+    /// World units to model units: every position the networks see is the world position
+    /// times this power of two (see [`scene_scale_for`]); `near`, `far`, the scene box and
+    /// the marching step are in model units. Poses given to and depths returned by [`Run`]
+    /// are in world units.
+    #[serde(default = "unit_scale")]
+    pub scene_scale: f64,
+}
+
+fn unit_scale() -> f64 {
+    1.0
+}
+
+/// The power of two that brings a scene's far bound into `[6 / sqrt 2, 6 sqrt 2]`, the scale
+/// the presets are tuned at (Blender scenes: far 6, scale 1). A power of two changes no
+/// mantissa bit, so a scene at the usual scale trains exactly as without it, and the same
+/// scene in millimetres or kilometres trains alike.
+pub fn scene_scale_for(far: f64) -> f64 {
+    if !(far.is_finite() && far > 0.0) {
+        return 1.0;
+    }
+    let exponent = (6.0 / far).log2().round().clamp(-100.0, 100.0) as i32;
+    2f64.powi(exponent)
 }
 
 /// The occupancy grid and marching settings of a run.
@@ -87,8 +109,14 @@ impl RunConfig {
             hash_grid: None,
             spherical_harmonics: None,
             march: None,
+            scene_scale: 1.0,
         }
     }
+}
+
+/// `c2w` with its position multiplied by `scale`.
+pub fn scaled_pose(c2w: &CameraToWorld, scale: f64) -> CameraToWorld {
+    CameraToWorld::from_parts(c2w.rotation(), c2w.translation() * scale)
 }
 
 /// Pixels rendered per block (bounds the per-ray results held at once).
@@ -354,6 +382,17 @@ impl Run {
         }
     }
 
+    /// A world-unit pose in model units (its position times the scene scale).
+    pub fn to_model(&self, c2w: &CameraToWorld) -> CameraToWorld {
+        scaled_pose(c2w, self.config.scene_scale)
+    }
+
+    /// Near and far in world units.
+    pub fn world_bounds(&self) -> (f32, f32) {
+        let s = self.config.scene_scale as f32;
+        (self.config.near / s, self.config.far / s)
+    }
+
     /// Renders one view `downscale` times smaller than the training resolution; pixels whose
     /// lens distortion cannot be inverted get the background.
     ///
@@ -364,7 +403,8 @@ impl Run {
     pub fn render(&self, c2w: &CameraToWorld, k: &Intrinsics, downscale: u32) -> Result<Rendered> {
         let start = Instant::now();
         let offset = 0.5 - (0.5 - self.config.pixel_offset) / f64::from(downscale.max(1));
-        let rays = camera_rays(c2w, k, offset);
+        let rays = camera_rays(&self.to_model(c2w), k, offset);
+        let to_world = (1.0 / self.config.scene_scale) as f32;
         let coarse = self.field(&self.coarse);
         let fine = self.fine.as_ref().map(|f| self.field(f));
         let config = self.render_config();
@@ -388,7 +428,7 @@ impl Run {
                         for c in 0..3 {
                             rgb[[y, x, c]] = best.rgb[c];
                         }
-                        depth[[y, x]] = best.surface_depth().unwrap_or(0.0);
+                        depth[[y, x]] = best.surface_depth().unwrap_or(0.0) * to_world;
                     }
                     None => {
                         for c in 0..3 {

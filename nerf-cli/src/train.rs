@@ -189,11 +189,17 @@ fn fresh_adam(config: &TrainConfig, run: &Run) -> Result<[Option<Adam<f32>>; 3]>
 fn run_config_for(c: &TrainConfig, data: &Dataset, train_views: &[usize]) -> Result<RunConfig> {
     let near = if c.near > 0.0 { c.near } else { data.near };
     let far = if c.far > 0.0 { c.far } else { data.far };
+    // Everything below is in model units.
+    let scale = crate::run::scene_scale_for(far);
+    let (near, far) = (near * scale, far * scale);
     let needs_box = c.position_encoding == "hash" || c.occupancy_grid;
     let aabb = if needs_box {
         let cameras: Vec<_> = train_views
             .iter()
-            .map(|&i| (data.views[i].c2w, data.views[i].intrinsics))
+            .map(|&i| {
+                let v = &data.views[i];
+                (crate::run::scaled_pose(&v.c2w, scale), v.intrinsics)
+            })
             .collect();
         Some(nerf_render::scene_bounds(
             &cameras,
@@ -240,6 +246,7 @@ fn run_config_for(c: &TrainConfig, data: &Dataset, train_views: &[usize]) -> Res
         hash_grid,
         spherical_harmonics: (c.direction_encoding == "sh").then_some(4),
         march,
+        scene_scale: scale,
     })
 }
 
@@ -316,7 +323,7 @@ impl Trainer {
             };
             let x = rng.random_range(range(w));
             let y = rng.random_range(range(h));
-            match pixel_ray(&v.c2w, &v.intrinsics, x, y, offset) {
+            match pixel_ray(&self.run.to_model(&v.c2w), &v.intrinsics, x, y, offset) {
                 Some(ray) => {
                     let img = &self.data.images[view];
                     let (x, y) = (x as usize, y as usize);
@@ -666,7 +673,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         .filter(|l| !l.starts_with('#') && !l.is_empty())
         .collect();
     eprintln!(
-        "{} {}: {} training and {} held-out views of {}x{}, near {} far {}, {} lanes",
+        "{} {}: {} training and {} held-out views of {}x{}, near {} far {}{}, {} lanes",
         if args.resume {
             format!(
                 "resuming from step {} (restart {}) in",
@@ -680,8 +687,13 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         t.heldout_views.len(),
         t.data.views[t.train_views[0]].intrinsics.width,
         t.data.views[t.train_views[0]].intrinsics.height,
-        t.run.config.near,
-        t.run.config.far,
+        t.run.world_bounds().0,
+        t.run.world_bounds().1,
+        if t.run.config.scene_scale == 1.0 {
+            String::new()
+        } else {
+            format!(" (world units x {} in the model)", t.run.config.scene_scale)
+        },
         t.state.lanes,
     );
     eprintln!(

@@ -478,7 +478,7 @@ pub fn render(args: &RenderArgs) -> Result<()> {
     let data = load_dataset(&data_path, downscale, lr.run.config.background)?;
     let (train, _) = split_views(&data);
     let base_k = data.views[*train.first().context("the dataset has no views")?].intrinsics;
-    let (near, far) = (lr.run.config.near, lr.run.config.far);
+    let (near, far) = lr.run.world_bounds();
     let write_view = |dir: &Path, name: &str, c2w: &CameraToWorld, k: &Intrinsics| {
         let r = lr.run.render(c2w, k, downscale)?;
         write_png(&dir.join(format!("{name}.png")), &r.rgb)?;

@@ -472,51 +472,32 @@ fn npy_error(path: &Path, what: &str, e: impl std::fmt::Display) -> ColmapError 
     }
 }
 
-/// Reads an f32 or f64 array as f64, with its shape.
-fn read_npy_f64<R: std::io::Read>(
-    file: npyz::NpyFile<R>,
-    path: &Path,
-    what: &str,
-) -> Result<(Vec<u64>, Vec<f64>), ColmapError> {
-    let shape = file.shape().to_vec();
-    let data = match file.dtype() {
-        npyz::DType::Plain(t) if t.size_field() == 4 => file
-            .into_vec::<f32>()
-            .map(|v| v.into_iter().map(f64::from).collect()),
-        _ => file.into_vec::<f64>(),
-    }
-    .map_err(|e| npy_error(path, what, e))?;
-    Ok((shape, data))
-}
-
 /// The tiny NeRF npz: `images` (`N x H x W x 3`, f32 in `[0, 1]`), `poses` (`N x 4 x 4`
 /// camera-to-world) and `focal` (a scalar); every 8th view held out as `test`.
 ///
 /// # Errors
 /// A missing array, wrong shapes, or poses that are not rigid.
 pub fn load_npz(path: &Path, options: &LoadOptions<'_>) -> Result<Dataset, ColmapError> {
-    let file = std::fs::File::open(path).map_err(|e| ColmapError::io(path, e))?;
-    load_npz_from(std::io::BufReader::new(file), path, options)
+    let bytes = std::fs::read(path).map_err(|e| ColmapError::io(path, e))?;
+    load_npz_bytes(&bytes, path, options)
 }
 
-/// [`load_npz`] from any reader (an in-memory file, say); `path` only names the source in
-/// errors.
+/// [`load_npz`] from the file's bytes; `path` only names the source in errors.
 ///
 /// # Errors
 /// As [`load_npz`].
-pub fn load_npz_from<R: std::io::Read + std::io::Seek>(
-    reader: R,
+pub fn load_npz_bytes(
+    bytes: &[u8],
     path: &Path,
     options: &LoadOptions<'_>,
 ) -> Result<Dataset, ColmapError> {
-    let mut npz = npyz::npz::NpzArchive::new(reader)
-        .map_err(|e| npy_error(path, "not a readable npz archive (truncated?)", e))?;
+    let mut npz = nerf_npy::Npz::new(bytes).map_err(|e| npy_error(path, "archive", e))?;
     let mut get = |name: &str| -> Result<(Vec<u64>, Vec<f64>), ColmapError> {
-        let file = npz
-            .by_name(name)
+        let entry = npz
+            .entry(name)
             .map_err(|e| npy_error(path, name, e))?
             .ok_or_else(|| npy_error(path, name, "array missing (need images, poses, focal)"))?;
-        read_npy_f64(file, path, name)
+        nerf_npy::read_f64(&entry).map_err(|e| npy_error(path, name, e))
     };
     let (ishape, pixels) = get("images")?;
     let (pshape, poses) = get("poses")?;
@@ -712,8 +693,8 @@ pub struct LlffPose {
 /// rows, a non-finite value, a rotation that is not one, a size or focal that is not
 /// positive, bounds that are not `0 <= near < far`.
 pub fn parse_poses_bounds(bytes: &[u8], path: &Path) -> Result<Vec<LlffPose>, ColmapError> {
-    let file = npyz::NpyFile::new(bytes).map_err(|e| npy_error(path, "poses_bounds", e))?;
-    let (shape, data) = read_npy_f64(file, path, "poses_bounds")?;
+    let (shape, data) =
+        nerf_npy::read_f64(bytes).map_err(|e| npy_error(path, "poses_bounds", e))?;
     let [n, 17] = shape[..] else {
         return Err(npy_error(
             path,

@@ -46,7 +46,7 @@ pub use convert::{
 };
 pub use dataset::{
     Dataset, Format, LlffPose, LoadOptions, View, detect, downscale_image, load, load_blender,
-    load_colmap, load_llff, load_npz, load_npz_from, load_transforms, parse_poses_bounds,
+    load_colmap, load_llff, load_npz, load_npz_bytes, load_transforms, parse_poses_bounds,
     read_image,
 };
 pub use nerf_pose::Intrinsics;

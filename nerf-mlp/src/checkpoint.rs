@@ -3,12 +3,13 @@
 
 use std::borrow::Cow;
 use std::fs::File;
-use std::io::{BufWriter, Cursor, Seek, Write};
+use std::io::{BufWriter, Seek, Write};
 
 use std::path::{Path, PathBuf};
 
+use nerf_npy::Npz;
 use npyz::WriterBuilder;
-use npyz::npz::{NpzArchive, NpzWriter};
+use npyz::npz::NpzWriter;
 use serde::{Deserialize, Serialize};
 
 use crate::{Adam, AdamConfig, Mlp, MlpConfig, MlpError, Scalar};
@@ -281,29 +282,30 @@ pub(crate) fn write_atomically(
     Ok(())
 }
 
-fn read_array<T: Scalar, R: std::io::Read + std::io::Seek>(
-    archive: &mut NpzArchive<R>,
+/// The bytes of array `name`, or an error naming the file.
+fn entry(archive: &mut Npz<'_>, path: &Path, name: &str) -> Result<Vec<u8>, MlpError> {
+    archive
+        .entry(name)
+        .map_err(|e| MlpError::bad_file(path, format!("array {name}: {e}")))?
+        .ok_or_else(|| MlpError::bad_file(path, format!("array {name} is missing")))
+}
+
+fn read_array<T: Scalar>(
+    archive: &mut Npz<'_>,
     path: &Path,
     name: &str,
     shape: &[u64],
     sum: &mut Checksum,
 ) -> Result<Vec<T>, MlpError> {
-    let file = archive
-        .by_name(name)
-        .map_err(|e| MlpError::bad_file(path, format!("array {name}: {e}")))?
-        .ok_or_else(|| MlpError::bad_file(path, format!("array {name} is missing")))?;
-    if file.shape() != shape {
+    let bytes = entry(archive, path, name)?;
+    let (found, values) = nerf_npy::read::<T>(&bytes)
+        .map_err(|e| MlpError::bad_file(path, format!("array {name}: {e}")))?;
+    if found != shape {
         return Err(MlpError::bad_file(
             path,
-            format!(
-                "array {name} has shape {:?}, the recorded architecture needs {shape:?}",
-                file.shape()
-            ),
+            format!("array {name} has shape {found:?}, the recorded architecture needs {shape:?}"),
         ));
     }
-    let values = file
-        .into_vec::<T>()
-        .map_err(|e| MlpError::bad_file(path, format!("array {name}: {e}")))?;
     sum.add(&values);
     Ok(values)
 }
@@ -328,18 +330,15 @@ pub fn load_checkpoint<T: Scalar>(path: &Path) -> Result<Checkpoint<T>, MlpError
 pub fn parse_checkpoint<T: Scalar>(bytes: &[u8], path: &Path) -> Result<Checkpoint<T>, MlpError> {
     let budget = bytes.len().saturating_mul(MAX_INFLATION) / std::mem::size_of::<T>();
     let mut sum = Checksum::default();
-    let mut archive = NpzArchive::new(Cursor::new(bytes)).map_err(|e| {
-        MlpError::bad_file(
+    let mut archive =
+        Npz::new(bytes).map_err(|e| MlpError::bad_file(path, format!("{e} (truncated?)")))?;
+    if !archive.names().iter().any(|n| n == "header") {
+        return Err(MlpError::bad_file(
             path,
-            format!("not a readable npz archive (truncated?): {e}"),
-        )
-    })?;
-    let header_file = archive
-        .by_name("header")
-        .map_err(|e| MlpError::bad_file(path, format!("header: {e}")))?
-        .ok_or_else(|| MlpError::bad_file(path, "no header: not a nerf-rs checkpoint"))?;
-    let json: Vec<u8> = header_file
-        .into_vec()
+            "no header: not a nerf-rs checkpoint",
+        ));
+    }
+    let (_, json): (_, Vec<u8>) = nerf_npy::read(&entry(&mut archive, path, "header")?)
         .map_err(|e| MlpError::bad_file(path, format!("header: {e}")))?;
     let header: Header = serde_json::from_slice(&json)
         .map_err(|e| MlpError::bad_file(path, format!("header is not valid: {e}")))?;

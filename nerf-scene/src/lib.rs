@@ -69,6 +69,10 @@ pub struct SceneConfig {
     pub test_views: usize,
     /// Rays per pixel side for anti-aliasing (the pixel's colour is their mean).
     pub supersample: u32,
+    /// The unit of the written poses and bounds: camera positions and near/far are
+    /// multiplied by it, the images stay the same (the same scene measured in other units:
+    /// 1e-3 for kilometres, 1e3 for millimetres).
+    pub scale: f64,
 }
 
 impl Default for SceneConfig {
@@ -80,11 +84,22 @@ impl Default for SceneConfig {
             train_views: 60,
             test_views: 10,
             supersample: 3,
+            scale: 1.0,
         }
     }
 }
 
 impl SceneConfig {
+    /// A rendering pose as written: its position in the scene's units.
+    pub fn world_pose(&self, c2w: &CameraToWorld) -> CameraToWorld {
+        CameraToWorld::from_parts(c2w.rotation(), c2w.translation() * self.scale)
+    }
+
+    /// Near and far in the scene's units.
+    pub fn bounds(&self) -> (f64, f64) {
+        (2.0 * self.scale, 6.0 * self.scale)
+    }
+
     /// The shared pinhole camera.
     pub fn intrinsics(&self) -> Intrinsics {
         let f = 0.5 * f64::from(self.width) / (0.5 * CAMERA_ANGLE_X).tan();
@@ -338,10 +353,10 @@ pub fn dataset(config: &SceneConfig) -> Dataset {
         .enumerate()
         .map(|(i, c2w)| View {
             path: PathBuf::from(file_name(config, i)).with_extension("png"),
-            c2w: *c2w,
+            c2w: config.world_pose(c2w),
             intrinsics: k,
-            near: Some(2.0),
-            far: Some(6.0),
+            near: Some(config.bounds().0),
+            far: Some(config.bounds().1),
         })
         .collect();
     let n = config.train_views;
@@ -352,8 +367,8 @@ pub fn dataset(config: &SceneConfig) -> Dataset {
             ("train".to_owned(), (0..n).collect()),
             ("test".to_owned(), (n..n + config.test_views).collect()),
         ]),
-        near: 2.0,
-        far: 6.0,
+        near: config.bounds().0,
+        far: config.bounds().1,
         background: [1.0; 3],
     }
 }
@@ -401,13 +416,16 @@ pub fn write_blender(config: &SceneConfig, dir: &Path) -> Result<(), SceneError>
     ] {
         let frames = range
             .map(|i| {
-                let m = poses[i].to_matrix();
+                let m = config.world_pose(&poses[i]).to_matrix();
+                // Blender scenes imply near 2 and far 6; other units write theirs.
+                let (near, far) = config.bounds();
+                let unusual = config.scale != 1.0;
                 TransformsFrame {
                     file_path: format!("./{}", file_name(config, i)),
                     transform_matrix: std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)])),
                     camera: CameraFields::default(),
-                    near: None,
-                    far: None,
+                    near: unusual.then_some(near),
+                    far: unusual.then_some(far),
                 }
             })
             .collect();

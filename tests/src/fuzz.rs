@@ -4,7 +4,6 @@
 //! what it accepts must be usable: finite poses, positive focal lengths.
 
 use std::collections::BTreeMap;
-use std::io::Cursor;
 use std::path::Path;
 
 use nerf_colmap::{
@@ -48,19 +47,17 @@ pub fn run(target: &str, data: &[u8]) -> bool {
             text(data).is_some_and(|t| nerf_colmap::parse_points3d_text(t, path).is_ok())
         }
         "transforms_json" => transforms(data, path),
-        "npz_dataset" => {
-            match nerf_colmap::load_npz_from(Cursor::new(data), path, &LoadOptions::default()) {
-                Ok(dataset) => {
-                    for v in &dataset.views {
-                        assert!(v.c2w.to_matrix().iter().all(|x| x.is_finite()));
-                        assert!(v.intrinsics.fx > 0.0 && v.intrinsics.fx.is_finite());
-                    }
-                    assert_eq!(dataset.images.len(), dataset.views.len());
-                    true
+        "npz_dataset" => match nerf_colmap::load_npz_bytes(data, path, &LoadOptions::default()) {
+            Ok(dataset) => {
+                for v in &dataset.views {
+                    assert!(v.c2w.to_matrix().iter().all(|x| x.is_finite()));
+                    assert!(v.intrinsics.fx > 0.0 && v.intrinsics.fx.is_finite());
                 }
-                Err(_) => false,
+                assert_eq!(dataset.images.len(), dataset.views.len());
+                true
             }
-        }
+            Err(_) => false,
+        },
         "llff_poses_bounds" => match nerf_colmap::parse_poses_bounds(data, path) {
             Ok(poses) => {
                 for p in &poses {

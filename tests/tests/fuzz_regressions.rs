@@ -2,8 +2,11 @@
 //! crashed on (`fuzz/regressions/TARGET`) through the parsers of `nerf_tests::fuzz`: none may
 //! panic. `cargo test -p nerf-tests --test fuzz_regressions -- --ignored` rewrites the seeds.
 
+use std::alloc::{GlobalAlloc, Layout, System};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
 
 use nerf_colmap::{Camera, CameraModel, Image, Point2D, Point3D, TrackElement};
 use nerf_mlp::{Adam, AdamConfig, ArrayState, Checkpoint, Mlp, MlpConfig, NetworkState};
@@ -23,38 +26,87 @@ fn files(dir: &Path) -> Vec<PathBuf> {
     out
 }
 
-#[test]
-fn seeds_and_regressions_never_panic() {
-    for target in TARGETS {
-        let seeds = files(&fuzz_dir().join("seeds").join(target));
-        assert!(!seeds.is_empty(), "no seeds for {target}");
-        let accepted = seeds
-            .iter()
-            .filter(|p| run(target, &std::fs::read(p).unwrap()))
-            .count();
-        assert!(
-            accepted > 0,
-            "no seed of {target} parses: the seeds are stale"
-        );
-        for p in files(&fuzz_dir().join("regressions").join(target)) {
-            // Any result is fine; a panic fails the test and names the input.
-            let data = std::fs::read(&p).unwrap();
-            let outcome = std::panic::catch_unwind(|| run(target, &data));
-            assert!(outcome.is_ok(), "{} panics", p.display());
-        }
+/// The largest single allocation since the last reset: the replay checks that no input makes
+/// a parser allocate far beyond its size (a count or length taken on trust). One test runs
+/// in this binary, so no other test's allocations interfere.
+struct Tracking;
+
+static LARGEST: AtomicUsize = AtomicUsize::new(0);
+
+// SAFETY: every call is forwarded to the system allocator unchanged.
+unsafe impl GlobalAlloc for Tracking {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        LARGEST.fetch_max(layout.size(), Ordering::Relaxed);
+        // SAFETY: the caller's contract is System's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        LARGEST.fetch_max(layout.size(), Ordering::Relaxed);
+        // SAFETY: as above.
+        unsafe { System.alloc_zeroed(layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        LARGEST.fetch_max(new_size, Ordering::Relaxed);
+        // SAFETY: as above.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: as above.
+        unsafe { System.dealloc(ptr, layout) }
     }
 }
 
-/// Every seed truncated at every length is an error or a valid parse, never a panic.
+#[global_allocator]
+static ALLOCATOR: Tracking = Tracking;
+
+/// Runs one input, checking that it neither panics, nor hangs, nor allocates more than a
+/// bounded multiple of its size (deflated formats may inflate ~1000x).
+fn replay(target: &str, name: &Path, data: &[u8]) -> bool {
+    let inflation = if matches!(target, "npz_dataset" | "checkpoint") {
+        1100
+    } else {
+        64
+    };
+    let limit = (1 << 20) + inflation * data.len();
+    LARGEST.store(0, Ordering::Relaxed);
+    let start = Instant::now();
+    let outcome = std::panic::catch_unwind(|| run(target, data));
+    let (largest, took) = (LARGEST.load(Ordering::Relaxed), start.elapsed());
+    let accepted = outcome.unwrap_or_else(|_| panic!("{target}: {} panics", name.display()));
+    assert!(
+        largest <= limit,
+        "{target}: {} ({} bytes) allocated {largest} bytes at once",
+        name.display(),
+        data.len()
+    );
+    // A hang check, not a timing: the fuzzer's timeouts were exponential blow-ups.
+    assert!(
+        took < Duration::from_secs(10),
+        "{target}: {} took {took:?}",
+        name.display()
+    );
+    accepted
+}
+
+/// Every committed seed, every crash a fuzzer found, and every seed cut at every length:
+/// none panics, hangs or allocates without bound, and each target accepts a seed.
 #[test]
-fn every_truncated_seed_is_handled() {
+fn seeds_regressions_and_truncations_are_handled() {
     for target in TARGETS {
-        for p in files(&fuzz_dir().join("seeds").join(target)) {
-            let data = std::fs::read(&p).unwrap();
+        let seeds = files(&fuzz_dir().join("seeds").join(target));
+        assert!(!seeds.is_empty(), "no seeds for {target}");
+        let mut accepted = 0;
+        for p in &seeds {
+            let data = std::fs::read(p).unwrap();
+            accepted += usize::from(replay(target, p, &data));
             let step = (data.len() / 200).max(1);
             for len in (0..data.len()).step_by(step) {
-                run(target, &data[..len]);
+                replay(target, p, &data[..len]);
             }
+        }
+        assert!(accepted > 0, "no seed of {target} parses: the seeds are stale");
+        for p in files(&fuzz_dir().join("regressions").join(target)) {
+            replay(target, &p, &std::fs::read(&p).unwrap());
         }
     }
 }
