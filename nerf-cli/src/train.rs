@@ -66,6 +66,65 @@ pub struct TrainState {
     pub seconds: f64,
     pub lanes: usize,
     pub data: PathBuf,
+    /// The loss watch of the current (re)start.
+    #[serde(default)]
+    pub watch: LossWatch,
+}
+
+/// Watches the loss for a blow-up: a learning rate far too high saturates the network (the
+/// loss jumps up and stays) or sends it to NaN. The smoothed loss is compared with the first
+/// step's and with the best seen; below 1e-3 (30 dB) nothing counts as a blow-up.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct LossWatch {
+    /// The first step's loss.
+    pub first: Option<f64>,
+    /// Exponential moving average of the loss (weight 0.2 on the newest step).
+    pub smoothed: Option<f64>,
+    /// The lowest smoothed loss so far.
+    pub best: Option<f64>,
+    /// Steps watched.
+    pub steps: u64,
+}
+
+impl LossWatch {
+    /// Steps before a blow-up can be called.
+    const WARM_UP: u64 = 10;
+    /// Losses below this never count as a blow-up.
+    pub const FLOOR: f64 = 1e-3;
+
+    /// Takes one step's loss; a description of the blow-up if there is one.
+    pub fn observe(&mut self, loss: f64) -> Option<String> {
+        let first = *self.first.get_or_insert(loss);
+        let smoothed = self.smoothed.map_or(loss, |s| 0.8 * s + 0.2 * loss);
+        self.smoothed = Some(smoothed);
+        let best = self.best.map_or(smoothed, |b| b.min(smoothed));
+        self.best = Some(best);
+        self.steps += 1;
+        if self.steps < Self::WARM_UP || smoothed < Self::FLOOR {
+            return None;
+        }
+        if smoothed > 1.5 * first {
+            Some(format!(
+                "the loss rose from {first:.5} at the first step to {smoothed:.5} (smoothed)"
+            ))
+        } else if smoothed > 5.0 * best {
+            Some(format!(
+                "the loss rose from its best {best:.5} to {smoothed:.5} (smoothed)"
+            ))
+        } else {
+            None
+        }
+    }
+
+    /// Whether the loss looks healthy enough to checkpoint (no blow-up under way).
+    pub fn healthy(&self) -> bool {
+        match (self.first, self.smoothed, self.best) {
+            (Some(first), Some(s), Some(best)) => {
+                s < Self::FLOOR || (s <= 1.2 * first && s <= 2.0 * best)
+            }
+            _ => true,
+        }
+    }
 }
 
 /// One row of log.csv.
@@ -279,6 +338,8 @@ pub struct Trainer {
     pub log: Vec<LogRow>,
     pub dir: PathBuf,
     workspace: TrainWorkspace,
+    /// The step of the last checkpoint written (or resumed from) by this process.
+    saved_step: Option<(u32, u64)>,
 }
 
 impl Trainer {
@@ -390,6 +451,9 @@ impl Trainer {
         if !stats.loss.is_finite() {
             return Err(diverged(self, &format!("the loss is {}", stats.loss)));
         }
+        if let Some(blow_up) = self.state.watch.observe(f64::from(stats.loss)) {
+            return Err(diverged(self, &blow_up));
+        }
         let lr = self.learning_rate();
         let [adam_c, adam_f, adam_e] = &mut self.adam;
         let (Some(adam_c), ws) = (adam_c.as_mut(), &mut self.workspace) else {
@@ -443,6 +507,23 @@ impl Trainer {
                 .update(&sigma, decay)
                 .map_err(|e| diverged(self, &e.to_string()))?;
         }
+        // An empty grid leaves no sample to train: final, unless the images are all
+        // background and the loss says so.
+        let empty = self
+            .run
+            .marcher
+            .as_ref()
+            .is_some_and(|m| m.grid.occupancy() == 0.0);
+        let loss = self.state.watch.smoothed.unwrap_or(1.0);
+        if empty && loss >= LossWatch::FLOOR {
+            return Err(diverged_at(
+                self,
+                self.state.step,
+                &format!(
+                    "the density collapsed: every cell of the occupancy grid fell below the threshold, so no sample is left to train, while the loss is {loss:.5}"
+                ),
+            ));
+        }
         Ok(())
     }
 
@@ -455,18 +536,21 @@ impl Trainer {
         .learning_rate(self.state.step)
     }
 
-    pub fn save(&self) -> Result<()> {
+    pub fn save(&mut self) -> Result<()> {
         self.run.save_state(
             &self.dir,
             self.adam.clone(),
             serde_json::to_value(&self.state)?,
-        )
+        )?;
+        self.saved_step = Some((self.state.restarts, self.state.step));
+        Ok(())
     }
 
     /// Fresh networks from the next seed.
     fn restart(&mut self) -> Result<()> {
         self.state.restarts += 1;
         self.state.step = 0;
+        self.state.watch = LossWatch::default();
         let seed = self.seed();
         self.run = fresh_run(&self.state.config, self.run.config.clone(), seed)?;
         self.adam = fresh_adam(&self.state.config, &self.run)?;
@@ -474,16 +558,23 @@ impl Trainer {
     }
 }
 
+/// A divergence during the step under way.
 fn diverged(t: &Trainer, cause: &str) -> anyhow::Error {
+    diverged_at(t, t.state.step + 1, cause)
+}
+
+fn diverged_at(t: &Trainer, step: u64, cause: &str) -> anyhow::Error {
     let ckpt = checkpoint_path(&t.dir);
-    let kept = if ckpt.is_file() {
-        format!("the last good checkpoint {} is kept", ckpt.display())
-    } else {
-        "no checkpoint had been written yet".into()
+    let kept = match t.saved_step {
+        Some((restart, step)) if ckpt.is_file() => format!(
+            "the last good checkpoint {} (step {step}, restart {restart}) is kept",
+            ckpt.display()
+        ),
+        _ if ckpt.is_file() => format!("the checkpoint {} is kept", ckpt.display()),
+        _ => "no checkpoint had been written yet".into(),
     };
     anyhow::anyhow!(
-        "training diverged at step {} (restart {}): {cause}; {kept}; try a lower learning_rate (now {})",
-        t.state.step + 1,
+        "training diverged at step {step} (restart {}): {cause}; {kept}; try a lower learning_rate (now {})",
         t.state.restarts,
         t.state.config.learning_rate
     )
@@ -556,6 +647,7 @@ pub fn prepare(args: &TrainArgs) -> Result<Trainer> {
             seconds: 0.0,
             lanes: 0,
             data: args.data.clone(),
+            watch: LossWatch::default(),
         };
         (None, [None, None, None], state)
     };
@@ -639,6 +731,7 @@ pub fn prepare(args: &TrainArgs) -> Result<Trainer> {
         log.clear();
     }
     let workspace = TrainWorkspace::new(state.lanes);
+    let saved_step = args.resume.then_some((state.restarts, state.step));
     Ok(Trainer {
         run,
         adam,
@@ -649,6 +742,7 @@ pub fn prepare(args: &TrainArgs) -> Result<Trainer> {
         log,
         dir,
         workspace,
+        saved_step,
     })
 }
 
@@ -829,7 +923,15 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             }
         }
         if c.checkpoint_every > 0 && step % c.checkpoint_every == 0 {
-            t.save()?;
+            if t.state.watch.healthy() {
+                t.save()?;
+            } else {
+                bar.suspend(|| {
+                    eprintln!(
+                        "step {step}: the loss is rising; checkpoint deferred (the last one is kept)"
+                    );
+                });
+            }
         }
     }
     bar.finish_and_clear();

@@ -86,6 +86,37 @@ pub fn check_header(bytes: &[u8]) -> Result<(), NpyError> {
             _ => {}
         }
     }
+    check_shape(header)
+}
+
+/// The shape's element count must fit in a u64 (npyz multiplies without checking).
+fn check_shape(header: &[u8]) -> Result<(), NpyError> {
+    let bad = |m: &str| Err(NpyError::Array(m.into()));
+    let text = std::str::from_utf8(header).unwrap_or_default();
+    let Some(at) = text.find("'shape'").or_else(|| text.find("\"shape\"")) else {
+        return bad("the header has no 'shape'");
+    };
+    let rest = &text[at + 7..];
+    let (Some(open), Some(close)) = (rest.find('('), rest.find(')')) else {
+        return bad("the header's shape is not a tuple");
+    };
+    if close < open {
+        return bad("the header's shape is not a tuple");
+    }
+    let mut count: u64 = 1;
+    for dim in rest[open + 1..close]
+        .split(',')
+        .map(str::trim)
+        .filter(|d| !d.is_empty())
+    {
+        let Ok(d) = dim.trim_end_matches('L').parse::<u64>() else {
+            return bad("the header's shape holds a non-integer");
+        };
+        let Some(c) = count.checked_mul(d) else {
+            return bad("the header's shape overflows");
+        };
+        count = c;
+    }
     Ok(())
 }
 
@@ -223,6 +254,19 @@ mod tests {
         bytes.extend(b"{'descr': '<f4'}");
         let err = read_f64(&bytes).unwrap_err().to_string();
         assert!(err.contains("truncated"), "{err}");
+    }
+
+    #[test]
+    fn overflowing_shapes_are_refused_before_npyz_multiplies() {
+        let mut header =
+            b"{'descr': '<f4', 'fortran_order': False, 'shape': (4294967296, 4294967296, 2), }"
+                .to_vec();
+        header.push(b'\n');
+        let mut bytes = b"\x93NUMPY\x01\x00".to_vec();
+        bytes.extend((header.len() as u16).to_le_bytes());
+        bytes.extend(header);
+        let err = read_f64(&bytes).unwrap_err().to_string();
+        assert!(err.contains("overflows"), "{err}");
     }
 
     #[test]
