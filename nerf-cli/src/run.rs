@@ -55,7 +55,7 @@ pub struct RunConfig {
     #[serde(default)]
     pub march: Option<MarchConfig>,
     /// World units to model units: every position the networks see is the world position
-    /// times this power of two (see [`scene_scale_for`]); `near`, `far`, the scene box and
+    /// times this (see [`scene_scale_for`]); `near`, `far`, the scene box and
     /// the marching step are in model units. Poses given to and depths returned by [`Run`]
     /// are in world units.
     #[serde(default = "unit_scale")]
@@ -66,16 +66,15 @@ fn unit_scale() -> f64 {
     1.0
 }
 
-/// The power of two that brings a scene's far bound into `[6 / sqrt 2, 6 sqrt 2]`, the scale
-/// the presets are tuned at (Blender scenes: far 6, scale 1). A power of two changes no
-/// mantissa bit, so a scene at the usual scale trains exactly as without it, and the same
-/// scene in millimetres or kilometres trains alike.
+/// The factor that brings a scene's far bound to 6, the scale the presets are tuned at
+/// (Blender scenes have far 6: scale exactly 1, nothing changes). The same scene measured in
+/// millimetres or kilometres then trains alike: the networks see the same numbers.
 pub fn scene_scale_for(far: f64) -> f64 {
-    if !(far.is_finite() && far > 0.0) {
-        return 1.0;
+    if far.is_finite() && far > 0.0 {
+        (6.0 / far).clamp(1e-30, 1e30)
+    } else {
+        1.0
     }
-    let exponent = (6.0 / far).log2().round().clamp(-100.0, 100.0) as i32;
-    2f64.powi(exponent)
 }
 
 /// The occupancy grid and marching settings of a run.

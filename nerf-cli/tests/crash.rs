@@ -11,9 +11,8 @@ use std::time::{Duration, Instant};
 
 use rand::{Rng, SeedableRng};
 
-fn s(p: &Path) -> String {
-    p.display().to_string()
-}
+mod common;
+use common::s;
 
 /// The step and restart count recorded in a checkpoint, or `None` when it does not load.
 fn recorded_step(path: &Path) -> Option<(u64, u64)> {
@@ -43,13 +42,8 @@ fn temporaries(dir: &Path) -> Vec<std::path::PathBuf> {
 #[test]
 fn sigkill_at_random_moments_always_resumes_from_the_last_complete_checkpoint() {
     let tmp = tempfile::tempdir().unwrap();
-    let scene = tmp.path().join("scene");
-    let status = Command::new(env!("CARGO_BIN_EXE_nerf"))
-        .args(["scene", "--out", &s(&scene), "--size", "24"])
-        .args(["--train-views", "12", "--test-views", "2"])
-        .output()
-        .unwrap();
-    assert!(status.status.success());
+    let scene =
+        std::path::PathBuf::from(common::scene_at(&tmp.path().join("scene"), 24, 12, 2, 1.0));
     let run = tmp.path().join("run");
     let ckpt = run.join("checkpoint.npz");
     // The fast preset's hash table makes a checkpoint of ~50 MB: written at every step, the

@@ -9,39 +9,16 @@ use std::time::Duration;
 
 use nerf_pose::nalgebra::{Matrix4, Vector3};
 
-fn nerf(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_nerf"))
-        .args(args)
-        .output()
-        .unwrap()
-}
+mod common;
+use common::{nerf, s};
 
 fn ok(out: &Output) {
-    assert!(
-        out.status.success(),
-        "stderr: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
-
-fn s(p: &Path) -> String {
-    p.display().to_string()
+    common::ok(out);
 }
 
 /// A briefly trained run on a small procedural scene.
 fn trained(dir: &Path) -> PathBuf {
-    let scene = dir.join("scene");
-    ok(&nerf(&[
-        "scene",
-        "--out",
-        &s(&scene),
-        "--size",
-        "24",
-        "--train-views",
-        "8",
-        "--test-views",
-        "1",
-    ]));
+    let scene = PathBuf::from(common::scene_at(&dir.join("scene"), 24, 8, 1, 1.0));
     let run = dir.join("run");
     ok(&nerf(&[
         "train",

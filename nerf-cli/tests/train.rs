@@ -4,42 +4,12 @@
 use std::path::Path;
 use std::process::{Command, Output};
 
-fn nerf(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_nerf"))
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn ok(out: &Output) -> String {
-    assert!(
-        out.status.success(),
-        "stderr: {}\nstdout: {}",
-        String::from_utf8_lossy(&out.stderr),
-        String::from_utf8_lossy(&out.stdout)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-fn s(p: &Path) -> String {
-    p.display().to_string()
-}
+mod common;
+use common::{nerf, ok, s};
 
 /// A small scene: 24 x 24, 12 training and 2 held-out views.
 fn scene(dir: &Path) -> String {
-    let scene = dir.join("scene");
-    ok(&nerf(&[
-        "scene",
-        "--out",
-        &s(&scene),
-        "--size",
-        "24",
-        "--train-views",
-        "12",
-        "--test-views",
-        "2",
-    ]));
-    s(&scene)
+    common::scene_at(&dir.join("scene"), 24, 12, 2, 1.0)
 }
 
 /// Settings for a quick run.

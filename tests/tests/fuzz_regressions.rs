@@ -104,7 +104,10 @@ fn seeds_regressions_and_truncations_are_handled() {
                 replay(target, p, &data[..len]);
             }
         }
-        assert!(accepted > 0, "no seed of {target} parses: the seeds are stale");
+        assert!(
+            accepted > 0,
+            "no seed of {target} parses: the seeds are stale"
+        );
         for p in files(&fuzz_dir().join("regressions").join(target)) {
             replay(target, &p, &std::fs::read(&p).unwrap());
         }
