@@ -149,10 +149,23 @@ impl TransformsJson {
     /// # Errors
     /// [`ColmapError::Text`] with the line of a JSON error.
     pub fn parse(text: &[u8], path: &Path) -> Result<Self, ColmapError> {
-        serde_json::from_slice(text).map_err(|e| ColmapError::Text {
-            path: path.to_path_buf(),
-            line: e.line(),
-            message: e.to_string(),
+        serde_json::from_slice(text).map_err(|e| {
+            // Python's json module writes non-finite numbers as bare NaN / Infinity.
+            let at = text
+                .split(|&b| b == b'\n')
+                .nth(e.line().saturating_sub(1))
+                .and_then(|l| l.get(e.column().saturating_sub(1)..))
+                .unwrap_or_default();
+            let hint = [&b"NaN"[..], b"Infinity", b"-Infinity"]
+                .iter()
+                .any(|t| at.starts_with(t))
+                .then_some(" (a non-finite number: NaN and Infinity are not JSON)")
+                .unwrap_or_default();
+            ColmapError::Text {
+                path: path.to_path_buf(),
+                line: e.line(),
+                message: format!("{e}{hint}"),
+            }
         })
     }
 

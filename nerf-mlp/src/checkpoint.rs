@@ -485,8 +485,18 @@ pub fn parse_checkpoint<T: Scalar>(bytes: &[u8], path: &Path) -> Result<Checkpoi
             return Err(MlpError::bad_file(
                 path,
                 format!(
-                    "checksum mismatch: the header records {:?} values with CRC-32 {:?}, the file holds {values} with {crc} (a partly written or corrupted file)",
-                    header.values, header.crc32
+                    "checksum mismatch: the header records {} values{}, the arrays hold {values}{} (a partly written or corrupted file)",
+                    header.values.map_or("no".into(), |v| v.to_string()),
+                    if header.crc32.is_some() {
+                        " and their CRC-32"
+                    } else {
+                        ""
+                    },
+                    if header.values == Some(values) {
+                        " with another CRC-32"
+                    } else {
+                        ""
+                    },
                 ),
             ));
         }
