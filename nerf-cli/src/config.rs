@@ -32,6 +32,10 @@ pub struct TrainConfig {
     pub learning_rate: f64,
     pub lr_decay_rate: f64,
     pub lr_decay_steps: f64,
+    #[serde(default = "default_beta2")]
+    pub adam_beta2: f64,
+    #[serde(default = "default_epsilon")]
+    pub adam_epsilon: f64,
     pub seed: u64,
     pub steps: u64,
     pub minutes: f64,
@@ -61,6 +65,14 @@ pub struct TrainConfig {
     pub march_steps: usize,
     pub max_samples: usize,
     pub bounds_fraction: f64,
+}
+
+fn default_beta2() -> f64 {
+    0.999
+}
+
+fn default_epsilon() -> f64 {
+    1e-7
 }
 
 /// One line of documentation per field, in file order.
@@ -126,6 +138,14 @@ pub const FIELD_DOCS: &[(&str, &str)] = &[
     (
         "lr_decay_steps",
         "Steps over which lr_decay_rate applies once.",
+    ),
+    (
+        "adam_beta2",
+        "Adam's second-moment decay (instant-ngp uses 0.99 for its hash tables).",
+    ),
+    (
+        "adam_epsilon",
+        "Adam's epsilon, added to sqrt(v) (instant-ngp: 1e-15).",
     ),
     (
         "seed",
@@ -250,6 +270,8 @@ impl TrainConfig {
             learning_rate: 5e-3,
             lr_decay_rate: 0.1,
             lr_decay_steps: 5000.0,
+            adam_beta2: default_beta2(),
+            adam_epsilon: default_epsilon(),
             seed: 0,
             steps: 0,
             minutes: 10.0,

@@ -227,6 +227,8 @@ fn fresh_run(config: &TrainConfig, run_config: RunConfig, seed: u64) -> Result<R
 fn fresh_adam(config: &TrainConfig, run: &Run) -> Result<[Option<Adam<f32>>; 3]> {
     let adam = AdamConfig {
         learning_rate: config.learning_rate,
+        beta2: config.adam_beta2,
+        epsilon: config.adam_epsilon,
         ..AdamConfig::default()
     };
     let encoding = run.position_encoding.num_params();
@@ -451,7 +453,7 @@ impl Trainer {
         if !stats.loss.is_finite() {
             return Err(diverged(self, &format!("the loss is {}", stats.loss)));
         }
-        if let Some(blow_up) = self.state.watch.observe(f64::from(stats.loss)) {
+        if let Some(blow_up) = self.state.watch.observe(stats.loss) {
             return Err(diverged(self, &blow_up));
         }
         let lr = self.learning_rate();

@@ -182,7 +182,19 @@ pub fn colmap_to_nerf(
                 far: bounds.map(|b| b.1 * transform.scale),
             }
         })
-        .collect();
+        .collect::<Vec<NerfFrame>>();
+    // Finite inputs can still overflow (translations near f64::MAX) or degenerate.
+    let finite = |f: &NerfFrame| {
+        f.c2w.to_matrix().iter().all(|v| v.is_finite())
+            && f.near.is_none_or(f64::is_finite)
+            && f.far.is_none_or(f64::is_finite)
+    };
+    if let Some(f) = frames.iter().find(|f| !finite(f)) {
+        return Err(fail(format!(
+            "image {} ({}): its pose becomes non-finite in the conversion (the scene transform has scale {:e}): the translations are too large or degenerate",
+            f.image_id, f.name, transform.scale
+        )));
+    }
     Ok(NerfScene {
         frames,
         transform,

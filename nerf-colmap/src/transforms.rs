@@ -156,11 +156,14 @@ impl TransformsJson {
                 .nth(e.line().saturating_sub(1))
                 .and_then(|l| l.get(e.column().saturating_sub(1)..))
                 .unwrap_or_default();
-            let hint = [&b"NaN"[..], b"Infinity", b"-Infinity"]
+            let non_finite = [&b"NaN"[..], b"Infinity", b"-Infinity"]
                 .iter()
-                .any(|t| at.starts_with(t))
-                .then_some(" (a non-finite number: NaN and Infinity are not JSON)")
-                .unwrap_or_default();
+                .any(|t| at.starts_with(t));
+            let hint = if non_finite {
+                " (a non-finite number: NaN and Infinity are not JSON)"
+            } else {
+                ""
+            };
             ColmapError::Text {
                 path: path.to_path_buf(),
                 line: e.line(),

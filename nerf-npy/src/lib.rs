@@ -227,6 +227,7 @@ impl<'a> Npz<'a> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 
@@ -279,7 +280,7 @@ mod tests {
         // A header that claims far more than the 24 bytes of data present.
         let mut header =
             b"{'descr': '<f4', 'fortran_order': False, 'shape': (9999999999, 9999999), }".to_vec();
-        while (header.len() + 11) % 64 != 0 {
+        while !(header.len() + 11).is_multiple_of(64) {
             header.push(b' ');
         }
         header.push(b'\n');

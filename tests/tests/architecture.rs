@@ -36,9 +36,10 @@ fn crate_graph_is_as_documented() {
     let expected: BTreeMap<&str, &[&str]> = BTreeMap::from([
         ("nerf-pose", &[][..]),
         ("nerf-encoding", &[][..]),
-        ("nerf-mlp", &[][..]),
+        ("nerf-npy", &[][..]),
+        ("nerf-mlp", &["nerf-npy"][..]),
         ("nerf-metrics", &[][..]),
-        ("nerf-colmap", &["nerf-pose"][..]),
+        ("nerf-colmap", &["nerf-npy", "nerf-pose"][..]),
         (
             "nerf-render",
             &["nerf-encoding", "nerf-mlp", "nerf-pose"][..],
@@ -71,6 +72,7 @@ fn crate_graph_is_as_documented() {
 fn only_the_cli_uses_anyhow_and_every_crate_opts_into_workspace_lints() {
     for krate in [
         "nerf-pose",
+        "nerf-npy",
         "nerf-colmap",
         "nerf-encoding",
         "nerf-mlp",

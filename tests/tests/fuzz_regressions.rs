@@ -1,6 +1,7 @@
 //! Replays every committed fuzz seed (`fuzz/seeds/TARGET`) and every input a fuzzer ever
 //! crashed on (`fuzz/regressions/TARGET`) through the parsers of `nerf_tests::fuzz`: none may
 //! panic. `cargo test -p nerf-tests --test fuzz_regressions -- --ignored` rewrites the seeds.
+#![allow(clippy::unwrap_used)]
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::collections::BTreeMap;
