@@ -229,7 +229,7 @@ pub const FIELD_DOCS: &[(&str, &str)] = &[
     ),
     (
         "march_steps",
-        "Marching steps across the scene box's diagonal (sets the step length).",
+        "Marching steps across the scene box's diagonal (sets the step length); 0 = one pixel's footprint at the box centre, from the training cameras.",
     ),
     (
         "max_samples",
@@ -298,7 +298,7 @@ impl TrainConfig {
             occupancy_resolution: 64,
             occupancy_every: 16,
             occupancy_decay: 0.95,
-            march_steps: 128,
+            march_steps: 0,
             max_samples: 512,
             bounds_fraction: 0.5,
         }
@@ -307,7 +307,9 @@ impl TrainConfig {
     /// What the scene requires, on a CPU: instant-ngp's hash grid (16 levels x 2 features,
     /// 2^17 entries, resolutions 16 to 512) over a box from the cameras, a one-layer 64-wide
     /// density network and a colour branch of 64 on degree-4 spherical harmonics, rays
-    /// marched through a 64^3 occupancy grid (128 steps across the box), no fine network,
+    /// marched through a 64^3 occupancy grid at a step of one pixel's footprint (measured: at
+    /// lego 200x200, 1/128 of the box diagonal, 3.5 pixels, held out 27.0 dB in 10 minutes;
+    /// the footprint, 29.9 dB), no fine network,
     /// 2048 rays per step at a learning rate of 1e-2 (instant-ngp's).
     pub fn fast() -> Self {
         Self {
@@ -449,10 +451,8 @@ impl TrainConfig {
                 self.direction_encoding
             );
         }
-        if self.occupancy_grid
-            && (self.occupancy_resolution == 0 || self.march_steps == 0 || self.max_samples == 0)
-        {
-            bail!("occupancy_resolution, march_steps and max_samples must be at least 1");
+        if self.occupancy_grid && (self.occupancy_resolution == 0 || self.max_samples == 0) {
+            bail!("occupancy_resolution and max_samples must be at least 1");
         }
         if self.position_frequencies == 0 && !self.include_input {
             bail!("position_frequencies = 0 needs include_input = true (the unencoded model)");

@@ -246,6 +246,35 @@ fn fresh_adam(config: &TrainConfig, run: &Run) -> Result<[Option<Adam<f32>>; 3]>
     ])
 }
 
+/// The width of one training pixel at the scene box's centre, in model units: the median
+/// over the training cameras of distance / focal length. Marching at this step samples the
+/// scene as finely as the images resolve it, and no finer.
+fn pixel_footprint(
+    data: &Dataset,
+    train_views: &[usize],
+    scale: f64,
+    aabb: &nerf_render::Aabb,
+) -> f32 {
+    let centre: [f64; 3] = std::array::from_fn(|i| 0.5 * f64::from(aabb.min[i] + aabb.max[i]));
+    let mut widths: Vec<f64> = train_views
+        .iter()
+        .map(|&i| {
+            let v = &data.views[i];
+            let p = v.c2w.position().coords * scale;
+            let d =
+                ((p.x - centre[0]).powi(2) + (p.y - centre[1]).powi(2) + (p.z - centre[2]).powi(2))
+                    .sqrt();
+            d / v.intrinsics.fx.min(v.intrinsics.fy)
+        })
+        .filter(|w| w.is_finite() && *w > 0.0)
+        .collect();
+    widths.sort_by(f64::total_cmp);
+    match widths.get(widths.len() / 2) {
+        Some(&w) => w as f32,
+        None => aabb.diagonal() / 128.0,
+    }
+}
+
 /// The run settings for a configuration on a dataset: bounds, encodings, marching.
 fn run_config_for(c: &TrainConfig, data: &Dataset, train_views: &[usize]) -> Result<RunConfig> {
     let near = if c.near > 0.0 { c.near } else { data.near };
@@ -288,7 +317,11 @@ fn run_config_for(c: &TrainConfig, data: &Dataset, train_views: &[usize]) -> Res
             aabb_min: b.min,
             aabb_max: b.max,
             resolution: c.occupancy_resolution,
-            step: b.diagonal() / c.march_steps as f32,
+            step: if c.march_steps > 0 {
+                b.diagonal() / c.march_steps as f32
+            } else {
+                pixel_footprint(data, train_views, scale, b)
+            },
             max_samples: c.max_samples,
         }),
         _ => None,

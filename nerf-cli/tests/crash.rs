@@ -126,15 +126,16 @@ fn sigkill_at_random_moments_always_resumes_from_the_last_complete_checkpoint() 
             }
             last = Some(now);
         }
-        // A half-written temporary is never taken for a checkpoint.
+        // A temporary left behind is either refused (killed mid-write) or a whole newer
+        // checkpoint (killed between its sync and its rename); --resume reads neither.
         for t in temporaries(&run) {
-            let bytes = std::fs::read(&t).unwrap();
-            let complete = std::fs::read(&ckpt).is_ok_and(|c| c == bytes);
-            assert!(
-                complete || nerf_mlp::parse_checkpoint::<f32>(&bytes, &t).is_err(),
-                "{} is half-written but parses",
-                t.display()
-            );
+            if let Some(step) = recorded_step(&t) {
+                assert!(
+                    last.is_none_or(|l| step > l),
+                    "kill {kill}: {} parses but is not newer ({step:?} vs {last:?})",
+                    t.display()
+                );
+            }
         }
     }
     let (step, _) = last.expect("no checkpoint was ever written");
