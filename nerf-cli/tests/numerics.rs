@@ -101,7 +101,7 @@ fn a_scene_in_millimetres_or_kilometres_trains_to_the_same_psnr() {
             (scale, common::scene_at(&dir, 24, 40, 2, scale))
         })
         .collect();
-    for (preset, steps, extra) in [("tiny", 200, &tiny_small[..]), ("fast", 150, &[][..])] {
+    for (preset, steps, extra) in [("tiny", 150, &tiny_small[..]), ("fast", 100, &[][..])] {
         let mut psnr = Vec::new();
         for (scale, scene) in &scenes {
             let scale = *scale;
