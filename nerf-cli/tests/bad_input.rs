@@ -25,8 +25,9 @@ fn documented(id: &str) -> String {
 }
 
 /// Runs `nerf ARGS` in `dir` and checks row `id`: a failure whose last stderr line is the
-/// documented message, with no panic.
-fn check(id: &str, dir: &Path, args: &[&str]) {
+/// documented message, with no panic, and which names the file and the cause (`must`: the
+/// file's path and the words of the cause, chosen here, not taken from the output).
+fn check(id: &str, dir: &Path, args: &[&str], must: &[&str]) {
     let out = Command::new(env!("CARGO_BIN_EXE_nerf"))
         .current_dir(dir)
         .args(args)
@@ -40,6 +41,9 @@ fn check(id: &str, dir: &Path, args: &[&str]) {
         "{id}: {stderr}"
     );
     let last = stderr.lines().last().unwrap_or_default();
+    for word in must {
+        assert!(last.contains(word), "{id}: {last:?} does not say {word:?}");
+    }
     assert_eq!(
         last,
         documented(id),
@@ -107,7 +111,12 @@ fn r01_truncated_binary() {
     let path = tmp.path().join("sparse/cameras.bin");
     let bytes = std::fs::read(&path).unwrap();
     std::fs::write(&path, &bytes[..bytes.len() - 5]).unwrap();
-    check("R01", tmp.path(), COLMAP2NERF);
+    check(
+        "R01",
+        tmp.path(),
+        COLMAP2NERF,
+        &["sparse/cameras.bin", "truncated"],
+    );
 }
 
 #[test]
@@ -118,42 +127,77 @@ fn r02_count_larger_than_the_file_can_hold() {
     let mut bytes = std::fs::read(&path).unwrap();
     bytes[..8].copy_from_slice(&1_000_000_000_000u64.to_le_bytes());
     std::fs::write(&path, bytes).unwrap();
-    check("R02", tmp.path(), COLMAP2NERF);
+    check(
+        "R02",
+        tmp.path(),
+        COLMAP2NERF,
+        &["sparse/images.bin", "1000000000000"],
+    );
 }
 
 #[test]
 fn r03_unknown_camera_model() {
     let tmp = tempfile::tempdir().unwrap();
     text_model(tmp.path(), "1 PINHOLE_360 64 48 50 50 32 24\n", GOOD_IMAGE);
-    check("R03", tmp.path(), COLMAP2NERF);
+    check(
+        "R03",
+        tmp.path(),
+        COLMAP2NERF,
+        &[
+            "sparse/cameras.txt",
+            "line 1",
+            "unknown camera model",
+            "PINHOLE_360",
+        ],
+    );
 }
 
 #[test]
 fn r04_wrong_parameter_count() {
     let tmp = tempfile::tempdir().unwrap();
     text_model(tmp.path(), "1 PINHOLE 64 48 50 32 24\n", GOOD_IMAGE);
-    check("R04", tmp.path(), COLMAP2NERF);
+    check(
+        "R04",
+        tmp.path(),
+        COLMAP2NERF,
+        &["sparse/cameras.txt", "PINHOLE", "4 parameters", "found 3"],
+    );
 }
 
 #[test]
 fn r05_zero_quaternion() {
     let tmp = tempfile::tempdir().unwrap();
     text_model(tmp.path(), GOOD_CAMERA, "1 0 0 0 0 0 0 4 1 img_1.png\n\n");
-    check("R05", tmp.path(), COLMAP2NERF);
+    check(
+        "R05",
+        tmp.path(),
+        COLMAP2NERF,
+        &["sparse/images.txt", "image 1", "zero"],
+    );
 }
 
 #[test]
 fn r06_nan_quaternion() {
     let tmp = tempfile::tempdir().unwrap();
     text_model(tmp.path(), GOOD_CAMERA, "1 nan 0 0 0 0 0 4 1 img_1.png\n\n");
-    check("R06", tmp.path(), COLMAP2NERF);
+    check(
+        "R06",
+        tmp.path(),
+        COLMAP2NERF,
+        &["sparse/images.txt", "image 1", "NaN"],
+    );
 }
 
 #[test]
 fn r07_image_references_a_missing_camera() {
     let tmp = tempfile::tempdir().unwrap();
     text_model(tmp.path(), GOOD_CAMERA, "1 1 0 0 0 0 0 4 9 img_1.png\n\n");
-    check("R07", tmp.path(), COLMAP2NERF);
+    check(
+        "R07",
+        tmp.path(),
+        COLMAP2NERF,
+        &["sparse/images.txt", "camera 9"],
+    );
 }
 
 /// The procedural scene in `dir/scene`, 16 x 16, 4 + 1 views.
@@ -174,7 +218,7 @@ fn r08_missing_image_file() {
     let tmp = tempfile::tempdir().unwrap();
     scene(tmp.path());
     std::fs::remove_file(tmp.path().join("scene/train/r_002.png")).unwrap();
-    check("R08", tmp.path(), TRAIN);
+    check("R08", tmp.path(), TRAIN, &["r_002.png", "missing"]);
 }
 
 #[test]
@@ -186,7 +230,7 @@ fn r09_unreadable_image() {
         b"\x89PNG\r\n\x1a\nnot really",
     )
     .unwrap();
-    check("R09", tmp.path(), TRAIN);
+    check("R09", tmp.path(), TRAIN, &["r_001.png", "decod"]);
 }
 
 #[test]
@@ -196,7 +240,7 @@ fn r10_differently_sized_image() {
     image::RgbaImage::new(10, 12)
         .save(tmp.path().join("scene/train/r_003.png"))
         .unwrap();
-    check("R10", tmp.path(), TRAIN);
+    check("R10", tmp.path(), TRAIN, &["r_003.png", "10x12", "16x16"]);
 }
 
 /// Edits `scene/transforms_SPLIT.json` as JSON.
@@ -213,7 +257,12 @@ fn r11_empty_split() {
     let tmp = tempfile::tempdir().unwrap();
     scene(tmp.path());
     edit_split(tmp.path(), "test", |j| j["frames"] = serde_json::json!([]));
-    check("R11", tmp.path(), TRAIN);
+    check(
+        "R11",
+        tmp.path(),
+        TRAIN,
+        &["transforms_test.json", "no frames"],
+    );
 }
 
 #[test]
@@ -235,6 +284,7 @@ fn r12_missing_split() {
         &[
             "render", "--run", "run", "--split", "val", "--out", "renders",
         ],
+        &["val"],
     );
 }
 
@@ -248,7 +298,12 @@ fn r13_non_rigid_transform_matrix() {
             j["frames"][1]["transform_matrix"][r][0] = serde_json::json!(2.0 * v);
         }
     });
-    check("R13", tmp.path(), TRAIN);
+    check(
+        "R13",
+        tmp.path(),
+        TRAIN,
+        &["transforms_train.json", "r_001", "orthonormal"],
+    );
 }
 
 #[test]
@@ -264,7 +319,12 @@ fn r14_nan_transform_matrix() {
     let start = at + "\"transform_matrix\": [\n        [\n          ".len();
     let end = start + text[start..].find(',').unwrap();
     std::fs::write(&path, format!("{}NaN{}", &text[..start], &text[end..])).unwrap();
-    check("R14", tmp.path(), TRAIN);
+    check(
+        "R14",
+        tmp.path(),
+        TRAIN,
+        &["transforms_train.json", "line 8", "NaN"],
+    );
 }
 
 /// A briefly trained run in `dir/run`.
@@ -296,6 +356,7 @@ fn r15_checkpoint_of_another_architecture() {
         "R15",
         tmp.path(),
         &["eval", "--run", "run", "--out", "eval"],
+        &["run/checkpoint.npz", "63", "27"],
     );
 }
 
@@ -310,6 +371,7 @@ fn r16_truncated_checkpoint() {
         "R16",
         tmp.path(),
         &["eval", "--run", "run", "--out", "eval"],
+        &["run/checkpoint.npz", "truncated"],
     );
 }
 
@@ -326,5 +388,6 @@ fn r17_checkpoint_with_a_changed_byte() {
         "R17",
         tmp.path(),
         &["train", "--data", "scene", "--out", "run", "--resume"],
+        &["run/checkpoint.npz", "checksum"],
     );
 }
