@@ -310,6 +310,25 @@ fn read_array<T: Scalar>(
     Ok(values)
 }
 
+/// The Adam state `NAME.adam_m`, `NAME.adam_v` of `len` values that `header` records, if any.
+fn read_adam<T: Scalar>(
+    archive: &mut Npz<'_>,
+    path: &Path,
+    name: &str,
+    len: u64,
+    header: Option<AdamHeader>,
+    sum: &mut Checksum,
+) -> Result<Option<Adam<T>>, MlpError> {
+    let Some(h) = header else {
+        return Ok(None);
+    };
+    let m = read_array(archive, path, &format!("{name}.adam_m"), &[len], sum)?;
+    let v = read_array(archive, path, &format!("{name}.adam_v"), &[len], sum)?;
+    Adam::from_state(h.config, m, v, h.step)
+        .map(Some)
+        .map_err(|e| MlpError::bad_file(path, e.to_string()))
+}
+
 /// Reads a checkpoint written by [`save_checkpoint`] with the same scalar type.
 ///
 /// # Errors
@@ -410,30 +429,8 @@ pub fn parse_checkpoint<T: Scalar>(bytes: &[u8], path: &Path) -> Result<Checkpoi
             kernel.iter_mut().zip(k).for_each(|(d, s)| *d = s);
             bias.iter_mut().zip(b).for_each(|(d, s)| *d = s);
         }
-        let adam = match net.adam {
-            Some(a) => {
-                let n = [mlp.num_params() as u64];
-                let m = read_array(
-                    &mut archive,
-                    path,
-                    &format!("{}.adam_m", net.name),
-                    &n,
-                    &mut sum,
-                )?;
-                let v = read_array(
-                    &mut archive,
-                    path,
-                    &format!("{}.adam_v", net.name),
-                    &n,
-                    &mut sum,
-                )?;
-                Some(
-                    Adam::from_state(a.config, m, v, a.step)
-                        .map_err(|e| MlpError::bad_file(path, e.to_string()))?,
-                )
-            }
-            None => None,
-        };
+        let n = mlp.num_params() as u64;
+        let adam = read_adam(&mut archive, path, &net.name, n, net.adam, &mut sum)?;
         networks.push(NetworkState {
             name: net.name,
             mlp,
@@ -450,29 +447,7 @@ pub fn parse_checkpoint<T: Scalar>(bytes: &[u8], path: &Path) -> Result<Checkpoi
             &n,
             &mut sum,
         )?;
-        let adam = match a.adam {
-            Some(h) => {
-                let m = read_array(
-                    &mut archive,
-                    path,
-                    &format!("{}.adam_m", a.name),
-                    &n,
-                    &mut sum,
-                )?;
-                let v = read_array(
-                    &mut archive,
-                    path,
-                    &format!("{}.adam_v", a.name),
-                    &n,
-                    &mut sum,
-                )?;
-                Some(
-                    Adam::from_state(h.config, m, v, h.step)
-                        .map_err(|e| MlpError::bad_file(path, e.to_string()))?,
-                )
-            }
-            None => None,
-        };
+        let adam = read_adam(&mut archive, path, &a.name, a.len, a.adam, &mut sum)?;
         arrays.push(ArrayState {
             name: a.name,
             values,
