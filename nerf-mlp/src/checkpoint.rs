@@ -144,6 +144,23 @@ fn put<T: npyz::AutoSerialize + Copy, W: Write + Seek>(
     a.finish()
 }
 
+/// The arrays written after the header: name, shape, values.
+type Entries<'a, T> = Vec<(String, Vec<u64>, Cow<'a, [T]>)>;
+
+/// Appends the Adam moments of `name`, if any, as `NAME.adam_m` and `NAME.adam_v`.
+fn push_adam<'a, T: Scalar>(entries: &mut Entries<'a, T>, name: &str, adam: Option<&'a Adam<T>>) {
+    if let Some(adam) = adam {
+        let (m, v) = adam.moments();
+        for (suffix, data) in [("adam_m", m), ("adam_v", v)] {
+            entries.push((
+                format!("{name}.{suffix}"),
+                vec![data.len() as u64],
+                Cow::Borrowed(data),
+            ));
+        }
+    }
+}
+
 /// Writes `checkpoint` to `path` atomically (a sibling temporary file, synced, then renamed
 /// over `path`), so that a crash leaves either the old file or the new one.
 ///
@@ -183,7 +200,7 @@ pub fn save_checkpoint<T: Scalar>(path: &Path, checkpoint: &Checkpoint<T>) -> Re
         crc32: None,
     };
     // Every array after the header, in file order.
-    let mut entries: Vec<(String, Vec<u64>, Cow<'_, [T]>)> = Vec::new();
+    let mut entries: Entries<'_, T> = Vec::new();
     for net in &checkpoint.networks {
         for layer in net.mlp.layers() {
             let (kernel, bias) = net.mlp.layer_params(layer);
@@ -198,19 +215,7 @@ pub fn save_checkpoint<T: Scalar>(path: &Path, checkpoint: &Checkpoint<T>) -> Re
                 Cow::Owned(bias.to_vec()),
             ));
         }
-        if let Some(adam) = &net.adam {
-            let (m, v) = adam.moments();
-            entries.push((
-                format!("{}.adam_m", net.name),
-                vec![m.len() as u64],
-                Cow::Borrowed(m),
-            ));
-            entries.push((
-                format!("{}.adam_v", net.name),
-                vec![v.len() as u64],
-                Cow::Borrowed(v),
-            ));
-        }
+        push_adam(&mut entries, &net.name, net.adam.as_ref());
     }
     for a in &checkpoint.arrays {
         entries.push((
@@ -218,19 +223,7 @@ pub fn save_checkpoint<T: Scalar>(path: &Path, checkpoint: &Checkpoint<T>) -> Re
             vec![a.values.len() as u64],
             Cow::Borrowed(&a.values[..]),
         ));
-        if let Some(adam) = &a.adam {
-            let (m, v) = adam.moments();
-            entries.push((
-                format!("{}.adam_m", a.name),
-                vec![m.len() as u64],
-                Cow::Borrowed(m),
-            ));
-            entries.push((
-                format!("{}.adam_v", a.name),
-                vec![v.len() as u64],
-                Cow::Borrowed(v),
-            ));
-        }
+        push_adam(&mut entries, &a.name, a.adam.as_ref());
     }
     let mut sum = Checksum::default();
     for (_, _, data) in &entries {
