@@ -78,6 +78,8 @@ pub struct HashGrid<T> {
 
 /// Up to this many levels (the per-point scratch lives on the stack).
 const MAX_LEVELS: usize = 32;
+/// Features per entry at most (instant-ngp supports 1, 2, 4 and 8).
+const MAX_FEATURES: usize = 8;
 
 impl<T: Float> HashGrid<T> {
     /// A grid with entries drawn uniformly from `+-1e-4` (instant-ngp's init) from `seed`.
@@ -87,9 +89,13 @@ impl<T: Float> HashGrid<T> {
     /// outside `4..=26`, resolutions that are zero or decreasing, or an empty box.
     pub fn new(config: HashGridConfig, seed: u64) -> Result<Self, EncodingError> {
         let fail = |m: String| Err(EncodingError::Config(m));
-        if config.levels == 0 || config.levels > MAX_LEVELS || config.features == 0 {
+        if config.levels == 0
+            || config.levels > MAX_LEVELS
+            || config.features == 0
+            || config.features > MAX_FEATURES
+        {
             return fail(format!(
-                "{} levels of {} features: need 1..={MAX_LEVELS} levels and at least 1 feature",
+                "{} levels of {} features: need 1..={MAX_LEVELS} levels and 1..={MAX_FEATURES} features",
                 config.levels, config.features
             ));
         }

@@ -5,7 +5,7 @@ use std::borrow::Cow;
 use std::fs::File;
 use std::io::{BufWriter, Seek, Write};
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use nerf_npy::Npz;
 use npyz::WriterBuilder;
@@ -247,32 +247,15 @@ pub fn save_checkpoint<T: Scalar>(path: &Path, checkpoint: &Checkpoint<T>) -> Re
     })
 }
 
-/// Streams `write`'s output into a temporary sibling of `path` (`.NAME.tmp-PID`), syncs it,
-/// and renames it over `path`: a crash at any moment leaves the old file or the new one.
+/// Streams `write`'s output to `path` atomically (`nerf_fs::write_with`).
 ///
 /// # Errors
 /// [`MlpError::Io`] naming the file.
-pub(crate) fn write_atomically(
+fn write_atomically(
     path: &Path,
     write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>,
 ) -> Result<(), MlpError> {
-    let mut tmp: PathBuf = path.to_path_buf();
-    let file_name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "checkpoint".into());
-    tmp.set_file_name(format!(".{file_name}.tmp-{}", std::process::id()));
-    let result = (|| {
-        let mut f = BufWriter::with_capacity(1 << 20, File::create(&tmp)?);
-        write(&mut f)?;
-        f.into_inner().map_err(|e| e.into_error())?.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if let Err(e) = result {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(MlpError::io(path, e));
-    }
-    Ok(())
+    nerf_fs::write_with(path, write).map_err(|e| MlpError::io(path, e))
 }
 
 /// The bytes of array `name`, or an error naming the file.

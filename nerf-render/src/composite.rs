@@ -17,8 +17,9 @@ use crate::RenderError;
 /// The last sample's interval, as the original ("infinitely" far).
 pub const LAST_DELTA: f64 = 1e10;
 
-/// How raw network density becomes `sigma >= 0`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// How raw network density becomes `sigma >= 0`. Written as `"relu"` or `"softplus"`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum DensityActivation {
     /// `max(raw, 0)`, as the original.
     Relu,
@@ -27,6 +28,14 @@ pub enum DensityActivation {
 }
 
 impl DensityActivation {
+    /// `sigma` of one raw density in `f32` (a query of the field, outside compositing).
+    pub fn sigma(self, raw: f32) -> f32 {
+        match self {
+            DensityActivation::Relu => raw.max(0.0),
+            DensityActivation::Softplus => raw.max(0.0) + (-raw.abs()).exp().ln_1p(),
+        }
+    }
+
     fn apply(self, raw: f64) -> f64 {
         match self {
             DensityActivation::Relu => raw.max(0.0),

@@ -37,8 +37,14 @@ pub use composite::{
     composite_backward,
 };
 pub use error::RenderError;
-pub use occupancy::{Aabb, Marcher, OccupancyGrid, scene_bounds};
+pub use occupancy::{
+    Aabb, MAX_MARCH_SAMPLES, MAX_OCCUPANCY_RESOLUTION, MAX_STEPS_PER_DIAGONAL, Marcher, OccupancyGrid,
+    scene_bounds,
+};
 pub use rays::{PIXEL_CENTRE, PIXEL_CORNER, Ray, camera_rays, pixel_ray};
 pub use renderer::{EARLY_STOP_TRANSMITTANCE, Field, RenderConfig, RenderedRay, render_rays};
-pub use sampling::{Spacing, merge_sorted, ray_rng, sample_pdf, stratified};
+pub use sampling::{
+    PlannedSamples, Spacing, add_raw_noise, hierarchical, merge_sorted, plan_samples, ray_rng,
+    sample_pdf, stratified,
+};
 pub use train::{FieldGradients, StepStats, TrainWorkspace, loss, train_step};

@@ -137,34 +137,121 @@ pub fn scene_bounds(
     })
 }
 
+/// The most cells per side of an occupancy grid (`256^3` cells: 16.8 M, 84 MB).
+pub const MAX_OCCUPANCY_RESOLUTION: usize = 256;
+/// The most samples per ray a [`Marcher`] may be asked for.
+pub const MAX_MARCH_SAMPLES: usize = 1 << 16;
+/// The most marching steps across the scene box's diagonal (bounds the work per ray, even
+/// in empty space).
+pub const MAX_STEPS_PER_DIAGONAL: f32 = 65_536.0;
+
+impl Aabb {
+    /// A checked box: finite corners with `min < max` on every axis.
+    ///
+    /// # Errors
+    /// [`RenderError::Invalid`] otherwise.
+    pub fn new(min: [f32; 3], max: [f32; 3]) -> Result<Self, RenderError> {
+        if (0..3).all(|i| min[i].is_finite() && max[i].is_finite() && min[i] < max[i]) {
+            Ok(Self { min, max })
+        } else {
+            Err(RenderError::Invalid(format!(
+                "the scene box {min:?}..{max:?} must have finite corners with min < max"
+            )))
+        }
+    }
+}
+
 /// A grid of `res^3` cells over a box: each cell's decayed maximum density, and whether it is
-/// occupied (worth sampling).
+/// occupied (worth sampling). Its fields are private: a grid is always consistent (as many
+/// cells as `resolution^3`, a bounded resolution, a finite box).
 #[derive(Debug, Clone, PartialEq)]
 pub struct OccupancyGrid {
-    /// The box.
-    pub aabb: Aabb,
-    /// Cells per side.
-    pub resolution: usize,
-    /// Per cell (x fastest): the running density estimate.
-    pub density: Vec<f32>,
-    /// Per cell: occupied.
-    pub occupied: Vec<bool>,
-    /// Density above which a cell is occupied.
-    pub threshold: f32,
+    aabb: Aabb,
+    resolution: usize,
+    density: Vec<f32>,
+    occupied: Vec<bool>,
+    threshold: f32,
 }
 
 impl OccupancyGrid {
     /// A grid with every cell occupied (nothing is known yet). `threshold` is the density
     /// whose opacity over one marching step is 0.01 in instant-ngp's rule: `0.01 / step`.
-    pub fn new(aabb: Aabb, resolution: usize, threshold: f32) -> Self {
+    ///
+    /// # Errors
+    /// [`RenderError::Invalid`] for a resolution outside `1..=`[`MAX_OCCUPANCY_RESOLUTION`],
+    /// a box that is not finite with `min < max`, or a threshold that is negative or NaN.
+    pub fn new(aabb: Aabb, resolution: usize, threshold: f32) -> Result<Self, RenderError> {
+        Aabb::new(aabb.min, aabb.max)?;
+        if !(1..=MAX_OCCUPANCY_RESOLUTION).contains(&resolution) {
+            return Err(RenderError::Invalid(format!(
+                "occupancy resolution {resolution}: must lie in 1..={MAX_OCCUPANCY_RESOLUTION}"
+            )));
+        }
+        if !(threshold >= 0.0) {
+            return Err(RenderError::Invalid(format!(
+                "occupancy threshold {threshold}: must be >= 0"
+            )));
+        }
         let n = resolution.pow(3);
-        Self {
+        Ok(Self {
             aabb,
             resolution,
             density: vec![f32::INFINITY; n],
             occupied: vec![true; n],
             threshold,
+        })
+    }
+
+    /// The grid with a saved state: the density estimates and occupied flags, one per cell.
+    ///
+    /// # Errors
+    /// [`RenderError::Invalid`] when the counts differ from the cells or a density is NaN.
+    pub fn with_state(
+        mut self,
+        density: Vec<f32>,
+        occupied: Vec<bool>,
+    ) -> Result<Self, RenderError> {
+        let n = self.density.len();
+        if density.len() != n || occupied.len() != n {
+            return Err(RenderError::Invalid(format!(
+                "the occupancy grid has {n} cells, the state {} densities and {} flags",
+                density.len(),
+                occupied.len()
+            )));
         }
+        if density.iter().any(|d| d.is_nan()) {
+            return Err(RenderError::Invalid(
+                "the occupancy grid's state holds NaN densities".into(),
+            ));
+        }
+        self.density = density;
+        self.occupied = occupied;
+        Ok(self)
+    }
+
+    /// The box.
+    pub fn aabb(&self) -> Aabb {
+        self.aabb
+    }
+
+    /// Cells per side.
+    pub fn resolution(&self) -> usize {
+        self.resolution
+    }
+
+    /// Per cell (x fastest): the running density estimate.
+    pub fn density(&self) -> &[f32] {
+        &self.density
+    }
+
+    /// Per cell: occupied.
+    pub fn occupied(&self) -> &[bool] {
+        &self.occupied
+    }
+
+    /// Density above which a cell is occupied.
+    pub fn threshold(&self) -> f32 {
+        self.threshold
     }
 
     /// The cell holding `p`, if inside.
@@ -240,20 +327,79 @@ impl OccupancyGrid {
     }
 }
 
-/// How rays are marched through an occupancy grid.
+/// How rays are marched through an occupancy grid. Built by [`Marcher::new`], which bounds
+/// the work per ray: at most [`MAX_STEPS_PER_DIAGONAL`] steps across the box and
+/// [`MAX_MARCH_SAMPLES`] samples.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Marcher {
-    /// The grid.
-    pub grid: OccupancyGrid,
-    /// Step between samples, in world units.
-    pub step: f32,
-    /// At most this many samples per ray.
-    pub max_samples: usize,
-    /// Ignore the grid (sample every step inside the box): the dense reference.
-    pub dense: bool,
+    grid: OccupancyGrid,
+    step: f32,
+    max_samples: usize,
+    dense: bool,
 }
 
 impl Marcher {
+    /// Marching through `grid` at `step` (model units), at most `max_samples` per ray.
+    ///
+    /// # Errors
+    /// [`RenderError::Invalid`] for a step that is not finite and positive, one so small
+    /// that the box's diagonal takes more than [`MAX_STEPS_PER_DIAGONAL`] steps, or
+    /// `max_samples` outside `1..=`[`MAX_MARCH_SAMPLES`].
+    pub fn new(grid: OccupancyGrid, step: f32, max_samples: usize) -> Result<Self, RenderError> {
+        let diagonal = grid.aabb.diagonal();
+        if !(step.is_finite() && step > 0.0) {
+            return Err(RenderError::Invalid(format!(
+                "march step {step}: must be finite and > 0"
+            )));
+        }
+        if diagonal / step > MAX_STEPS_PER_DIAGONAL {
+            return Err(RenderError::Invalid(format!(
+                "march step {step}: the box's diagonal {diagonal} would take more than {MAX_STEPS_PER_DIAGONAL} steps"
+            )));
+        }
+        if !(1..=MAX_MARCH_SAMPLES).contains(&max_samples) {
+            return Err(RenderError::Invalid(format!(
+                "max_samples {max_samples}: must lie in 1..={MAX_MARCH_SAMPLES}"
+            )));
+        }
+        Ok(Self {
+            grid,
+            step,
+            max_samples,
+            dense: false,
+        })
+    }
+
+    /// The grid.
+    pub fn grid(&self) -> &OccupancyGrid {
+        &self.grid
+    }
+
+    /// The grid, to update it.
+    pub fn grid_mut(&mut self) -> &mut OccupancyGrid {
+        &mut self.grid
+    }
+
+    /// Step between samples, in model units.
+    pub fn step(&self) -> f32 {
+        self.step
+    }
+
+    /// At most this many samples per ray.
+    pub fn max_samples(&self) -> usize {
+        self.max_samples
+    }
+
+    /// Whether the grid is ignored (every step inside the box sampled: the dense reference).
+    pub fn dense(&self) -> bool {
+        self.dense
+    }
+
+    /// Ignore the grid, or not.
+    pub fn set_dense(&mut self, dense: bool) {
+        self.dense = dense;
+    }
+
     /// The depths `t` along `ray` of the samples in occupied cells, at centres of steps of
     /// `step` world units inside the box and `[near, far]` (the first step jittered by `rng`
     /// when given), and the interval in `t` each sample stands for.
@@ -270,13 +416,20 @@ impl Marcher {
             return (Vec::new(), dt);
         };
         let (start, end) = (t0.max(near), t1.min(far));
-        if start >= end {
+        if !(start < end && dt > 0.0 && dt.is_finite()) {
             return (Vec::new(), dt);
         }
         let jitter = rng.map_or(0.5, |r| r.random::<f32>());
         let mut out = Vec::new();
         let mut t = start + jitter * dt;
-        while t < end && out.len() < self.max_samples {
+        // Bounded even where `t += dt` no longer moves `t` (a far camera in f32); the margin
+        // covers the rounding of the running sum, so that ordinary rays stop at `end`.
+        let steps = (1.125 * ((end - start) / dt).ceil() + 4.0).min(4.0 * MAX_STEPS_PER_DIAGONAL)
+            as usize;
+        for _ in 0..steps {
+            if t >= end || out.len() >= self.max_samples {
+                break;
+            }
             let p = ray.at(t);
             if self.dense || self.grid.cell_of(p).is_some_and(|c| self.grid.occupied[c]) {
                 out.push(t);
@@ -331,7 +484,7 @@ mod tests {
             min: [-1.0; 3],
             max: [1.0; 3],
         };
-        let mut grid = OccupancyGrid::new(aabb, 4, 1.0);
+        let mut grid = OccupancyGrid::new(aabb, 4, 1.0).unwrap();
         // Only cells with x >= 0.5 dense.
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let pts = grid.sample_points(&mut rng);
@@ -341,12 +494,7 @@ mod tests {
             .collect();
         let frac = grid.update(&dens, 0.95).unwrap();
         assert!((frac - 0.25).abs() < 1e-6, "{frac}");
-        let marcher = Marcher {
-            grid: grid.clone(),
-            step: 0.01,
-            max_samples: 10_000,
-            dense: false,
-        };
+        let mut marcher = Marcher::new(grid.clone(), 0.01, 10_000).unwrap();
         let ray = Ray {
             origin: [-3.0, 0.1, 0.1],
             direction: [2.0, 0.0, 0.0],
@@ -359,11 +507,8 @@ mod tests {
             &t[..3]
         );
         assert_eq!(t.len(), 50);
-        let dense = Marcher {
-            dense: true,
-            ..marcher
-        };
-        assert_eq!(dense.samples(&ray, 0.1, 10.0, None).0.len(), 200);
+        marcher.set_dense(true);
+        assert_eq!(marcher.samples(&ray, 0.1, 10.0, None).0.len(), 200);
         // Decay: with zero density the estimate falls and the cells empty out.
         let zeros = vec![0.0; 64];
         for _ in 0..100 {
@@ -371,5 +516,29 @@ mod tests {
         }
         assert!(grid.density.iter().all(|&d| d < 1.0));
         assert!(grid.update(&[0.0; 3], 0.9).is_err());
+    }
+
+    #[test]
+    fn constructors_refuse_what_would_loop_or_allocate_without_bound() {
+        let aabb = Aabb::new([-1.0; 3], [1.0; 3]).unwrap();
+        assert!(OccupancyGrid::new(aabb, 0, 1.0).is_err());
+        assert!(OccupancyGrid::new(aabb, MAX_OCCUPANCY_RESOLUTION + 1, 1.0).is_err());
+        assert!(OccupancyGrid::new(aabb, 2, f32::NAN).is_err());
+        assert!(Aabb::new([0.0; 3], [0.0, 1.0, 1.0]).is_err());
+        assert!(Aabb::new([f32::NEG_INFINITY; 3], [1.0; 3]).is_err());
+        let grid = OccupancyGrid::new(aabb, 2, 1.0).unwrap();
+        for step in [0.0, -1.0, f32::NAN, f32::INFINITY, 1e-9] {
+            assert!(Marcher::new(grid.clone(), step, 16).is_err(), "{step}");
+        }
+        assert!(Marcher::new(grid.clone(), 0.1, 0).is_err());
+        assert!(grid.clone().with_state(vec![0.0; 7], vec![true; 8]).is_err());
+        // A camera so far away that `t += dt` cannot move `t` in f32: still terminates.
+        let m = Marcher::new(grid, 1e-4 * 3f32.sqrt(), 16).unwrap();
+        let far = Ray {
+            origin: [-1e7, 0.0, 0.0],
+            direction: [1.0, 0.0, 0.0],
+        };
+        let (t, _) = m.samples(&far, 0.0, 2e7, None);
+        assert!(t.len() <= 16);
     }
 }

@@ -9,7 +9,7 @@ use rayon::prelude::*;
 
 use crate::composite::{Composite, DensityActivation, RaySamples, composite};
 use crate::occupancy::Marcher;
-use crate::sampling::{Spacing, merge_sorted, ray_rng, sample_pdf, stratified};
+use crate::sampling::{Spacing, add_raw_noise, hierarchical, plan_samples, ray_rng};
 use crate::{Ray, RenderError};
 use std::sync::Arc;
 
@@ -196,12 +196,7 @@ fn composite_all(
     for (r, (ray, ts)) in rays.iter().zip(t).enumerate() {
         let n = ts.len();
         let raw = &mut density[offset..offset + n];
-        if config.raw_noise_std > 0.0 {
-            for v in raw.iter_mut() {
-                // Gaussian from the ray's own stream.
-                *v += config.raw_noise_std * crate::train::gaussian(&mut rngs[r]);
-            }
-        }
+        add_raw_noise(raw, config.raw_noise_std, &mut rngs[r]);
         let samples = RaySamples {
             t: ts,
             raw_density: raw,
@@ -234,20 +229,15 @@ fn render_chunk_marched(
     let mut rngs: Vec<ChaCha8Rng> = (0..rays.len())
         .map(|i| ray_rng(seed, (first_ray + i) as u64))
         .collect();
-    let planned: Vec<(Vec<f32>, f32)> = rays
-        .iter()
-        .zip(rngs.iter_mut())
-        .map(|(ray, rng)| {
-            marcher.samples(ray, config.near, config.far, config.perturb.then_some(rng))
-        })
-        .collect();
+    let plan = plan_samples(config, rays, &mut rngs);
+    let planned_steps = plan.steps.unwrap_or_default();
     let n = rays.len();
     let mut rgb = vec![[0.0_f64; 3]; n];
     let mut depth = vec![0.0_f64; n];
     let mut transmittance = vec![1.0_f64; n];
     let mut weights: Vec<Vec<f32>> = vec![Vec::new(); n];
     let mut next = vec![0usize; n];
-    let stop = if config.perturb || marcher.dense {
+    let stop = if config.perturb || marcher.dense() {
         0.0
     } else {
         f64::from(EARLY_STOP_TRANSMITTANCE)
@@ -255,7 +245,7 @@ fn render_chunk_marched(
     loop {
         let alive: Vec<usize> = (0..n)
             .filter(|&r| {
-                next[r] < planned[r].0.len() && transmittance[r] >= stop.max(f64::MIN_POSITIVE)
+                next[r] < plan.t[r].len() && transmittance[r] >= stop.max(f64::MIN_POSITIVE)
             })
             .collect();
         if alive.is_empty() {
@@ -265,11 +255,11 @@ fn render_chunk_marched(
         let seg_t: Vec<Vec<f32>> = alive
             .iter()
             .map(|&r| {
-                let ts = &planned[r].0;
+                let ts = &plan.t[r];
                 ts[next[r]..(next[r] + MARCH_ROUND).min(ts.len())].to_vec()
             })
             .collect();
-        let steps: Vec<f32> = alive.iter().map(|&r| planned[r].1).collect();
+        let steps: Vec<f32> = alive.iter().map(|&r| planned_steps[r]).collect();
         let (mut density, seg_rgb) = query(field, &seg_rays, &seg_t)?;
         let mut seg_rngs: Vec<ChaCha8Rng> = alive.iter().map(|&r| rngs[r].clone()).collect();
         let parts = composite_all(
@@ -321,18 +311,7 @@ fn render_chunk(
     let mut rngs: Vec<ChaCha8Rng> = (0..rays.len())
         .map(|i| ray_rng(seed, (first_ray + i) as u64))
         .collect();
-    let t_coarse: Vec<Vec<f32>> = rngs
-        .iter_mut()
-        .map(|rng| {
-            stratified(
-                config.near,
-                config.far,
-                config.coarse_samples,
-                config.spacing,
-                config.perturb.then_some(rng),
-            )
-        })
-        .collect();
+    let t_coarse = plan_samples(config, rays, &mut rngs).t;
     let (mut density, rgb) = query(coarse, rays, &t_coarse)?;
     let coarse_out = composite_all(
         rays,
@@ -352,11 +331,7 @@ fn render_chunk(
                 .zip(&coarse_out)
                 .zip(rngs.iter_mut())
                 .map(|((t, c), rng)| {
-                    let mids: Vec<f32> = t.windows(2).map(|w| 0.5 * (w[0] + w[1])).collect();
-                    let w = &c.weights[1..c.weights.len() - 1];
-                    let extra =
-                        sample_pdf(&mids, w, config.fine_samples, config.perturb.then_some(rng));
-                    merge_sorted(t, &extra)
+                    hierarchical(t, &c.weights, config.fine_samples, config.perturb.then_some(rng))
                 })
                 .collect();
             let (mut density, rgb) = query(field, rays, &t_fine)?;

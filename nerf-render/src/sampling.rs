@@ -5,6 +5,8 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
 
+use crate::{Ray, RenderConfig};
+
 /// How stratified samples are spaced.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Spacing {
@@ -109,4 +111,81 @@ pub fn merge_sorted(coarse: &[f32], fine: &[f32]) -> Vec<f32> {
     let mut all: Vec<f32> = coarse.iter().chain(fine).copied().collect();
     all.sort_by(f32::total_cmp);
     all
+}
+
+/// The fine pass's depths: `n` samples drawn from the coarse pass's `weights` over bins
+/// between the midpoints of `t_coarse` (the first and last weight dropped, as the original),
+/// merged with the coarse depths and sorted. The one implementation the renderer and the
+/// training step share.
+pub fn hierarchical(
+    t_coarse: &[f32],
+    weights: &[f32],
+    n: usize,
+    rng: Option<&mut ChaCha8Rng>,
+) -> Vec<f32> {
+    let mids: Vec<f32> = t_coarse.windows(2).map(|w| 0.5 * (w[0] + w[1])).collect();
+    let inner = weights.get(1..weights.len().saturating_sub(1)).unwrap_or(&[]);
+    merge_sorted(t_coarse, &sample_pdf(&mids, inner, n, rng))
+}
+
+/// A standard normal number by Box-Muller from `rng`.
+pub(crate) fn gaussian(rng: &mut ChaCha8Rng) -> f32 {
+    let u1: f32 = rng.random::<f32>().max(f32::MIN_POSITIVE);
+    let u2: f32 = rng.random();
+    (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
+}
+
+/// Adds the original's regularising noise to one ray's raw densities: a standard normal
+/// times `std` per sample, from the ray's own stream (nothing drawn when `std` is 0).
+pub fn add_raw_noise(raw: &mut [f32], std: f32, rng: &mut ChaCha8Rng) {
+    if std > 0.0 {
+        for v in raw {
+            *v += std * gaussian(rng);
+        }
+    }
+}
+
+/// Where a pass queries the network along each ray: marched through the occupancy grid
+/// (with each sample's interval) when `config` marches, else stratified between near and
+/// far. Jittered from each ray's stream when `config.perturb`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlannedSamples {
+    /// Per ray, the depths.
+    pub t: Vec<Vec<f32>>,
+    /// Per ray, the interval each marched sample stands for (`None` when not marching).
+    pub steps: Option<Vec<f32>>,
+}
+
+/// The coarse (or only) pass's samples for `rays`, drawing from `rngs` (one per ray). The
+/// one implementation the renderer and the training step share.
+pub fn plan_samples(config: &RenderConfig, rays: &[Ray], rngs: &mut [ChaCha8Rng]) -> PlannedSamples {
+    match &config.march {
+        Some(m) => {
+            let (t, steps) = rays
+                .iter()
+                .zip(rngs.iter_mut())
+                .map(|(ray, rng)| m.samples(ray, config.near, config.far, config.perturb.then_some(rng)))
+                .unzip();
+            PlannedSamples {
+                t,
+                steps: Some(steps),
+            }
+        }
+        None => PlannedSamples {
+            t: rngs
+                .iter_mut()
+                .take(rays.len())
+                .map(|rng| {
+                    stratified(
+                        config.near,
+                        config.far,
+                        config.coarse_samples,
+                        config.spacing,
+                        config.perturb.then_some(rng),
+                    )
+                })
+                .collect(),
+            steps: None,
+        },
+    }
 }

@@ -13,13 +13,12 @@
 
 use ndarray::{Array1, Array2};
 use nerf_mlp::ForwardCache;
-use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 use crate::composite::{RaySamples, composite, composite_backward};
 use crate::renderer::{Field, RenderConfig, fill_samples, validate};
-use crate::sampling::{merge_sorted, ray_rng, sample_pdf, stratified};
+use crate::sampling::{add_raw_noise, hierarchical, plan_samples, ray_rng};
 use crate::{Ray, RenderError};
 
 /// Gradients for one field: its network's parameters and its encodings' parameters.
@@ -172,14 +171,14 @@ impl PassBuffers {
             .forward_train_into(&self.position.view(), direction.as_ref(), &mut self.cache)?;
         self.raw.clear();
         self.raw.extend(self.cache.density().iter());
-        if config.raw_noise_std > 0.0 {
-            let mut offset = 0;
-            for (ts, rng) in t.iter().zip(rngs.iter_mut()) {
-                for v in &mut self.raw[offset..offset + ts.len()] {
-                    *v += config.raw_noise_std * gaussian(rng);
-                }
-                offset += ts.len();
-            }
+        let mut offset = 0;
+        for (ts, rng) in t.iter().zip(rngs.iter_mut()) {
+            add_raw_noise(
+                &mut self.raw[offset..offset + ts.len()],
+                config.raw_noise_std,
+                rng,
+            );
+            offset += ts.len();
         }
         ensure(&mut self.d_rgb, (n, 3));
         if self.d_density.len() != n {
@@ -255,13 +254,6 @@ impl PassBuffers {
     }
 }
 
-/// A standard normal number by Box-Muller from `rng`.
-pub(crate) fn gaussian(rng: &mut ChaCha8Rng) -> f32 {
-    let u1: f32 = rng.random::<f32>().max(f32::MIN_POSITIVE);
-    let u2: f32 = rng.random();
-    (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
-}
-
 /// One lane's buffers and gradient accumulators.
 #[derive(Debug, Default)]
 struct Lane {
@@ -329,32 +321,8 @@ fn lane_step(
         let mut rngs: Vec<ChaCha8Rng> = (0..rays.len())
             .map(|i| ray_rng(seed, (first + i) as u64))
             .collect();
-        let (t_coarse, steps): (Vec<Vec<f32>>, Option<Vec<f32>>) = match &config.march {
-            Some(m) => {
-                let (t, s) = rays
-                    .iter()
-                    .zip(rngs.iter_mut())
-                    .map(|(ray, rng)| {
-                        m.samples(ray, config.near, config.far, config.perturb.then_some(rng))
-                    })
-                    .unzip();
-                (t, Some(s))
-            }
-            None => (
-                rngs.iter_mut()
-                    .map(|rng| {
-                        stratified(
-                            config.near,
-                            config.far,
-                            config.coarse_samples,
-                            config.spacing,
-                            config.perturb.then_some(rng),
-                        )
-                    })
-                    .collect(),
-                None,
-            ),
-        };
+        let plan = plan_samples(config, rays, &mut rngs);
+        let (t_coarse, steps) = (plan.t, plan.steps);
         lane.samples += t_coarse.iter().map(Vec::len).sum::<usize>();
         let (se, weights) = lane.coarse.run(
             coarse,
@@ -375,14 +343,7 @@ fn lane_step(
                 .zip(&weights)
                 .zip(rngs.iter_mut())
                 .map(|((t, w), rng)| {
-                    let mids: Vec<f32> = t.windows(2).map(|p| 0.5 * (p[0] + p[1])).collect();
-                    let extra = sample_pdf(
-                        &mids,
-                        &w[1..w.len() - 1],
-                        config.fine_samples,
-                        config.perturb.then_some(rng),
-                    );
-                    merge_sorted(t, &extra)
+                    hierarchical(t, w, config.fine_samples, config.perturb.then_some(rng))
                 })
                 .collect();
             lane.samples += t_fine.iter().map(Vec::len).sum::<usize>();

@@ -276,7 +276,7 @@ fn marched_hash_grid_gradients() {
         min: [-1.5; 3],
         max: [1.5; 3],
     };
-    let mut occupancy = OccupancyGrid::new(aabb, 8, 0.01);
+    let mut occupancy = OccupancyGrid::new(aabb, 8, 0.01).unwrap();
     // Half the cells empty, so marching skips some.
     let dens: Vec<f32> = (0..512)
         .map(|i| if i % 2 == 0 { 1.0 } else { 0.0 })
@@ -288,12 +288,7 @@ fn marched_hash_grid_gradients() {
         raw_noise_std: 0.0,
         density_activation: DensityActivation::Softplus,
         chunk_rays: 4,
-        march: Some(Arc::new(Marcher {
-            grid: occupancy,
-            step: 0.05,
-            max_samples: 512,
-            dense: false,
-        })),
+        march: Some(Arc::new(Marcher::new(occupancy, 0.05, 512).unwrap())),
         ..RenderConfig::default()
     };
     let mut ws1 = TrainWorkspace::new(1);

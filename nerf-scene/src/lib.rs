@@ -402,13 +402,13 @@ pub fn write_blender(config: &SceneConfig, dir: &Path) -> Result<(), SceneError>
             }))
         });
         let path = dir.join(file_name(config, i)).with_extension("png");
-        let tmp = path.with_extension("png.tmp");
-        img.save_with_format(&tmp, image::ImageFormat::Png)
+        let mut png = std::io::Cursor::new(Vec::new());
+        img.write_to(&mut png, image::ImageFormat::Png)
             .map_err(|source| SceneError::Image {
-                path: tmp.clone(),
+                path: path.clone(),
                 source,
             })?;
-        std::fs::rename(&tmp, &path).map_err(|source| SceneError::Io { path, source })
+        nerf_fs::write_bytes(&path, png.get_ref()).map_err(|source| SceneError::Io { path, source })
     })?;
     for (split, range) in [
         ("train", 0..config.train_views),

@@ -1,0 +1,268 @@
+//! What a model is made of, as typed settings (serde on every part): the encodings, the
+//! density activation, the bounds and samples, the marching grid and the scene scale.
+
+use nerf_encoding::HashGridConfig;
+use nerf_render::DensityActivation;
+use serde::{Deserialize, Serialize};
+
+use crate::ModelError;
+
+/// Most stratified or hierarchical samples per ray a model may ask for.
+pub const MAX_SAMPLES_PER_RAY: usize = 4096;
+
+/// How sample positions are encoded.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum PositionEncoding {
+    /// The original NeRF's sines and cosines of `frequencies` octaves.
+    Frequency {
+        /// Octaves `L`.
+        frequencies: usize,
+        /// Whether the raw input comes first.
+        include_input: bool,
+    },
+    /// instant-ngp's multiresolution hash grid over a box (model units).
+    HashGrid(HashGridConfig),
+}
+
+/// How view directions are encoded (for networks that take them).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum DirectionEncoding {
+    /// Sines and cosines of `frequencies` octaves.
+    Frequency {
+        /// Octaves.
+        frequencies: usize,
+        /// Whether the raw direction comes first.
+        include_input: bool,
+    },
+    /// Real spherical harmonics up to `degree` (`degree^2` outputs).
+    SphericalHarmonics {
+        /// Degree (1 to 4).
+        degree: usize,
+    },
+}
+
+/// The occupancy grid and marching settings of a model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MarchConfig {
+    /// The scene box's lower corner (model units, from the training cameras).
+    pub aabb_min: [f32; 3],
+    /// Its upper corner.
+    pub aabb_max: [f32; 3],
+    /// Cells per side.
+    pub resolution: usize,
+    /// Step between samples, model units.
+    pub step: f32,
+    /// Samples per ray at most.
+    pub max_samples: usize,
+}
+
+/// How a model's networks are queried and rendered.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelConfig {
+    /// The position encoding.
+    pub position_encoding: PositionEncoding,
+    /// The direction encoding (used when the network takes directions).
+    pub direction_encoding: DirectionEncoding,
+    /// Raw density to sigma.
+    pub density: DensityActivation,
+    /// Near bound, model units.
+    pub near: f32,
+    /// Far bound, model units.
+    pub far: f32,
+    /// Stratified samples per ray.
+    pub coarse_samples: usize,
+    /// Hierarchical samples per ray (for a fine network).
+    pub fine_samples: usize,
+    /// Background colour.
+    pub background: [f32; 3],
+    /// Where rays cross a pixel at the training resolution: 0.5 through centres, 0.0 through
+    /// corners (the original).
+    pub pixel_offset: f64,
+    /// Ray marching through an occupancy grid instead of stratified + hierarchical samples.
+    pub march: Option<MarchConfig>,
+    /// World units to model units: every position the networks see is the world position
+    /// times this (see [`scene_scale_for`]); `near`, `far`, the scene box and the marching
+    /// step are in model units. Poses given to and depths returned by a `Model` are in world
+    /// units.
+    pub scene_scale: f64,
+}
+
+/// The factor that brings a scene's far bound to 6, the scale the presets are tuned at
+/// (Blender scenes have far 6: scale exactly 1, nothing changes). The same scene measured in
+/// millimetres or kilometres then trains alike: the networks see the same numbers.
+pub fn scene_scale_for(far: f64) -> f64 {
+    if far.is_finite() && far > 0.0 {
+        (6.0 / far).clamp(1e-30, 1e30)
+    } else {
+        1.0
+    }
+}
+
+impl ModelConfig {
+    /// The original NeRF's lego settings (for its published weights).
+    pub fn original() -> Self {
+        Self {
+            position_encoding: PositionEncoding::Frequency {
+                frequencies: 10,
+                include_input: true,
+            },
+            direction_encoding: DirectionEncoding::Frequency {
+                frequencies: 4,
+                include_input: true,
+            },
+            density: DensityActivation::Relu,
+            near: 2.0,
+            far: 6.0,
+            coarse_samples: 64,
+            fine_samples: 128,
+            background: [1.0; 3],
+            pixel_offset: nerf_render::PIXEL_CORNER,
+            march: None,
+            scene_scale: 1.0,
+        }
+    }
+
+    /// Checks every value before anything is built from it: bounds, sample counts, the
+    /// background, the scale (the encodings and the marcher check their own).
+    ///
+    /// # Errors
+    /// [`ModelError::Invalid`] naming the value.
+    pub fn validate(&self) -> Result<(), ModelError> {
+        let bad = |m: String| Err(ModelError::Invalid(m));
+        if !(self.near > 0.0 && self.near < self.far && self.far.is_finite()) {
+            return bad(format!(
+                "near {} and far {}: need 0 < near < far, finite",
+                self.near, self.far
+            ));
+        }
+        if !(1..=MAX_SAMPLES_PER_RAY).contains(&self.coarse_samples)
+            || self.fine_samples > MAX_SAMPLES_PER_RAY
+        {
+            return bad(format!(
+                "{} coarse and {} fine samples: need 1..={MAX_SAMPLES_PER_RAY} and at most {MAX_SAMPLES_PER_RAY}",
+                self.coarse_samples, self.fine_samples
+            ));
+        }
+        if !self.background.iter().all(|c| c.is_finite()) {
+            return bad(format!("background {:?} is not finite", self.background));
+        }
+        if !(0.0..=1.0).contains(&self.pixel_offset) {
+            return bad(format!(
+                "pixel offset {}: need 0..=1",
+                self.pixel_offset
+            ));
+        }
+        if !(self.scene_scale.is_finite() && self.scene_scale > 0.0) {
+            return bad(format!(
+                "scene scale {}: need a finite number > 0",
+                self.scene_scale
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The settings as nerf-rs wrote them before typed settings (checkpoint metadata `run`):
+/// read, never written.
+#[derive(Debug, Clone, Deserialize)]
+pub(crate) struct LegacyRunConfig {
+    position_frequencies: usize,
+    direction_frequencies: usize,
+    include_input: bool,
+    near: f32,
+    far: f32,
+    coarse_samples: usize,
+    fine_samples: usize,
+    background: [f32; 3],
+    pixel_offset: f64,
+    density: String,
+    #[serde(default)]
+    hash_grid: Option<HashGridConfig>,
+    #[serde(default)]
+    spherical_harmonics: Option<usize>,
+    #[serde(default)]
+    march: Option<MarchConfig>,
+    #[serde(default = "unit_scale")]
+    scene_scale: f64,
+}
+
+fn unit_scale() -> f64 {
+    1.0
+}
+
+impl From<LegacyRunConfig> for ModelConfig {
+    fn from(c: LegacyRunConfig) -> Self {
+        Self {
+            position_encoding: match c.hash_grid {
+                Some(h) => PositionEncoding::HashGrid(h),
+                None => PositionEncoding::Frequency {
+                    frequencies: c.position_frequencies,
+                    include_input: c.include_input,
+                },
+            },
+            direction_encoding: match c.spherical_harmonics {
+                Some(degree) => DirectionEncoding::SphericalHarmonics { degree },
+                None => DirectionEncoding::Frequency {
+                    frequencies: c.direction_frequencies,
+                    include_input: c.include_input,
+                },
+            },
+            // As the old reader: anything but "softplus" was ReLU.
+            density: if c.density == "softplus" {
+                DensityActivation::Softplus
+            } else {
+                DensityActivation::Relu
+            },
+            near: c.near,
+            far: c.far,
+            coarse_samples: c.coarse_samples,
+            fine_samples: c.fine_samples,
+            background: c.background,
+            pixel_offset: c.pixel_offset,
+            march: c.march,
+            scene_scale: c.scene_scale,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn settings_read_back_and_bad_values_are_named() {
+        let mut c = ModelConfig::original();
+        c.position_encoding = PositionEncoding::HashGrid(HashGridConfig::default());
+        c.direction_encoding = DirectionEncoding::SphericalHarmonics { degree: 4 };
+        let json = serde_json::to_string(&c).unwrap();
+        assert!(json.contains(r#""kind":"hash_grid""#), "{json}");
+        assert!(json.contains(r#""density":"relu""#), "{json}");
+        let back: ModelConfig = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, c);
+        c.validate().unwrap();
+        let far = ModelConfig {
+            far: f32::INFINITY,
+            ..c.clone()
+        };
+        assert!(far.validate().unwrap_err().to_string().contains("far inf"));
+        let huge = ModelConfig {
+            coarse_samples: 1 << 40,
+            ..c
+        };
+        assert!(huge.validate().is_err());
+    }
+
+    #[test]
+    fn legacy_settings_convert() {
+        let legacy: LegacyRunConfig = serde_json::from_str(
+            r#"{"position_frequencies":10,"direction_frequencies":4,"include_input":true,
+                "near":2.0,"far":6.0,"coarse_samples":64,"fine_samples":128,
+                "background":[1.0,1.0,1.0],"pixel_offset":0.0,"density":"relu"}"#,
+        )
+        .unwrap();
+        assert_eq!(ModelConfig::from(legacy), ModelConfig::original());
+    }
+}

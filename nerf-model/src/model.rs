@@ -1,0 +1,381 @@
+//! The model: networks, encodings and the occupancy grid, rendering views in world units.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use ndarray::{Array2, Array3};
+use nerf_encoding::{Encoding, HashGrid, PositionalEncoding, SphericalHarmonics};
+use nerf_mlp::{Mlp, MlpConfig};
+use nerf_pose::{CameraToWorld, Intrinsics};
+use nerf_render::{
+    Aabb, Field, Marcher, OccupancyGrid, Ray, RenderConfig, Spacing, camera_rays, render_rays,
+};
+
+use crate::{DirectionEncoding, ModelConfig, ModelError, PositionEncoding};
+
+/// Pixels rendered per block (bounds the per-ray results held at once).
+const BLOCK_RAYS: usize = 16_384;
+/// Points per network call when querying densities.
+const DENSITY_CHUNK: usize = 8192;
+
+/// The networks' shape, for [`Model::init`]: the trunk, the colour branch, view directions,
+/// and whether there is a fine network.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NetworkShape {
+    /// Width of the trunk layers.
+    pub width: usize,
+    /// Number of trunk layers.
+    pub depth: usize,
+    /// Trunk layers after which the encoded position is concatenated again.
+    pub skips: Vec<usize>,
+    /// Width of the colour branch's hidden layer.
+    pub colour_width: usize,
+    /// Whether colour depends on the view direction.
+    pub view_directions: bool,
+    /// Whether a fine network gets hierarchical samples.
+    pub fine: bool,
+}
+
+/// A trained (or training) scene.
+pub struct Model {
+    config: ModelConfig,
+    coarse: Mlp<f32>,
+    fine: Option<Mlp<f32>>,
+    position_encoding: Box<dyn Encoding<f32>>,
+    direction_encoding: Box<dyn Encoding<f32>>,
+    marcher: Option<Arc<Marcher>>,
+}
+
+impl std::fmt::Debug for Model {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Model")
+            .field("config", &self.config)
+            .field("coarse", self.coarse.config())
+            .field("fine", &self.fine.as_ref().map(|m| m.config()))
+            .finish_non_exhaustive()
+    }
+}
+
+/// One rendered view.
+#[derive(Debug, Clone)]
+pub struct Rendered {
+    /// `H x W x 3` colour.
+    pub rgb: Array3<f32>,
+    /// Expected depth of the visible surface, world units (0 where nothing is hit).
+    pub depth: Array2<f32>,
+    /// Wall-clock seconds.
+    pub seconds: f64,
+    /// Rays traced.
+    pub rays: usize,
+}
+
+/// `c2w` with its position multiplied by `scale`.
+pub fn scaled_pose(c2w: &CameraToWorld, scale: f64) -> CameraToWorld {
+    CameraToWorld::from_parts(c2w.rotation(), c2w.translation() * scale)
+}
+
+fn position_encoding(
+    config: &PositionEncoding,
+    seed: u64,
+) -> Result<Box<dyn Encoding<f32>>, ModelError> {
+    Ok(match config {
+        PositionEncoding::HashGrid(h) => Box::new(HashGrid::<f32>::new(h.clone(), seed)?),
+        PositionEncoding::Frequency {
+            frequencies,
+            include_input,
+        } => Box::new(PositionalEncoding::new(3, *frequencies, *include_input, 1.0)?),
+    })
+}
+
+fn direction_encoding(config: &DirectionEncoding) -> Result<Box<dyn Encoding<f32>>, ModelError> {
+    Ok(match config {
+        DirectionEncoding::SphericalHarmonics { degree } => {
+            Box::new(SphericalHarmonics::new(*degree)?)
+        }
+        DirectionEncoding::Frequency {
+            frequencies,
+            include_input,
+        } => Box::new(PositionalEncoding::new(3, *frequencies, *include_input, 1.0)?),
+    })
+}
+
+fn marcher(config: &ModelConfig) -> Result<Option<Arc<Marcher>>, ModelError> {
+    let Some(m) = &config.march else {
+        return Ok(None);
+    };
+    let aabb = Aabb::new(m.aabb_min, m.aabb_max)?;
+    // instant-ngp's rule: occupied above the density whose opacity over one step is 0.01.
+    let threshold = 0.01 / m.step;
+    let grid = OccupancyGrid::new(aabb, m.resolution, threshold)?;
+    Ok(Some(Arc::new(Marcher::new(grid, m.step, m.max_samples)?)))
+}
+
+impl Model {
+    /// A model from its settings and networks, with fresh encodings (a hash grid initialised
+    /// from `encoding_seed`) and, when it marches, an occupancy grid with every cell
+    /// occupied. Every setting is checked first.
+    ///
+    /// # Errors
+    /// [`ModelError::Invalid`] for bad settings or networks whose inputs do not match the
+    /// encodings; the encodings' and the marcher's own checks.
+    pub fn new(
+        config: ModelConfig,
+        coarse: Mlp<f32>,
+        fine: Option<Mlp<f32>>,
+        encoding_seed: u64,
+    ) -> Result<Self, ModelError> {
+        config.validate()?;
+        let position_encoding = position_encoding(&config.position_encoding, encoding_seed)?;
+        Self::assemble(config, coarse, fine, position_encoding)
+    }
+
+    fn assemble(
+        config: ModelConfig,
+        coarse: Mlp<f32>,
+        fine: Option<Mlp<f32>>,
+        position_encoding: Box<dyn Encoding<f32>>,
+    ) -> Result<Self, ModelError> {
+        let direction_encoding = direction_encoding(&config.direction_encoding)?;
+        for mlp in std::iter::once(&coarse).chain(&fine) {
+            if mlp.config().position_dim != position_encoding.output_dim() {
+                return Err(ModelError::Invalid(format!(
+                    "the network takes {} position inputs but the encoding gives {}",
+                    mlp.config().position_dim,
+                    position_encoding.output_dim()
+                )));
+            }
+            if mlp.config().uses_directions()
+                && mlp.config().direction_dim != direction_encoding.output_dim()
+            {
+                return Err(ModelError::Invalid(format!(
+                    "the network takes {} direction inputs but the encoding gives {}",
+                    mlp.config().direction_dim,
+                    direction_encoding.output_dim()
+                )));
+            }
+        }
+        let marcher = marcher(&config)?;
+        Ok(Self {
+            config,
+            coarse,
+            fine,
+            position_encoding,
+            direction_encoding,
+            marcher,
+        })
+    }
+
+    /// A freshly initialised model: networks of `shape` sized to the encodings, from `seed`
+    /// (coarse `2 seed`, fine `2 seed + 1`, the hash grid `2 seed + 7`). A marching model
+    /// has no fine network.
+    ///
+    /// # Errors
+    /// As [`Model::new`], and the network's own checks of `shape`.
+    pub fn init(config: ModelConfig, shape: &NetworkShape, seed: u64) -> Result<Self, ModelError> {
+        config.validate()?;
+        let position_encoding =
+            position_encoding(&config.position_encoding, seed.wrapping_mul(2).wrapping_add(7))?;
+        let direction_dim = if shape.view_directions {
+            direction_encoding(&config.direction_encoding)?.output_dim()
+        } else {
+            0
+        };
+        let mlp_config = MlpConfig {
+            position_dim: position_encoding.output_dim(),
+            direction_dim,
+            width: shape.width,
+            depth: shape.depth,
+            skips: shape.skips.clone(),
+            colour_width: shape.colour_width,
+            ..MlpConfig::original(0, 0)
+        };
+        let coarse = Mlp::new(mlp_config.clone(), seed.wrapping_mul(2))?;
+        let fine = if shape.fine && config.march.is_none() {
+            Some(Mlp::new(mlp_config, seed.wrapping_mul(2).wrapping_add(1))?)
+        } else {
+            None
+        };
+        Self::assemble(config, coarse, fine, position_encoding)
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &ModelConfig {
+        &self.config
+    }
+
+    /// The coarse (or only) network.
+    pub fn coarse(&self) -> &Mlp<f32> {
+        &self.coarse
+    }
+
+    /// The coarse network, to train it.
+    pub fn coarse_mut(&mut self) -> &mut Mlp<f32> {
+        &mut self.coarse
+    }
+
+    /// The fine network, if any.
+    pub fn fine(&self) -> Option<&Mlp<f32>> {
+        self.fine.as_ref()
+    }
+
+    /// The fine network, to train it.
+    pub fn fine_mut(&mut self) -> Option<&mut Mlp<f32>> {
+        self.fine.as_mut()
+    }
+
+    /// The position encoding (shared by the coarse and fine networks).
+    pub fn position_encoding(&self) -> &dyn Encoding<f32> {
+        self.position_encoding.as_ref()
+    }
+
+    /// The position encoding's trainable parameters (empty for a fixed encoding).
+    pub fn position_encoding_params_mut(&mut self) -> &mut [f32] {
+        self.position_encoding.params_mut()
+    }
+
+    /// The occupancy grid and marching settings, when the model marches.
+    pub fn marcher(&self) -> Option<&Marcher> {
+        self.marcher.as_deref()
+    }
+
+    /// The marcher, to update its grid or switch it to dense sampling.
+    pub fn marcher_mut(&mut self) -> Option<&mut Marcher> {
+        self.marcher.as_mut().map(Arc::make_mut)
+    }
+
+    /// The field of `mlp` (the coarse or the fine network) with this model's encodings.
+    pub fn field<'a>(&'a self, mlp: &'a Mlp<f32>) -> Field<'a> {
+        Field {
+            mlp,
+            position_encoding: self.position_encoding.as_ref(),
+            direction_encoding: mlp
+                .config()
+                .uses_directions()
+                .then_some(self.direction_encoding.as_ref()),
+        }
+    }
+
+    /// The settings rays are rendered with at inference (no jitter, no noise).
+    pub fn render_config(&self) -> RenderConfig {
+        RenderConfig {
+            near: self.config.near,
+            far: self.config.far,
+            coarse_samples: self.config.coarse_samples,
+            fine_samples: if self.fine.is_some() {
+                self.config.fine_samples
+            } else {
+                0
+            },
+            spacing: Spacing::Depth,
+            perturb: false,
+            raw_noise_std: 0.0,
+            density_activation: self.config.density,
+            background: self.config.background,
+            chunk_rays: 256,
+            march: self.marcher.clone(),
+        }
+    }
+
+    /// A world-unit pose in model units (its position times the scene scale).
+    pub fn to_model(&self, c2w: &CameraToWorld) -> CameraToWorld {
+        scaled_pose(c2w, self.config.scene_scale)
+    }
+
+    /// Near and far in world units.
+    pub fn world_bounds(&self) -> (f32, f32) {
+        let s = self.config.scene_scale as f32;
+        (self.config.near / s, self.config.far / s)
+    }
+
+    /// Renders one view of a camera at `downscale` times below the training resolution (`k`
+    /// is the camera at the rendered size); pixels whose lens distortion cannot be inverted
+    /// get the background.
+    ///
+    /// A low-resolution pixel covers `downscale` training pixels, and its ground truth is
+    /// their average, so the ray goes through its centre less the training offset's shift:
+    /// `0.5 - (0.5 - pixel_offset) / downscale` (the original's corners: 0 at full size,
+    /// 0.469 at 1/16).
+    ///
+    /// # Errors
+    /// [`ModelError::Render`] when the networks fail or return NaN.
+    pub fn render_view(
+        &self,
+        c2w: &CameraToWorld,
+        k: &Intrinsics,
+        downscale: u32,
+    ) -> Result<Rendered, ModelError> {
+        let start = Instant::now();
+        let offset = 0.5 - (0.5 - self.config.pixel_offset) / f64::from(downscale.max(1));
+        let rays = camera_rays(&self.to_model(c2w), k, offset);
+        let to_world = (1.0 / self.config.scene_scale) as f32;
+        let coarse = self.field(&self.coarse);
+        let fine = self.fine.as_ref().map(|f| self.field(f));
+        let config = self.render_config();
+        let (w, h) = (k.width as usize, k.height as usize);
+        let mut rgb = Array3::<f32>::zeros((h, w, 3));
+        let mut depth = Array2::<f32>::zeros((h, w));
+        // Blocks of pixels, so that per-ray results (weights included) never exist for the
+        // whole image at once: memory does not grow with the image size.
+        let mut traced = 0;
+        for (block, pixels) in rays.chunks(BLOCK_RAYS).enumerate() {
+            let valid: Vec<Ray> = pixels.iter().flatten().copied().collect();
+            let out = render_rays(&coarse, fine.as_ref(), &valid, &config, block as u64)?;
+            traced += valid.len();
+            let mut results = out.iter();
+            for (j, ray) in pixels.iter().enumerate() {
+                let i = block * BLOCK_RAYS + j;
+                let (y, x) = (i / w, i % w);
+                match ray.and_then(|_| results.next()) {
+                    Some(r) => {
+                        let best = r.best();
+                        for c in 0..3 {
+                            rgb[[y, x, c]] = best.rgb[c];
+                        }
+                        depth[[y, x]] = best.surface_depth().unwrap_or(0.0) * to_world;
+                    }
+                    None => {
+                        for c in 0..3 {
+                            rgb[[y, x, c]] = self.config.background[c];
+                        }
+                    }
+                }
+            }
+        }
+        Ok(Rendered {
+            rgb,
+            depth,
+            seconds: start.elapsed().as_secs_f64(),
+            rays: traced,
+        })
+    }
+
+    /// The coarse network's density `sigma` (activated) at `points` (model units), in
+    /// parallel chunks; the direction, where the network takes one, is `+z`.
+    ///
+    /// # Errors
+    /// [`ModelError::Render`] when the network or an encoding fails.
+    pub fn densities(&self, points: &[[f32; 3]]) -> Result<Vec<f32>, ModelError> {
+        use rayon::prelude::*;
+        let field = self.field(&self.coarse);
+        let activation = self.config.density;
+        let chunks: Vec<Vec<f32>> = points
+            .par_chunks(DENSITY_CHUNK)
+            .map(|chunk| -> Result<Vec<f32>, ModelError> {
+                let p = Array2::from_shape_fn((chunk.len(), 3), |(i, c)| chunk[i][c]);
+                let enc = field.position_encoding.encode(&p.view())?;
+                let out = match field.direction_encoding {
+                    Some(d) => {
+                        let dirs = Array2::from_shape_fn((chunk.len(), 3), |(_, c)| {
+                            if c == 2 { 1.0 } else { 0.0 }
+                        });
+                        let de = d.encode(&dirs.view())?;
+                        field.mlp.forward(&enc.view(), Some(&de.view()))?
+                    }
+                    None => field.mlp.forward(&enc.view(), None)?,
+                };
+                Ok(out.density.iter().map(|&raw| activation.sigma(raw)).collect())
+            })
+            .collect::<Result<_, _>>()?;
+        Ok(chunks.concat())
+    }
+}
