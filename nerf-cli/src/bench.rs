@@ -16,8 +16,8 @@ pub struct BenchArgs {
     #[arg(long)]
     data: PathBuf,
     /// Presets, comma-separated.
-    #[arg(long, default_value = "tiny,fast,paper", value_delimiter = ',')]
-    presets: Vec<String>,
+    #[arg(long, value_enum, default_value = "tiny,fast,paper", value_delimiter = ',')]
+    presets: Vec<nerf_train::Preset>,
     /// Training budgets in minutes, comma-separated.
     #[arg(long, default_value = "1,2,5,10", value_delimiter = ',')]
     minutes: Vec<f64>,
@@ -45,7 +45,7 @@ pub struct BenchArgs {
 /// One configuration to benchmark.
 struct Variant {
     label: String,
-    preset: String,
+    preset: nerf_train::Preset,
     set: Vec<String>,
 }
 
@@ -108,8 +108,8 @@ fn variants(args: &BenchArgs) -> Result<Vec<Variant>> {
             .presets
             .iter()
             .map(|p| Variant {
-                label: p.clone(),
-                preset: p.clone(),
+                label: p.to_string(),
+                preset: *p,
                 set: args.set.clone(),
             })
             .collect()),
@@ -125,7 +125,7 @@ fn variants(args: &BenchArgs) -> Result<Vec<Variant>> {
                     set.push(format!("{field}={v}"));
                     Variant {
                         label: format!("{preset} {field}={v}"),
-                        preset: preset.clone(),
+                        preset: *preset,
                         set,
                     }
                 })
@@ -150,7 +150,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                 "--out",
                 &run.display().to_string(),
                 "--preset",
-                &v.preset,
+                v.preset.name(),
                 "--minutes",
                 &m.to_string(),
                 "--downscale",
@@ -165,13 +165,13 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                 train.push("--set".into());
                 train.push(s.clone());
             }
-            let (out, peak_train) = child(&train)?;
-            let rays_per_s = out
-                .split(" rays/s")
-                .next()
-                .and_then(|h| h.rsplit('(').next())
-                .and_then(|v| v.trim().parse::<f64>().ok())
-                .unwrap_or(f64::NAN);
+            let (_, peak_train) = child(&train)?;
+            // The child's structured summary (RUN/train.json), not its printed line.
+            let summary: serde_json::Value = serde_json::from_str(
+                &std::fs::read_to_string(run.join("train.json"))
+                    .context("bench: train wrote no train.json")?,
+            )?;
+            let rays_per_s = summary["rays_per_second"].as_f64().unwrap_or(f64::NAN);
             let eval: Vec<String> = [
                 "eval",
                 "--run",
@@ -187,7 +187,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                 &std::fs::read_to_string(run.join("eval/metrics.json"))
                     .context("bench: eval wrote no metrics.json")?,
             )?;
-            let log = crate::train::read_log(&run.join("log.csv"));
+            let log = nerf_train::read_log(&run.join("log.csv"));
             let spr = if log.is_empty() {
                 f64::NAN
             } else {
@@ -260,8 +260,8 @@ fn write_outputs(dir: &Path, rows: &[Row], args: &BenchArgs) -> Result<()> {
             r.render_s
         ));
     }
-    crate::run::write_atomically(&dir.join("bench.csv"), csv.as_bytes())?;
-    crate::run::write_atomically(&dir.join("bench.md"), md.as_bytes())?;
+    crate::files::write_atomically(&dir.join("bench.csv"), csv.as_bytes())?;
+    crate::files::write_atomically(&dir.join("bench.md"), md.as_bytes())?;
     plot(&dir.join("bench.png"), rows)
 }
 

@@ -176,7 +176,7 @@ pub fn run(args: &Args) -> Result<()> {
         }
         let report_path = args.out.join("alignment.json");
         let text = serde_json::to_string_pretty(&report)?;
-        crate::run::write_atomically(&report_path, text.as_bytes())?;
+        crate::files::write_atomically(&report_path, text.as_bytes())?;
         println!("  per-image errors: {}", report_path.display());
     }
     Ok(())

@@ -23,8 +23,8 @@ pub struct DemoArgs {
     #[arg(long, default_value_t = 64)]
     pub size: u32,
     /// Training preset.
-    #[arg(long, default_value = "tiny")]
-    pub preset: String,
+    #[arg(long, value_enum, default_value_t = nerf_train::Preset::Fast)]
+    pub preset: nerf_train::Preset,
     /// Extra settings, key=value, over the preset.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
@@ -54,7 +54,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     crate::train::run(&TrainArgs {
         data: scene_dir.clone(),
         out: run_dir.clone(),
-        preset: args.preset.clone(),
+        preset: args.preset,
         config: None,
         set: args.set.clone(),
         downscale: None,

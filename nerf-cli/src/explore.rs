@@ -10,7 +10,8 @@ use anyhow::{Context, Result, bail};
 use ndarray::Array3;
 use nerf_pose::{CameraToWorld, Intrinsics, Move, Turn, fly, turn};
 
-use crate::run::{Run, write_atomically, write_png};
+use crate::files::{write_atomically, write_png};
+use nerf_model::Model;
 use crate::views::PoseFile;
 
 #[derive(Debug, clap::Args)]
@@ -108,7 +109,7 @@ impl Flight {
 }
 
 struct Setup {
-    run: Run,
+    model: Model,
     flight: Flight,
     k: Intrinsics,
     downscale: u32,
@@ -118,7 +119,7 @@ fn setup(args: &ExploreArgs) -> Result<Setup> {
     let loaded = crate::views::load_run(&args.run)?;
     let data_path = loaded.data_path(args.data.as_ref())?;
     let downscale = loaded.downscale(args.downscale);
-    let run = loaded.run;
+    let model = loaded.model;
     let data = nerf_colmap::load(
         &data_path,
         &nerf_colmap::LoadOptions {
@@ -127,13 +128,13 @@ fn setup(args: &ExploreArgs) -> Result<Setup> {
             ..nerf_colmap::LoadOptions::default()
         },
     )?;
-    let (train_views, _) = crate::train::split_views(&data);
+    let train_views = data.train_test_split().train;
     let first = &data.views[*train_views.first().context("the dataset has no views")?];
     let step = args
         .step
         .unwrap_or(0.05 * first.c2w.position().coords.norm().max(1e-3));
     Ok(Setup {
-        run,
+        model,
         flight: Flight {
             pose: first.c2w,
             start: first.c2w,
@@ -162,7 +163,7 @@ fn headless(args: &ExploreArgs, s: &mut Setup, keys: &str) -> Result<()> {
             bail!("--keys: {c:?} (key {i}) is not a key (w a s d q e j l i k + - r p)");
         };
         s.flight.apply(action);
-        let r = s.run.render(&s.flight.pose, &s.k, s.downscale)?;
+        let r = s.model.render_view(&s.flight.pose, &s.k, s.downscale)?;
         let name = format!("frame_{i:03}");
         write_png(&args.out.join(format!("{name}.png")), &r.rgb)?;
         let json = serde_json::to_string_pretty(&PoseFile::new(&s.flight.pose, &s.k))?;
@@ -283,7 +284,7 @@ fn window(args: &ExploreArgs, s: &mut Setup) -> Result<()> {
         let start = Instant::now();
         if changed {
             // Preview while moving.
-            let r = s.run.render(
+            let r = s.model.render_view(
                 &s.flight.pose,
                 &preview_k,
                 s.downscale * args.preview.max(1),
@@ -294,7 +295,7 @@ fn window(args: &ExploreArgs, s: &mut Setup) -> Result<()> {
         } else if !refined {
             // Idle: refine to full resolution, abandoned if a key goes down meanwhile.
             let pose = s.flight.pose;
-            let r = s.run.render(&pose, &s.k, s.downscale)?;
+            let r = s.model.render_view(&pose, &s.k, s.downscale)?;
             win.update();
             let interrupted = bindings.iter().any(|(k, _)| win.is_key_down(*k));
             if !interrupted {
@@ -305,7 +306,7 @@ fn window(args: &ExploreArgs, s: &mut Setup) -> Result<()> {
         if win.is_key_pressed(Key::P, KeyRepeat::No) {
             std::fs::create_dir_all(&args.out)
                 .with_context(|| format!("{}: cannot create", args.out.display()))?;
-            let r = s.run.render(&s.flight.pose, &s.k, s.downscale)?;
+            let r = s.model.render_view(&s.flight.pose, &s.k, s.downscale)?;
             let path = args.out.join(format!("snapshot_{saved:03}.png"));
             write_png(&path, &r.rgb)?;
             let json = serde_json::to_string_pretty(&PoseFile::new(&s.flight.pose, &s.k))?;

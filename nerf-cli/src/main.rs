@@ -4,13 +4,12 @@
 
 mod bench;
 mod colmap2nerf;
-mod config;
 mod demo;
 mod explore;
+mod files;
 mod plot;
 mod poses;
 mod progress;
-mod run;
 mod train;
 mod views;
 

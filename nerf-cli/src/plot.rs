@@ -6,7 +6,7 @@ use std::sync::OnceLock;
 use anyhow::{Context, Result, bail};
 use plotters::prelude::*;
 
-use crate::train::LogRow;
+use nerf_train::LogRow;
 
 /// Font files tried in turn (Debian's fonts-dejavu-core first).
 const FONTS: &[&str] = &[
@@ -60,7 +60,7 @@ where
     let mut bytes = std::io::Cursor::new(Vec::new());
     img.write_to(&mut bytes, image::ImageFormat::Png)
         .with_context(|| format!("{}: cannot encode", path.display()))?;
-    crate::run::write_atomically(path, bytes.get_ref())
+    crate::files::write_atomically(path, bytes.get_ref())
 }
 
 fn err<E: std::fmt::Display>(e: E) -> anyhow::Error {

@@ -182,7 +182,7 @@ pub fn scene_of(path: &Path) -> Result<Scene> {
         }
         _ => Vec::new(),
     };
-    let (_, held_out) = crate::train::split_views(&data);
+    let held_out = data.train_test_split().test;
     Ok(Scene {
         title: format!(
             "{}: {} cameras ({} held out, orange){}",
@@ -215,7 +215,7 @@ pub fn write(path: &Path, scene: &Scene) -> Result<()> {
             draw(&root, scene)?;
             root.present().map_err(err)?;
         }
-        return crate::run::write_atomically(path, text.as_bytes());
+        return crate::files::write_atomically(path, text.as_bytes());
     }
     crate::plot::png(path, size, |root| draw(&root, scene))
 }

@@ -11,8 +11,9 @@ use nerf_pose::nalgebra::{Matrix4, Point3, Vector3};
 use nerf_pose::{CameraToWorld, Intrinsics, OrbitConfig};
 use serde::{Deserialize, Serialize};
 
-use crate::run::{Run, RunConfig, write_atomically, write_png};
-use crate::train::{TrainState, split_views};
+use crate::files::{write_atomically, write_png};
+use nerf_model::{Model, ModelConfig, Rendered, checkpoint_path};
+use nerf_train::TrainState;
 
 #[derive(Debug, clap::Args)]
 pub struct ImportArgs {
@@ -27,25 +28,28 @@ pub struct ImportArgs {
 pub fn import_weights(args: &ImportArgs) -> Result<()> {
     let coarse = Mlp::<f32>::from_tf_weights(&args.original.join("coarse"))?;
     let fine = Mlp::<f32>::from_tf_weights(&args.original.join("fine"))?;
-    let run = Run::new(RunConfig::original(), coarse, Some(fine))?;
-    run.save(&args.out)?;
+    let model = Model::new(ModelConfig::original(), coarse, Some(fine), 0)?;
+    model.save(&checkpoint_path(&args.out))?;
     println!(
         "wrote {} (original NeRF: 8x256 coarse and fine, near 2, far 6, 64 + 128 samples, white background, pixel corners)",
-        crate::run::checkpoint_path(&args.out).display()
+        checkpoint_path(&args.out).display()
     );
     Ok(())
 }
 
-/// A run with what it was trained on (when `nerf train` made it).
+/// A run's model with what it was trained on (when `nerf train` made it).
 pub(crate) struct LoadedRun {
-    pub(crate) run: Run,
+    pub(crate) model: Model,
     state: Option<TrainState>,
 }
 
 pub(crate) fn load_run(dir: &Path) -> Result<LoadedRun> {
-    let (run, _, train) = Run::load_state(dir)?;
-    let state = serde_json::from_value::<TrainState>(train).ok();
-    Ok(LoadedRun { run, state })
+    let saved = Model::load_checkpoint(&checkpoint_path(dir))?;
+    let state = TrainState::from_json(&saved.train).ok();
+    Ok(LoadedRun {
+        model: saved.model,
+        state,
+    })
 }
 
 impl LoadedRun {
@@ -61,7 +65,7 @@ impl LoadedRun {
     /// `--downscale`, else the training downscale (1 for imported weights).
     pub(crate) fn downscale(&self, downscale: Option<u32>) -> u32 {
         downscale
-            .or(self.state.as_ref().map(|s| s.config.downscale))
+            .or(self.state.as_ref().map(|s| s.config.schedule.downscale))
             .unwrap_or(1)
             .max(1)
     }
@@ -69,7 +73,7 @@ impl LoadedRun {
     fn preset(&self) -> String {
         self.state
             .as_ref()
-            .map_or_else(|| "imported".into(), |s| s.config.preset.clone())
+            .map_or_else(|| "imported".into(), |s| s.config.preset.to_string())
     }
 
     fn steps(&self) -> u64 {
@@ -97,7 +101,7 @@ fn load_dataset(path: &Path, downscale: u32, background: [f32; 3]) -> Result<Dat
 /// The views of `split`: `test` and `train` as training splits them (the test split, else
 /// every 8th view), any other name from the dataset.
 fn split_of(data: &Dataset, path: &Path, split: &str) -> Result<Vec<usize>> {
-    let (train, test) = split_views(data);
+    let nerf_colmap::TrainTestSplit { train, test } = data.train_test_split();
     let views = match split {
         "test" => test,
         "train" => train,
@@ -113,17 +117,6 @@ fn split_of(data: &Dataset, path: &Path, split: &str) -> Result<Vec<usize>> {
         bail!("{}: split {split:?} is empty", path.display());
     }
     Ok(views)
-}
-
-/// The ground truth of view `i` (decoded only for the views evaluated).
-fn truth(data: &Dataset, i: usize, downscale: u32, background: [f32; 3]) -> Result<Array3<f32>> {
-    Ok(match data.images.get(i) {
-        Some(img) => img.clone(),
-        None => nerf_colmap::downscale_image(
-            &nerf_colmap::read_image(&data.views[i].path, background)?.view(),
-            downscale as usize,
-        ),
-    })
 }
 
 #[derive(Debug, clap::Args)]
@@ -166,14 +159,14 @@ fn side_by_side(render: &Array3<f32>, truth: &Array3<f32>) -> Array3<f32> {
 pub fn eval(args: &EvalArgs) -> Result<()> {
     let mut lr = load_run(&args.run)?;
     if args.dense {
-        match lr.run.marcher.as_mut() {
-            Some(m) => std::sync::Arc::make_mut(m).dense = true,
+        match lr.model.marcher_mut() {
+            Some(m) => m.set_dense(true),
             None => bail!("--dense: this run does not march through an occupancy grid"),
         }
     }
     let data_path = lr.data_path(args.data.as_ref())?;
     let downscale = lr.downscale(args.downscale);
-    let bg = lr.run.config.background;
+    let bg = lr.model.config().background;
     let data = load_dataset(&data_path, downscale, bg)?;
     let mut views = split_of(&data, &data_path, &args.split)?;
     if let Some(k) = args.limit {
@@ -182,64 +175,58 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     let out = args.out.clone().unwrap_or_else(|| args.run.join("eval"));
     std::fs::create_dir_all(&out).with_context(|| format!("{}: cannot create", out.display()))?;
     let bar = crate::progress::bar(views.len() as u64, "evaluating");
-    let mut rows = Vec::new();
-    let (mut seconds, mut rays) = (0.0, 0usize);
-    for &i in &views {
-        let v = &data.views[i];
-        let r = lr.run.render(&v.c2w, &v.intrinsics, downscale)?;
-        let gt = truth(&data, i, downscale, bg)?;
-        let psnr = nerf_metrics::psnr(&r.rgb.view(), &gt.view())?;
-        let ssim = nerf_metrics::ssim(&r.rgb.view(), &gt.view()).ok();
+    let report = nerf_train::evaluate_with(&lr.model, &data, &views, downscale, |v, r, gt| {
         write_png(
-            &out.join(format!("{}_{i:03}.png", args.split)),
-            &side_by_side(&r.rgb, &gt),
+            &out.join(format!("{}_{:03}.png", args.split, v.view)),
+            &side_by_side(&r.rgb, gt),
         )?;
-        seconds += r.seconds;
-        rays += r.rays;
         bar.inc(1);
-        bar.set_message(format!("view {i}: PSNR {psnr:.2} dB"));
-        rows.push(serde_json::json!({
-            "view": i,
-            "image": v.path,
-            "psnr": finite_or_string(psnr),
-            "ssim": ssim,
-            "seconds": r.seconds,
-        }));
-    }
+        bar.set_message(format!("view {}: PSNR {:.2} dB", v.view, v.psnr));
+        Ok(())
+    })?;
     bar.finish_and_clear();
-    let mean = |key: &str| {
-        let vals: Vec<f64> = rows.iter().filter_map(|r| r[key].as_f64()).collect();
-        (!vals.is_empty()).then(|| vals.iter().sum::<f64>() / vals.len() as f64)
-    };
+    let rows: Vec<serde_json::Value> = report
+        .views
+        .iter()
+        .map(|v| {
+            serde_json::json!({
+                "view": v.view,
+                "image": v.image,
+                "psnr": finite_or_string(v.psnr),
+                "ssim": v.ssim,
+                "seconds": v.seconds,
+            })
+        })
+        .collect();
     let k = &data.views[views[0]].intrinsics;
-    let report = serde_json::json!({
+    let json = serde_json::json!({
         "run": args.run,
         "data": data_path,
         "split": args.split,
         "preset": lr.preset(),
         "steps": lr.steps(),
         "downscale": downscale,
-        "occupancy_grid": lr.run.marcher.as_ref().map(|m| !m.dense),
+        "occupancy_grid": lr.model.marcher().map(|m| !m.dense()),
         "width": k.width,
         "height": k.height,
         "views": rows.len(),
-        "mean_psnr": mean("psnr"),
-        "mean_ssim": mean("ssim"),
-        "seconds_per_image": seconds / views.len() as f64,
-        "rays_per_second": rays as f64 / seconds.max(1e-9),
+        "mean_psnr": report.mean_psnr(),
+        "mean_ssim": report.mean_ssim(),
+        "seconds_per_image": report.seconds_per_image(),
+        "rays_per_second": report.rays_per_second(),
         "images": rows,
     });
     let path = out.join("metrics.json");
-    write_atomically(&path, serde_json::to_string_pretty(&report)?.as_bytes())?;
+    write_atomically(&path, serde_json::to_string_pretty(&json)?.as_bytes())?;
     println!(
         "{} views of {:?} at {}x{}: mean PSNR {:.2} dB, mean SSIM {:.4}, {:.2} s per image; wrote {} and side-by-side images (render | truth | error x4)",
         rows.len(),
         args.split,
         k.width,
         k.height,
-        mean("psnr").unwrap_or(f64::NAN),
-        mean("ssim").unwrap_or(f64::NAN),
-        seconds / views.len() as f64,
+        report.mean_psnr().unwrap_or(f64::NAN),
+        report.mean_ssim().unwrap_or(f64::NAN),
+        report.seconds_per_image(),
         path.display()
     );
     Ok(())
@@ -475,12 +462,12 @@ pub fn render(args: &RenderArgs) -> Result<()> {
     let lr = load_run(&args.run)?;
     let data_path = lr.data_path(args.data.as_ref())?;
     let downscale = lr.downscale(args.downscale);
-    let data = load_dataset(&data_path, downscale, lr.run.config.background)?;
-    let (train, _) = split_views(&data);
+    let data = load_dataset(&data_path, downscale, lr.model.config().background)?;
+    let train = data.train_test_split().train;
     let base_k = data.views[*train.first().context("the dataset has no views")?].intrinsics;
-    let (near, far) = lr.run.world_bounds();
+    let (near, far) = lr.model.world_bounds();
     let write_view = |dir: &Path, name: &str, c2w: &CameraToWorld, k: &Intrinsics| {
-        let r = lr.run.render(c2w, k, downscale)?;
+        let r = lr.model.render_view(c2w, k, downscale)?;
         write_png(&dir.join(format!("{name}.png")), &r.rgb)?;
         if args.depth {
             write_png(
@@ -532,7 +519,7 @@ pub fn render(args: &RenderArgs) -> Result<()> {
 }
 
 type ViewWriter<'a> =
-    dyn Fn(&Path, &str, &CameraToWorld, &Intrinsics) -> Result<crate::run::Rendered> + 'a;
+    dyn Fn(&Path, &str, &CameraToWorld, &Intrinsics) -> Result<Rendered> + 'a;
 
 fn render_orbit(
     args: &RenderArgs,

@@ -314,8 +314,54 @@ fn decode_with_holdout(
 
 /// Every 8th view held out as `test`, the rest `train` (LLFF's and the seed blog's rule).
 fn holdout_splits(n: usize) -> BTreeMap<String, Vec<usize>> {
-    let (test, train): (Vec<usize>, Vec<usize>) = (0..n).partition(|i| i % 8 == 0);
-    BTreeMap::from([("train".to_owned(), train), ("test".to_owned(), test)])
+    let split = TrainTestSplit::every_eighth((0..n).collect());
+    BTreeMap::from([
+        ("train".to_owned(), split.train),
+        ("test".to_owned(), split.test),
+    ])
+}
+
+/// The views a run trains on and the views it is judged on.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TrainTestSplit {
+    /// Training views (indices into `Dataset::views`).
+    pub train: Vec<usize>,
+    /// Held-out views.
+    pub test: Vec<usize>,
+}
+
+impl TrainTestSplit {
+    /// Every 8th of `views` (from the first) held out, the rest kept for training: LLFF's and
+    /// the seed blog's rule.
+    pub fn every_eighth(views: Vec<usize>) -> Self {
+        let (test, train) = views
+            .into_iter()
+            .enumerate()
+            .partition::<Vec<_>, _>(|(k, _)| k % 8 == 0);
+        Self {
+            train: train.into_iter().map(|(_, v)| v).collect(),
+            test: test.into_iter().map(|(_, v)| v).collect(),
+        }
+    }
+}
+
+impl Dataset {
+    /// The training and held-out views: the `train` and `test` splits; without a `train`
+    /// split every view not in `test`; without a `test` split every 8th training view.
+    pub fn train_test_split(&self) -> TrainTestSplit {
+        let test: Vec<usize> = self.splits.get("test").cloned().unwrap_or_default();
+        let train: Vec<usize> = match self.splits.get("train") {
+            Some(t) if !t.is_empty() => t.clone(),
+            _ => (0..self.views.len())
+                .filter(|i| !test.contains(i))
+                .collect(),
+        };
+        if test.is_empty() {
+            TrainTestSplit::every_eighth(train)
+        } else {
+            TrainTestSplit { train, test }
+        }
+    }
 }
 
 /// The views of one transforms file; `file_path` without an extension gets `.png`.

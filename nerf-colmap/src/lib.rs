@@ -47,7 +47,7 @@ pub use convert::{
 pub use dataset::{
     Dataset, Format, LlffPose, LoadOptions, View, detect, downscale_image, load, load_blender,
     load_colmap, load_llff, load_npz, load_npz_bytes, load_transforms, parse_poses_bounds,
-    read_image,
+    read_image, TrainTestSplit,
 };
 pub use nerf_pose::Intrinsics;
 pub use transforms::{CameraFields, TransformsFrame, TransformsJson};

@@ -1,1 +1,50 @@
-//! stub
+//! Training NeRFs as a library.
+//!
+//! - [`TrainConfig`]: every setting of a run, in typed sections, from a [`Preset`] (`fast`,
+//!   `tiny`, `paper`), a documented TOML file and `key=value` overrides, checked by
+//!   [`TrainConfig::validate`].
+//! - [`Trainer`]: [`Trainer::new`] on a dataset, [`Trainer::resume`] from a checkpoint,
+//!   [`Trainer::step`], [`Trainer::save`], and [`Trainer::run`] with a [`Budget`] and an
+//!   [`Observer`] that receives log rows, held-out evaluations, checkpoints and restarts.
+//!   The loss watch stops a diverging run with the step and the checkpoint kept.
+//! - [`evaluate`]: per-view PSNR, SSIM and seconds on held-out views ([`EvalReport`]).
+//!
+//! A resumed run repeats the uninterrupted run's losses exactly: the pixels of step `k`
+//! come from the random stream (seed, k), and gradients are summed over a fixed number of
+//! lanes recorded in the state.
+//!
+//! ```
+//! use nerf_train::{Budget, Preset, Trainer, evaluate};
+//!
+//! // A tiny procedural scene (16x16 views), trained for a few steps of the `fast` preset.
+//! let scene = nerf_scene::SceneConfig { width: 16, height: 16, train_views: 8, test_views: 2, ..Default::default() };
+//! let data = nerf_scene::dataset(&scene);
+//! let config = Preset::Fast.config().set("rays_per_step=256")?.set("lanes=1")?;
+//! let mut trainer = Trainer::new(config, data, "procedural")?;
+//! let summary = trainer.run(Budget { steps: 5, seconds: 0.0 }, &mut ())?;
+//! assert_eq!(summary.steps, 5);
+//! let test = trainer.split().test.clone();
+//! let report = evaluate(trainer.model(), trainer.data(), &test, 1)?;
+//! assert!(report.mean_psnr().is_some_and(|p| p > 5.0));
+//! # Ok::<(), nerf_train::TrainError>(())
+//! ```
+#![deny(missing_docs)]
+
+mod config;
+mod error;
+mod eval;
+mod state;
+mod trainer;
+
+pub use config::{
+    ComputeSettings, DirectionKind, EncodingSettings, FIELDS, Field, NetworkSettings,
+    OccupancySettings, OptimizerSettings, PositionKind, Preset, SamplingSettings,
+    ScheduleSettings, TrainConfig,
+};
+pub use error::{ObserverError, TrainError};
+pub use eval::{EvalReport, ViewScore, evaluate, evaluate_with, ground_truth};
+pub use state::{LOG_HEADER, LogRow, LossWatch, TrainState, read_log};
+pub use trainer::{
+    Budget, CheckpointEvent, Observer, Progress, Restart, RunSummary, StepReport, Trainer,
+    model_config_for, network_shape,
+};

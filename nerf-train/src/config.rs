@@ -1,0 +1,735 @@
+//! Training configurations: the three presets, a documented TOML file (`RUN/config.toml`)
+//! in sections, and overrides by `section.key=value` or by the key alone.
+//!
+//! Precedence, lowest first: the preset, a file ([`TrainConfig::merge_file`]), then each
+//! [`TrainConfig::set`]. Keys of the flat files nerf-rs wrote before sections (`width`,
+//! `occupancy_grid`, ...) are accepted everywhere a key is, so old `--set` lines, config
+//! files and checkpoints keep working.
+
+use std::path::Path;
+
+use nerf_render::DensityActivation;
+use serde::{Deserialize, Serialize};
+
+use crate::TrainError;
+
+/// A complete starting configuration.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "lowercase")]
+pub enum Preset {
+    /// Hash grid + occupancy grid, rays marched at one pixel's footprint: the best held-out
+    /// PSNR at every measured budget on a CPU.
+    #[default]
+    Fast,
+    /// The seed blog's 2x128 networks with positional encoding, 64 + 64 samples per ray.
+    Tiny,
+    /// The original NeRF: two 8x256 networks with a skip, 64 + 128 samples (slow on a CPU).
+    Paper,
+}
+
+impl Preset {
+    /// Every preset.
+    pub const ALL: [Preset; 3] = [Preset::Fast, Preset::Tiny, Preset::Paper];
+
+    /// The preset's name, as written in files and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Fast => "fast",
+            Preset::Tiny => "tiny",
+            Preset::Paper => "paper",
+        }
+    }
+
+    /// The preset by name.
+    ///
+    /// # Errors
+    /// [`TrainError::Config`] for an unknown name.
+    pub fn from_name(name: &str) -> Result<Self, TrainError> {
+        Self::ALL
+            .into_iter()
+            .find(|p| p.name() == name)
+            .ok_or_else(|| {
+                TrainError::Config(format!(
+                    "unknown preset {name:?}: the presets are tiny, fast, paper"
+                ))
+            })
+    }
+
+    /// The preset's configuration.
+    pub fn config(self) -> TrainConfig {
+        match self {
+            Preset::Fast => TrainConfig::fast(),
+            Preset::Tiny => TrainConfig::tiny(),
+            Preset::Paper => TrainConfig::paper(),
+        }
+    }
+}
+
+impl std::fmt::Display for Preset {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// How sample positions are encoded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PositionKind {
+    /// The original's sines and cosines.
+    Frequency,
+    /// instant-ngp's multiresolution hash grid over the scene box.
+    Hash,
+}
+
+/// How view directions are encoded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DirectionKind {
+    /// Sines and cosines of `direction_frequencies` octaves.
+    Frequency,
+    /// Spherical harmonics of degree 4.
+    Sh,
+}
+
+/// The networks.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NetworkSettings {
+    /// Width of the trunk layers.
+    pub width: usize,
+    /// Number of trunk layers.
+    pub depth: usize,
+    /// Trunk layers after which the encoded position is concatenated again.
+    pub skips: Vec<usize>,
+    /// Width of the colour branch's hidden layer.
+    pub colour_width: usize,
+    /// Whether colour depends on the view direction.
+    pub view_directions: bool,
+    /// Raw density to sigma.
+    pub density: DensityActivation,
+}
+
+/// The encodings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EncodingSettings {
+    /// The position encoding.
+    pub position: PositionKind,
+    /// Octaves of the frequency encoding of positions.
+    pub position_frequencies: usize,
+    /// The direction encoding.
+    pub direction: DirectionKind,
+    /// Octaves of the frequency encoding of directions.
+    pub direction_frequencies: usize,
+    /// Whether frequency encodings keep the raw input.
+    pub include_input: bool,
+    /// Hash grid levels L.
+    pub hash_levels: usize,
+    /// Features per hash grid entry F.
+    pub hash_features: usize,
+    /// Hash table size per level, log2 (T).
+    pub hash_log2_table_size: u32,
+    /// Coarsest hash grid resolution.
+    pub hash_base_resolution: u32,
+    /// Finest hash grid resolution.
+    pub hash_finest_resolution: u32,
+}
+
+/// Samples along rays.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SamplingSettings {
+    /// Stratified samples per ray.
+    pub coarse_samples: usize,
+    /// Hierarchical samples per ray; 0: no fine network.
+    pub fine_samples: usize,
+    /// Jitter samples during training.
+    pub perturb: bool,
+    /// Std of the noise added to raw density in training.
+    pub raw_noise_std: f32,
+    /// Near bound; 0 = from the dataset.
+    pub near: f64,
+    /// Far bound; 0 = from the dataset.
+    pub far: f64,
+    /// The scene box holds what at least this fraction of the training cameras see.
+    pub bounds_fraction: f64,
+}
+
+/// The occupancy grid and ray marching.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OccupancySettings {
+    /// March through an occupancy grid (no fine network).
+    pub enabled: bool,
+    /// Cells per side.
+    pub resolution: usize,
+    /// Update the grid every this many steps.
+    pub every: u64,
+    /// Decay of a cell's estimate per update.
+    pub decay: f32,
+    /// Steps across the box's diagonal; 0 = one pixel's footprint.
+    pub march_steps: usize,
+    /// Samples per ray at most.
+    pub max_samples: usize,
+}
+
+/// The optimizer and the batch.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OptimizerSettings {
+    /// Rays per step.
+    pub rays_per_step: usize,
+    /// Adam's learning rate at step 0.
+    pub learning_rate: f64,
+    /// Learning rate factor per `lr_decay_steps`.
+    pub lr_decay_rate: f64,
+    /// Steps over which `lr_decay_rate` applies once.
+    pub lr_decay_steps: f64,
+    /// Adam's second-moment decay.
+    pub adam_beta2: f64,
+    /// Adam's epsilon.
+    pub adam_epsilon: f64,
+}
+
+/// The budget, the seed, logging, evaluation, checkpoints, warm-up and restarts.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScheduleSettings {
+    /// Seed of every random draw.
+    pub seed: u64,
+    /// Steps in total; 0 = until `minutes`.
+    pub steps: u64,
+    /// Training minutes (steps only); 0 = until `steps`.
+    pub minutes: f64,
+    /// Image downscale at load.
+    pub downscale: u32,
+    /// A log row every this many steps.
+    pub log_every: u64,
+    /// A held-out evaluation every this many steps (0 = never).
+    pub eval_every: u64,
+    /// Held-out views per evaluation.
+    pub eval_views: usize,
+    /// A checkpoint every this many steps.
+    pub checkpoint_every: u64,
+    /// Rays from the image centre only, for this many first steps.
+    pub centre_crop_steps: u64,
+    /// The centre crop's side as a fraction of the image.
+    pub centre_crop_fraction: f64,
+    /// At this step, restart if held-out PSNR is below `restart_min_psnr` (0 = never).
+    pub restart_check_step: u64,
+    /// The held-out PSNR (dB) a run must reach by `restart_check_step`.
+    pub restart_min_psnr: f64,
+    /// Restarts at most.
+    pub max_restarts: u32,
+}
+
+/// How the work is split.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ComputeSettings {
+    /// Parallel slices of each batch (fixes the gradient summation order); 0 = one per
+    /// hardware thread at the first start.
+    pub lanes: usize,
+    /// Rays per network call inside a lane.
+    pub chunk_rays: usize,
+}
+
+/// Everything a training run is made of, in sections.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// The preset this configuration started from.
+    pub preset: Preset,
+    /// The networks.
+    pub network: NetworkSettings,
+    /// The encodings.
+    pub encoding: EncodingSettings,
+    /// Samples along rays.
+    pub sampling: SamplingSettings,
+    /// The occupancy grid.
+    pub occupancy: OccupancySettings,
+    /// The optimizer.
+    pub optimizer: OptimizerSettings,
+    /// Budget, logging, evaluation, checkpoints, warm-up, restarts.
+    pub schedule: ScheduleSettings,
+    /// How the work is split.
+    pub compute: ComputeSettings,
+}
+
+/// One documented setting: its `section.key`, the flat key of files before sections, and
+/// one line of documentation.
+#[derive(Debug, Clone, Copy)]
+pub struct Field {
+    /// `section.key` (or `preset`).
+    pub path: &'static str,
+    /// The key in flat files (nerf-rs before sections).
+    pub flat: &'static str,
+    /// One line for `config.toml`.
+    pub doc: &'static str,
+}
+
+const fn f(path: &'static str, flat: &'static str, doc: &'static str) -> Field {
+    Field { path, flat, doc }
+}
+
+/// Every setting, in file order, with its documentation.
+pub const FIELDS: &[Field] = &[
+    f("preset", "preset", "The preset this configuration started from."),
+    f("network.width", "width", "Width of the network's trunk layers."),
+    f("network.depth", "depth", "Number of trunk layers."),
+    f("network.skips", "skips", "Trunk layers after which the encoded position is concatenated again (the original: [4])."),
+    f("network.colour_width", "colour_width", "Width of the colour branch's hidden layer (view-direction networks)."),
+    f("network.view_directions", "view_directions", "Whether colour depends on the view direction (a separate direction input and branch)."),
+    f("network.density", "density", "Raw density to sigma: \"relu\" (the original) or \"softplus\"."),
+    f("encoding.position", "position_encoding", "\"frequency\" (the original's sines and cosines) or \"hash\" (instant-ngp's multiresolution hash grid over the scene box)."),
+    f("encoding.position_frequencies", "position_frequencies", "Octaves L of the positional encoding of positions (0 with include_input: unencoded)."),
+    f("encoding.direction", "direction_encoding", "\"frequency\" (direction_frequencies octaves) or \"sh\" (spherical harmonics, degree 4)."),
+    f("encoding.direction_frequencies", "direction_frequencies", "Octaves of the encoding of view directions."),
+    f("encoding.include_input", "include_input", "Whether encodings keep the raw input in front of the sines and cosines."),
+    f("encoding.hash_levels", "hash_levels", "Hash grid levels L."),
+    f("encoding.hash_features", "hash_features", "Features per hash grid entry F."),
+    f("encoding.hash_log2_table_size", "hash_log2_table_size", "Hash grid table size per level, log2 (T)."),
+    f("encoding.hash_base_resolution", "hash_base_resolution", "Coarsest hash grid resolution."),
+    f("encoding.hash_finest_resolution", "hash_finest_resolution", "Finest hash grid resolution."),
+    f("sampling.coarse_samples", "coarse_samples", "Stratified samples per ray (coarse network)."),
+    f("sampling.fine_samples", "fine_samples", "Hierarchical samples per ray drawn from the coarse weights; 0: no fine network."),
+    f("sampling.perturb", "perturb", "Jitter stratified samples during training (the original's perturb = 1)."),
+    f("sampling.raw_noise_std", "raw_noise_std", "Std of the noise added to raw density in training (the original's regulariser; 0 = off)."),
+    f("sampling.near", "near", "Near bound along rays; 0 = from the dataset."),
+    f("sampling.far", "far", "Far bound along rays; 0 = from the dataset."),
+    f("sampling.bounds_fraction", "bounds_fraction", "The scene box holds what at least this fraction of the training cameras see."),
+    f("occupancy.enabled", "occupancy_grid", "March rays through an occupancy grid over the scene box (skips empty space; no fine network) instead of stratified + hierarchical sampling."),
+    f("occupancy.resolution", "occupancy_resolution", "Occupancy grid cells per side."),
+    f("occupancy.every", "occupancy_every", "Update the occupancy grid from the network's density every this many steps."),
+    f("occupancy.decay", "occupancy_decay", "Decay of a cell's density estimate per update."),
+    f("occupancy.march_steps", "march_steps", "Marching steps across the scene box's diagonal (sets the step length); 0 = one pixel's footprint at the box centre, from the training cameras."),
+    f("occupancy.max_samples", "max_samples", "At most this many samples per ray when marching."),
+    f("optimizer.rays_per_step", "rays_per_step", "Rays per optimisation step, drawn across all training images."),
+    f("optimizer.learning_rate", "learning_rate", "Adam's learning rate at step 0."),
+    f("optimizer.lr_decay_rate", "lr_decay_rate", "Learning rate factor per lr_decay_steps (exponential decay, as the original)."),
+    f("optimizer.lr_decay_steps", "lr_decay_steps", "Steps over which lr_decay_rate applies once."),
+    f("optimizer.adam_beta2", "adam_beta2", "Adam's second-moment decay (instant-ngp uses 0.99 for its hash tables)."),
+    f("optimizer.adam_epsilon", "adam_epsilon", "Adam's epsilon, added to sqrt(v) (instant-ngp: 1e-15)."),
+    f("schedule.seed", "seed", "Seed of the initialisation and of every random draw (restarts use seed + 1, + 2, ...)."),
+    f("schedule.steps", "steps", "Steps to train in total; 0 = until `minutes`."),
+    f("schedule.minutes", "minutes", "Training time budget in minutes (steps only; evaluation and checkpoints are not counted); 0 = until `steps`."),
+    f("schedule.downscale", "downscale", "Integer image downscale at load (area average; 8 turns 800x800 into 100x100)."),
+    f("schedule.log_every", "log_every", "Write a row to log.csv every this many steps."),
+    f("schedule.eval_every", "eval_every", "Render eval_views held-out views and log their PSNR every this many steps (0 = never)."),
+    f("schedule.eval_views", "eval_views", "Held-out views rendered for the periodic PSNR."),
+    f("schedule.checkpoint_every", "checkpoint_every", "Write RUN/checkpoint.npz every this many steps (also at the end and on Ctrl-C)."),
+    f("schedule.centre_crop_steps", "centre_crop_steps", "For this many first steps draw rays only from the image centre (the original's precrop)."),
+    f("schedule.centre_crop_fraction", "centre_crop_fraction", "Side of the centre crop as a fraction of the image (the original: 0.5)."),
+    f("schedule.restart_check_step", "restart_check_step", "At this step, restart from a fresh initialisation if held-out PSNR is below restart_min_psnr (0 = never)."),
+    f("schedule.restart_min_psnr", "restart_min_psnr", "Held-out PSNR (dB) a run must reach by restart_check_step."),
+    f("schedule.max_restarts", "max_restarts", "How many times a run may restart."),
+    f("compute.lanes", "lanes", "Parallel slices of each batch; fixes the gradient summation order (0 = one per hardware thread at the first start)."),
+    f("compute.chunk_rays", "chunk_rays", "Rays per network call inside a lane (bounds memory)."),
+];
+
+/// The field a key names: `section.key`, or a flat key (`width`, `occupancy_grid`).
+fn field_of(key: &str) -> Option<&'static Field> {
+    FIELDS.iter().find(|f| f.path == key || f.flat == key)
+}
+
+fn config_error(m: String) -> TrainError {
+    TrainError::Config(m)
+}
+
+fn unknown(key: &str) -> TrainError {
+    let known: Vec<&str> = FIELDS.iter().map(|f| f.flat).collect();
+    config_error(format!(
+        "unknown setting {key:?} (the settings are: {}; each also as section.key, see config.toml)",
+        known.join(", ")
+    ))
+}
+
+/// Sets `path` (`section.key` or `preset`) in a nested table.
+fn insert(table: &mut toml::Table, path: &str, value: toml::Value) -> Result<(), TrainError> {
+    match path.split_once('.') {
+        None => {
+            table.insert(path.to_owned(), value);
+        }
+        Some((section, key)) => {
+            let entry = table
+                .entry(section.to_owned())
+                .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+            let toml::Value::Table(t) = entry else {
+                return Err(config_error(format!("{section} is not a section")));
+            };
+            t.insert(key.to_owned(), value);
+        }
+    }
+    Ok(())
+}
+
+/// A table of settings (sectioned, flat, or mixed) as `(field, value)` pairs.
+fn flatten(table: toml::Table) -> Result<Vec<(&'static Field, toml::Value)>, TrainError> {
+    let mut out = Vec::new();
+    for (k, v) in table {
+        match v {
+            toml::Value::Table(inner) if field_of(&k).is_none() => {
+                for (k2, v2) in inner {
+                    let path = format!("{k}.{k2}");
+                    let field = FIELDS
+                        .iter()
+                        .find(|f| f.path == path)
+                        .ok_or_else(|| unknown(&path))?;
+                    out.push((field, v2));
+                }
+            }
+            v => out.push((field_of(&k).ok_or_else(|| unknown(&k))?, v)),
+        }
+    }
+    Ok(out)
+}
+
+impl TrainConfig {
+    /// The seed blog's defaults ("NeRF from Nothing"): 2 x 128 networks with view
+    /// directions, L = 10 / 4, 64 + 64 samples, centre crop for the first steps and a
+    /// restart when held-out PSNR is still below 10 dB after 100 steps. Two departures,
+    /// chosen by measurement on 2 cores (README): 1024 rays per step instead of 16384 (more
+    /// steps per minute), and a learning rate of 5e-3 decaying 10x per 5000 steps instead of
+    /// 5e-4 (lego at 100x100 after 3 minutes: 21.2 dB against 17.9 dB).
+    pub fn tiny() -> Self {
+        Self {
+            preset: Preset::Tiny,
+            network: NetworkSettings {
+                width: 128,
+                depth: 2,
+                skips: vec![],
+                colour_width: 64,
+                view_directions: true,
+                density: DensityActivation::Relu,
+            },
+            encoding: EncodingSettings {
+                position: PositionKind::Frequency,
+                position_frequencies: 10,
+                direction: DirectionKind::Frequency,
+                direction_frequencies: 4,
+                include_input: true,
+                hash_levels: 16,
+                hash_features: 2,
+                hash_log2_table_size: 17,
+                hash_base_resolution: 16,
+                hash_finest_resolution: 512,
+            },
+            sampling: SamplingSettings {
+                coarse_samples: 64,
+                fine_samples: 64,
+                perturb: true,
+                raw_noise_std: 0.0,
+                near: 0.0,
+                far: 0.0,
+                bounds_fraction: 0.5,
+            },
+            occupancy: OccupancySettings {
+                enabled: false,
+                resolution: 64,
+                every: 16,
+                decay: 0.95,
+                march_steps: 0,
+                max_samples: 512,
+            },
+            optimizer: OptimizerSettings {
+                rays_per_step: 1024,
+                learning_rate: 5e-3,
+                lr_decay_rate: 0.1,
+                lr_decay_steps: 5000.0,
+                adam_beta2: 0.999,
+                adam_epsilon: 1e-7,
+            },
+            schedule: ScheduleSettings {
+                seed: 0,
+                steps: 0,
+                minutes: 10.0,
+                downscale: 1,
+                log_every: 10,
+                eval_every: 250,
+                eval_views: 2,
+                checkpoint_every: 500,
+                centre_crop_steps: 50,
+                centre_crop_fraction: 0.5,
+                restart_check_step: 100,
+                restart_min_psnr: 10.0,
+                max_restarts: 5,
+            },
+            compute: ComputeSettings {
+                lanes: 0,
+                chunk_rays: 256,
+            },
+        }
+    }
+
+    /// What the scene requires, on a CPU: instant-ngp's hash grid (16 levels x 2 features,
+    /// 2^17 entries, resolutions 16 to 512) over a box from the cameras, a one-layer 64-wide
+    /// density network and a colour branch of 64 on degree-4 spherical harmonics, rays
+    /// marched through a 64^3 occupancy grid at a step of one pixel's footprint (measured: at
+    /// lego 200x200, 1/128 of the box diagonal, 3.5 pixels, held out 27.0 dB in 10 minutes;
+    /// the footprint, 29.9 dB), no fine network, 2048 rays per step at a learning rate of
+    /// 1e-2 (instant-ngp's).
+    pub fn fast() -> Self {
+        let mut c = Self::tiny();
+        c.preset = Preset::Fast;
+        c.network.width = 64;
+        c.network.depth = 1;
+        c.network.density = DensityActivation::Softplus;
+        c.sampling.fine_samples = 0;
+        c.optimizer.rays_per_step = 2048;
+        c.optimizer.learning_rate = 1e-2;
+        c.optimizer.lr_decay_steps = 10_000.0;
+        c.schedule.eval_every = 100;
+        c.schedule.centre_crop_steps = 0;
+        c.schedule.restart_check_step = 0;
+        c.encoding.position = PositionKind::Hash;
+        c.encoding.direction = DirectionKind::Sh;
+        c.occupancy.enabled = true;
+        c
+    }
+
+    /// The original NeRF: 8 x 256 with a skip after layer 4, view directions, 64 + 128
+    /// samples, 1024 rays per step, raw density noise 1, centre crop for 500 steps.
+    pub fn paper() -> Self {
+        let mut c = Self::tiny();
+        c.preset = Preset::Paper;
+        c.network.width = 256;
+        c.network.depth = 8;
+        c.network.skips = vec![4];
+        c.network.colour_width = 128;
+        c.sampling.coarse_samples = 64;
+        c.sampling.fine_samples = 128;
+        c.sampling.raw_noise_std = 1.0;
+        c.schedule.centre_crop_steps = 500;
+        c.schedule.eval_every = 100;
+        c.schedule.checkpoint_every = 100;
+        c.schedule.restart_check_step = 0;
+        c.optimizer.learning_rate = 5e-4;
+        c.optimizer.lr_decay_steps = 250_000.0;
+        c
+    }
+
+    /// Applies a TOML file's settings (sectioned as `config.toml`, or flat) over this one.
+    ///
+    /// # Errors
+    /// [`TrainError::Config`] naming the file: unreadable, not TOML, an unknown key, a
+    /// wrong type or a value [`TrainConfig::validate`] refuses.
+    pub fn merge_file(self, path: &Path) -> Result<Self, TrainError> {
+        let named = |m: String| config_error(format!("{}: {m}", path.display()));
+        let text = std::fs::read_to_string(path).map_err(|e| named(format!("cannot read: {e}")))?;
+        let table: toml::Table = text
+            .parse()
+            .map_err(|e| named(format!("not a TOML file: {e}")))?;
+        self.merge(table).map_err(|e| named(e.to_string()))
+    }
+
+    /// Applies `key=value`: a TOML value (`width=64`, `skips=[2]`, `density="softplus"`; a
+    /// bare word is taken as a string) to `section.key` or a key alone.
+    ///
+    /// # Errors
+    /// [`TrainError::Config`] quoting the assignment.
+    pub fn set(self, assignment: &str) -> Result<Self, TrainError> {
+        let quoted = |m: String| config_error(format!("--set {assignment:?}: {m}"));
+        let Some((key, value)) = assignment.split_once('=') else {
+            return Err(quoted("expected key=value".into()));
+        };
+        let (key, value) = (key.trim(), value.trim());
+        let field = field_of(key).ok_or_else(|| quoted(unknown(key).to_string()))?;
+        let parse = |v: String| {
+            format!("v = {v}")
+                .parse::<toml::Table>()
+                .ok()
+                .and_then(|mut t| t.remove("v"))
+        };
+        let value = parse(value.to_owned())
+            .or_else(|| parse(format!("{value:?}")))
+            .ok_or_else(|| quoted("not a TOML value".into()))?;
+        self.apply(vec![(field, value)])
+            .map_err(|e| quoted(e.to_string()))
+    }
+
+    fn merge(self, overrides: toml::Table) -> Result<Self, TrainError> {
+        self.apply(flatten(overrides)?)
+    }
+
+    fn apply(self, overrides: Vec<(&'static Field, toml::Value)>) -> Result<Self, TrainError> {
+        let mut table = toml::Table::try_from(&self)
+            .map_err(|e| config_error(format!("cannot serialise the settings: {e}")))?;
+        for (field, value) in overrides {
+            insert(&mut table, field.path, value)?;
+        }
+        let merged: Self = table
+            .try_into()
+            .map_err(|e| config_error(format!("wrong type for a setting: {e}")))?;
+        merged.validate()?;
+        Ok(merged)
+    }
+
+    /// A configuration written flat (nerf-rs before sections, in checkpoints' training
+    /// state): the keys applied over their preset.
+    ///
+    /// # Errors
+    /// [`TrainError::Config`] for a key or value that does not fit.
+    pub fn from_flat_json(value: &serde_json::Value) -> Result<Self, TrainError> {
+        let table: toml::Table = toml::Table::try_from(value)
+            .map_err(|e| config_error(format!("the flat settings are not a table: {e}")))?;
+        let preset = match table.get("preset").and_then(|p| p.as_str()) {
+            Some(name) => Preset::from_name(name)?,
+            None => Preset::Tiny,
+        };
+        preset.config().merge(table)
+    }
+
+    /// Checks every setting.
+    ///
+    /// # Errors
+    /// [`TrainError::Config`] naming the setting.
+    pub fn validate(&self) -> Result<(), TrainError> {
+        let bad = |m: String| Err(config_error(m));
+        let positive = [
+            ("width", self.network.width),
+            ("depth", self.network.depth),
+            ("coarse_samples", self.sampling.coarse_samples),
+            ("rays_per_step", self.optimizer.rays_per_step),
+            ("chunk_rays", self.compute.chunk_rays),
+            ("downscale", self.schedule.downscale as usize),
+        ];
+        if let Some((name, _)) = positive.iter().find(|(_, v)| *v == 0) {
+            return bad(format!("{name} must be at least 1"));
+        }
+        let o = &self.optimizer;
+        if !(o.learning_rate.is_finite() && o.learning_rate > 0.0) {
+            return bad(format!("learning_rate {} must be positive", o.learning_rate));
+        }
+        let s = &self.schedule;
+        if !(s.minutes >= 0.0 && s.minutes.is_finite()) {
+            return bad(format!("minutes {} must be >= 0", s.minutes));
+        }
+        if !(0.0 < s.centre_crop_fraction && s.centre_crop_fraction <= 1.0) {
+            return bad("centre_crop_fraction must lie in (0, 1]".into());
+        }
+        let p = &self.sampling;
+        if !(p.near >= 0.0 && p.far >= 0.0) || (p.far > 0.0 && p.far <= p.near) {
+            return bad(format!(
+                "near {} and far {}: need 0 <= near < far (0 = from the data)",
+                p.near, p.far
+            ));
+        }
+        let oc = &self.occupancy;
+        if oc.enabled && (oc.resolution == 0 || oc.max_samples == 0) {
+            return bad("occupancy_resolution and max_samples must be at least 1".into());
+        }
+        let e = &self.encoding;
+        if e.position_frequencies == 0 && !e.include_input {
+            return bad(
+                "position_frequencies = 0 needs include_input = true (the unencoded model)".into(),
+            );
+        }
+        Ok(())
+    }
+
+    /// The configuration as TOML in sections, each setting's documentation above it.
+    ///
+    /// # Errors
+    /// [`TrainError::Config`] if a setting cannot be written (never for a valid config).
+    pub fn to_documented_toml(&self) -> Result<String, TrainError> {
+        let table = toml::Table::try_from(self)
+            .map_err(|e| config_error(format!("cannot serialise the settings: {e}")))?;
+        let mut out = String::from(
+            "# nerf-rs training configuration. Edit and pass with --config, or override one\n\
+             # setting with --set section.key=value (or --set key=value).\n",
+        );
+        let mut section = "";
+        for field in FIELDS {
+            let (sec, key) = field.path.split_once('.').unwrap_or(("", field.path));
+            let value = match sec {
+                "" => table.get(key),
+                s => table.get(s).and_then(|t| t.get(key)),
+            }
+            .ok_or_else(|| {
+                config_error(format!("setting {} missing from the serialised config", field.path))
+            })?;
+            if sec != section {
+                out.push_str(&format!("\n[{sec}]\n"));
+                section = sec;
+            }
+            out.push_str(&format!("\n# {}\n{key} = {value}\n", field.doc));
+        }
+        Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    fn leaves(table: &toml::Table) -> usize {
+        table
+            .values()
+            .map(|v| match v {
+                toml::Value::Table(t) => leaves(t),
+                _ => 1,
+            })
+            .sum()
+    }
+
+    #[test]
+    fn every_field_is_documented_and_the_file_reads_back() {
+        for config in Preset::ALL.map(Preset::config) {
+            let table = toml::Table::try_from(&config).unwrap();
+            assert_eq!(leaves(&table), FIELDS.len());
+            let text = config.to_documented_toml().unwrap();
+            let back: TrainConfig = toml::from_str(&text).unwrap();
+            assert_eq!(back, config);
+            // A file of the flat layout merges to the same settings.
+            let flat: String = FIELDS
+                .iter()
+                .map(|f| {
+                    let (s, k) = f.path.split_once('.').unwrap_or(("", f.path));
+                    let v = if s.is_empty() { &table[k] } else { &table[s][k] };
+                    format!("{} = {v}\n", f.flat)
+                })
+                .collect();
+            let merged = TrainConfig::tiny().merge(flat.parse().unwrap()).unwrap();
+            assert_eq!(merged, config);
+        }
+    }
+
+    #[test]
+    fn overrides_apply_by_path_or_flat_key_and_typos_are_refused() {
+        let c = TrainConfig::tiny()
+            .set("width=64")
+            .unwrap()
+            .set("network.density=softplus")
+            .unwrap()
+            .set("skips = [1]")
+            .unwrap()
+            .set("occupancy_grid=true")
+            .unwrap();
+        assert_eq!(
+            (c.network.width, c.network.density, c.network.skips.clone()),
+            (64, DensityActivation::Softplus, vec![1])
+        );
+        assert!(c.occupancy.enabled);
+        let err = TrainConfig::tiny().set("widht=64").unwrap_err().to_string();
+        assert!(err.contains("unknown setting \"widht\""), "{err}");
+        let err = TrainConfig::tiny().set("width=\"wide\"").unwrap_err().to_string();
+        assert!(err.contains("wrong type"), "{err}");
+        assert!(TrainConfig::tiny().set("density=sigmoid").is_err());
+        assert!(TrainConfig::tiny().set("width=0").is_err());
+        assert!(Preset::from_name("huge").is_err());
+    }
+
+    #[test]
+    fn flat_json_of_old_checkpoints_reads() {
+        let flat = serde_json::json!({
+            "preset": "fast", "width": 32, "occupancy_grid": true, "position_encoding": "hash",
+            "direction_encoding": "sh", "density": "softplus", "lanes": 2
+        });
+        let c = TrainConfig::from_flat_json(&flat).unwrap();
+        assert_eq!(c.preset, Preset::Fast);
+        assert_eq!((c.network.width, c.compute.lanes), (32, 2));
+        assert!(TrainConfig::from_flat_json(&serde_json::json!({"bogus": 1})).is_err());
+    }
+}

@@ -1,0 +1,50 @@
+//! The error type of this crate.
+
+/// What an observer may fail with (the CLI's log file, a plot).
+pub type ObserverError = Box<dyn std::error::Error + Send + Sync>;
+
+/// What went wrong while configuring, training or evaluating.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum TrainError {
+    /// A setting that does not read or does not fit.
+    #[error("{0}")]
+    Config(String),
+    /// A dataset that cannot be trained on (no training or held-out views, no valid ray).
+    #[error("{0}")]
+    Data(String),
+    /// The loss or a gradient went non-finite or blew up; training stopped at `step`.
+    #[error(
+        "training diverged at step {step} (restart {restart}): {cause}; {kept}; try a lower learning_rate (now {learning_rate})"
+    )]
+    Diverged {
+        /// The step under way.
+        step: u64,
+        /// Restarts before it.
+        restart: u32,
+        /// What was seen.
+        cause: String,
+        /// Which checkpoint is kept.
+        kept: String,
+        /// The configured learning rate.
+        learning_rate: f64,
+    },
+    /// The model or its file.
+    #[error(transparent)]
+    Model(#[from] nerf_model::ModelError),
+    /// Rendering.
+    #[error(transparent)]
+    Render(#[from] nerf_render::RenderError),
+    /// The networks or the optimizer.
+    #[error(transparent)]
+    Mlp(#[from] nerf_mlp::MlpError),
+    /// A metric.
+    #[error(transparent)]
+    Metric(#[from] nerf_metrics::MetricError),
+    /// Reading an image.
+    #[error(transparent)]
+    Dataset(#[from] nerf_colmap::ColmapError),
+    /// An observer failed.
+    #[error("{0}")]
+    Observer(ObserverError),
+}

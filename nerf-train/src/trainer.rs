@@ -1,0 +1,859 @@
+//! The trainer: batches, the gradient step and Adam, occupancy updates, the loss watch,
+//! held-out PSNR, restarts and checkpoints, driven step by step or by [`Trainer::run`] with
+//! an [`Observer`].
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use nerf_colmap::{Dataset, TrainTestSplit};
+use nerf_encoding::HashGridConfig;
+use nerf_mlp::{Adam, AdamConfig, ExponentialDecay};
+use nerf_model::{
+    DirectionEncoding, MarchConfig, Model, ModelConfig, NetworkShape, Optimizers,
+    PositionEncoding, Saved, scaled_pose, scene_scale_for,
+};
+use nerf_render::{Aabb, Ray, RenderConfig, StepStats, TrainWorkspace, pixel_ray, ray_rng, train_step};
+use rand::Rng;
+
+use crate::config::{DirectionKind, PositionKind};
+use crate::{LogRow, LossWatch, ObserverError, TrainConfig, TrainError, TrainState};
+
+/// Steps whose rays per second the progress reports average.
+const RATE_WINDOW: usize = 20;
+
+/// What one step did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepReport {
+    /// The loss statistics.
+    pub stats: StepStats,
+    /// The learning rate it used.
+    pub learning_rate: f64,
+    /// Its wall-clock seconds (the gradient, Adam and any occupancy update).
+    pub seconds: f64,
+}
+
+/// Where a run stands, after each step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Progress {
+    /// Steps since the (re)start.
+    pub step: u64,
+    /// Restarts so far.
+    pub restart: u32,
+    /// Training seconds so far.
+    pub seconds: f64,
+    /// The step's loss.
+    pub loss: f64,
+    /// The step's batch PSNR.
+    pub train_psnr: f64,
+    /// The latest held-out PSNR of this (re)start.
+    pub heldout_psnr: Option<f64>,
+    /// Rays per second over the last steps.
+    pub rays_per_second: f64,
+    /// Network queries per ray in the step.
+    pub samples_per_ray: f64,
+    /// The occupied fraction of the occupancy grid, when marching.
+    pub occupancy: Option<f32>,
+}
+
+/// A restart: held-out PSNR below the configured floor at the check step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Restart {
+    /// The check step.
+    pub step: u64,
+    /// The held-out PSNR seen.
+    pub psnr: f64,
+    /// The floor it missed.
+    pub min_psnr: f64,
+    /// The seed the fresh initialisation uses.
+    pub next_seed: u64,
+}
+
+/// A checkpoint written, or deferred while the loss is rising.
+#[derive(Debug, Clone, PartialEq)]
+pub enum CheckpointEvent {
+    /// Written to this file at this step.
+    Saved {
+        /// The file.
+        path: PathBuf,
+        /// The step.
+        step: u64,
+    },
+    /// Not written at this step: the loss is rising (the last one is kept).
+    Deferred {
+        /// The step.
+        step: u64,
+    },
+}
+
+/// Receives what a run does. Every method has a default that does nothing.
+pub trait Observer {
+    /// After every step.
+    fn on_step(&mut self, _progress: &Progress) -> Result<(), ObserverError> {
+        Ok(())
+    }
+    /// A row of the training log (every `log_every` steps, the first step, evaluations).
+    fn on_log(&mut self, _row: &LogRow) -> Result<(), ObserverError> {
+        Ok(())
+    }
+    /// A held-out evaluation during training (after its log row).
+    fn on_evaluation(&mut self, _progress: &Progress) -> Result<(), ObserverError> {
+        Ok(())
+    }
+    /// A checkpoint written or deferred.
+    fn on_checkpoint(&mut self, _event: &CheckpointEvent) -> Result<(), ObserverError> {
+        Ok(())
+    }
+    /// A restart from a fresh initialisation.
+    fn on_restart(&mut self, _restart: &Restart) -> Result<(), ObserverError> {
+        Ok(())
+    }
+    /// Asked before every step: stop now (Ctrl-C), saving a checkpoint.
+    fn should_stop(&mut self) -> bool {
+        false
+    }
+}
+
+/// The observer that observes nothing.
+impl Observer for () {}
+
+/// How long [`Trainer::run`] trains: steps since the (re)start and training seconds (each 0
+/// for no limit; at least one must be set).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Budget {
+    /// Steps.
+    pub steps: u64,
+    /// Training seconds (steps only; evaluations and checkpoints come on top).
+    pub seconds: f64,
+}
+
+impl Budget {
+    /// The configuration's `steps` and `minutes`.
+    pub fn of(config: &TrainConfig) -> Self {
+        Self {
+            steps: config.schedule.steps,
+            seconds: config.schedule.minutes * 60.0,
+        }
+    }
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RunSummary {
+    /// Steps since the last (re)start.
+    pub steps: u64,
+    /// Training seconds, across restarts and resumes.
+    pub seconds: f64,
+    /// Restarts.
+    pub restarts: u32,
+    /// Rays per step.
+    pub rays_per_step: usize,
+    /// Stopped by the observer (a checkpoint was saved; resume to continue).
+    pub interrupted: bool,
+    /// The final held-out PSNR over `eval_views` views (none when interrupted).
+    pub heldout_psnr: Option<f64>,
+    /// Views that PSNR is over.
+    pub heldout_views: usize,
+}
+
+/// The width of one training pixel at the scene box's centre, in model units: the median
+/// over the training cameras of distance / focal length. Marching at this step samples the
+/// scene as finely as the images resolve it, and no finer.
+fn pixel_footprint(data: &Dataset, train_views: &[usize], scale: f64, aabb: &Aabb) -> f32 {
+    let centre: [f64; 3] = std::array::from_fn(|i| 0.5 * f64::from(aabb.min[i] + aabb.max[i]));
+    let mut widths: Vec<f64> = train_views
+        .iter()
+        .map(|&i| {
+            let v = &data.views[i];
+            let p = v.c2w.position().coords * scale;
+            let d =
+                ((p.x - centre[0]).powi(2) + (p.y - centre[1]).powi(2) + (p.z - centre[2]).powi(2))
+                    .sqrt();
+            d / v.intrinsics.fx.min(v.intrinsics.fy)
+        })
+        .filter(|w| w.is_finite() && *w > 0.0)
+        .collect();
+    widths.sort_by(f64::total_cmp);
+    match widths.get(widths.len() / 2) {
+        Some(&w) => w as f32,
+        None => aabb.diagonal() / 128.0,
+    }
+}
+
+/// The model settings for a configuration on a dataset: bounds and scene scale, the scene
+/// box from the training cameras, encodings, marching.
+///
+/// # Errors
+/// [`TrainError::Render`] when no scene box can be found.
+pub fn model_config_for(
+    c: &TrainConfig,
+    data: &Dataset,
+    train_views: &[usize],
+) -> Result<ModelConfig, TrainError> {
+    let s = &c.sampling;
+    let near = if s.near > 0.0 { s.near } else { data.near };
+    let far = if s.far > 0.0 { s.far } else { data.far };
+    // Everything below is in model units.
+    let scale = scene_scale_for(far);
+    let (near, far) = (near * scale, far * scale);
+    let hash = c.encoding.position == PositionKind::Hash;
+    let aabb = if hash || c.occupancy.enabled {
+        let cameras: Vec<_> = train_views
+            .iter()
+            .map(|&i| {
+                let v = &data.views[i];
+                (scaled_pose(&v.c2w, scale), v.intrinsics)
+            })
+            .collect();
+        Some(nerf_render::scene_bounds(
+            &cameras,
+            near,
+            far,
+            s.bounds_fraction,
+        )?)
+    } else {
+        None
+    };
+    let e = &c.encoding;
+    let position_encoding = match (&aabb, hash) {
+        (Some(b), true) => PositionEncoding::HashGrid(HashGridConfig {
+            levels: e.hash_levels,
+            features: e.hash_features,
+            log2_table_size: e.hash_log2_table_size,
+            base_resolution: e.hash_base_resolution,
+            finest_resolution: e.hash_finest_resolution,
+            aabb_min: b.min.map(f64::from),
+            aabb_max: b.max.map(f64::from),
+        }),
+        _ => PositionEncoding::Frequency {
+            frequencies: e.position_frequencies,
+            include_input: e.include_input,
+        },
+    };
+    let o = &c.occupancy;
+    let march = match &aabb {
+        Some(b) if o.enabled => Some(MarchConfig {
+            aabb_min: b.min,
+            aabb_max: b.max,
+            resolution: o.resolution,
+            step: if o.march_steps > 0 {
+                b.diagonal() / o.march_steps as f32
+            } else {
+                pixel_footprint(data, train_views, scale, b)
+            },
+            max_samples: o.max_samples,
+        }),
+        _ => None,
+    };
+    Ok(ModelConfig {
+        position_encoding,
+        direction_encoding: match e.direction {
+            DirectionKind::Sh => DirectionEncoding::SphericalHarmonics { degree: 4 },
+            DirectionKind::Frequency => DirectionEncoding::Frequency {
+                frequencies: e.direction_frequencies,
+                include_input: e.include_input,
+            },
+        },
+        density: c.network.density,
+        near: near as f32,
+        far: far as f32,
+        coarse_samples: s.coarse_samples,
+        fine_samples: if o.enabled { 0 } else { s.fine_samples },
+        background: data.background,
+        pixel_offset: nerf_render::PIXEL_CENTRE,
+        march,
+        scene_scale: scale,
+    })
+}
+
+/// The networks' shape of a configuration.
+pub fn network_shape(c: &TrainConfig) -> NetworkShape {
+    NetworkShape {
+        width: c.network.width,
+        depth: c.network.depth,
+        skips: c.network.skips.clone(),
+        colour_width: c.network.colour_width,
+        view_directions: c.network.view_directions,
+        fine: c.sampling.fine_samples > 0 && !c.occupancy.enabled,
+    }
+}
+
+fn fresh_optimizers(c: &TrainConfig, model: &Model) -> Result<Optimizers, TrainError> {
+    let adam = AdamConfig {
+        learning_rate: c.optimizer.learning_rate,
+        beta2: c.optimizer.adam_beta2,
+        epsilon: c.optimizer.adam_epsilon,
+        ..AdamConfig::default()
+    };
+    let encoding = model.position_encoding().num_params();
+    Ok(Optimizers {
+        coarse: Some(Adam::new(adam, model.coarse().num_params())?),
+        fine: match model.fine() {
+            Some(f) => Some(Adam::new(adam, f.num_params())?),
+            None => None,
+        },
+        position_encoding: if encoding > 0 {
+            Some(Adam::new(adam, encoding)?)
+        } else {
+            None
+        },
+    })
+}
+
+fn checked_split(data: &Dataset, source: &Path) -> Result<TrainTestSplit, TrainError> {
+    let split = data.train_test_split();
+    if split.train.is_empty() {
+        return Err(TrainError::Data(format!(
+            "{}: no training views",
+            source.display()
+        )));
+    }
+    if split.test.is_empty() {
+        return Err(TrainError::Data(format!(
+            "{}: no held-out views (the test split is empty)",
+            source.display()
+        )));
+    }
+    Ok(split)
+}
+
+/// A training run: the model, its optimizers, the state, the dataset and its split.
+pub struct Trainer {
+    model: Model,
+    optimizers: Optimizers,
+    state: TrainState,
+    data: Dataset,
+    split: TrainTestSplit,
+    workspace: TrainWorkspace,
+    checkpoint: Option<PathBuf>,
+    /// The (restart, step) of the last checkpoint written or resumed from.
+    saved: Option<(u32, u64)>,
+}
+
+impl std::fmt::Debug for Trainer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Trainer")
+            .field("state", &self.state)
+            .field("model", &self.model)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Trainer {
+    /// A fresh run of `config` on `data` (loaded from `source`, recorded for evaluation):
+    /// networks initialised from the seed, the scene box from the training cameras.
+    ///
+    /// # Errors
+    /// [`TrainError::Config`] for a configuration [`TrainConfig::validate`] refuses,
+    /// [`TrainError::Data`] for a dataset without training or held-out views, and the
+    /// model's errors.
+    pub fn new(
+        config: TrainConfig,
+        data: Dataset,
+        source: impl Into<PathBuf>,
+    ) -> Result<Self, TrainError> {
+        config.validate()?;
+        let source = source.into();
+        let split = checked_split(&data, &source)?;
+        let model_config = model_config_for(&config, &data, &split.train)?;
+        let lanes = if config.compute.lanes > 0 {
+            config.compute.lanes
+        } else {
+            rayon::current_num_threads()
+        };
+        let model = Model::init(model_config, &network_shape(&config), config.schedule.seed)?;
+        let optimizers = fresh_optimizers(&config, &model)?;
+        Ok(Self {
+            model,
+            optimizers,
+            state: TrainState {
+                config,
+                step: 0,
+                restarts: 0,
+                seconds: 0.0,
+                lanes,
+                data: source,
+                watch: LossWatch::default(),
+            },
+            data,
+            split,
+            workspace: TrainWorkspace::new(lanes),
+            checkpoint: None,
+            saved: None,
+        })
+    }
+
+    /// Continues a checkpoint of a run (its model, optimizers and state, from
+    /// `Model::load_checkpoint`) on `data`, which must be the same dataset at the state's
+    /// downscale. The run then repeats an uninterrupted run's losses exactly.
+    ///
+    /// # Errors
+    /// [`TrainError::Config`] for a checkpoint without a training state or optimizers, and
+    /// as [`Trainer::new`] for the dataset.
+    pub fn resume(saved: Saved, data: Dataset) -> Result<Self, TrainError> {
+        let state = TrainState::from_json(&saved.train)?;
+        Self::resume_with(saved, state, data)
+    }
+
+    /// [`Trainer::resume`] with the state already read (and perhaps its budget extended).
+    ///
+    /// # Errors
+    /// As [`Trainer::resume`].
+    pub fn resume_with(
+        saved: Saved,
+        state: TrainState,
+        data: Dataset,
+    ) -> Result<Self, TrainError> {
+        state.config.validate()?;
+        if saved.optimizers.coarse.is_none() {
+            return Err(TrainError::Config(
+                "the checkpoint has no optimizer state to resume from".into(),
+            ));
+        }
+        let split = checked_split(&data, &state.data)?;
+        let lanes = state.lanes.max(1);
+        let resumed = (state.restarts, state.step);
+        Ok(Self {
+            model: saved.model,
+            optimizers: saved.optimizers,
+            state,
+            data,
+            split,
+            workspace: TrainWorkspace::new(lanes),
+            checkpoint: None,
+            saved: Some(resumed),
+        })
+    }
+
+    /// Writes checkpoints to `path` during [`Trainer::run`] (every `checkpoint_every` steps
+    /// while the loss is healthy, at the end, and when stopped).
+    pub fn with_checkpoint(mut self, path: impl Into<PathBuf>) -> Self {
+        self.checkpoint = Some(path.into());
+        self
+    }
+
+    /// The model.
+    pub fn model(&self) -> &Model {
+        &self.model
+    }
+
+    /// The model, to change it (e.g. `marcher_mut().set_dense`).
+    pub fn model_mut(&mut self) -> &mut Model {
+        &mut self.model
+    }
+
+    /// The state (configuration, step, restarts, seconds).
+    pub fn state(&self) -> &TrainState {
+        &self.state
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &TrainConfig {
+        &self.state.config
+    }
+
+    /// The dataset.
+    pub fn data(&self) -> &Dataset {
+        &self.data
+    }
+
+    /// The training and held-out views.
+    pub fn split(&self) -> &TrainTestSplit {
+        &self.split
+    }
+
+    /// The checkpoint file, if any.
+    pub fn checkpoint(&self) -> Option<&Path> {
+        self.checkpoint.as_deref()
+    }
+
+    fn render_config(&self) -> RenderConfig {
+        let c = &self.state.config;
+        RenderConfig {
+            perturb: c.sampling.perturb,
+            raw_noise_std: c.sampling.raw_noise_std,
+            chunk_rays: c.compute.chunk_rays,
+            ..self.model.render_config()
+        }
+    }
+
+    /// The learning rate of the current step.
+    pub fn learning_rate(&self) -> f64 {
+        let o = &self.state.config.optimizer;
+        ExponentialDecay {
+            initial: o.learning_rate,
+            rate: o.lr_decay_rate,
+            decay_steps: o.lr_decay_steps,
+        }
+        .learning_rate(self.state.step)
+    }
+
+    /// The step's rays and target colours: pixels drawn uniformly over the training images
+    /// (inside the centre crop during the first steps), from the stream (seed, step).
+    fn batch(&self) -> (Vec<Ray>, Vec<[f32; 3]>) {
+        let c = &self.state.config;
+        let n = c.optimizer.rays_per_step;
+        let mut rng = ray_rng(self.state.seed() ^ 0x00ba_7c4e_5eed, self.state.step);
+        let crop = self.state.step < c.schedule.centre_crop_steps;
+        let fraction = c.schedule.centre_crop_fraction;
+        let mut rays = Vec::with_capacity(n);
+        let mut targets = Vec::with_capacity(n);
+        let offset = self.model.config().pixel_offset;
+        let train = &self.split.train;
+        let mut misses = 0usize;
+        while rays.len() < n {
+            let view = train[rng.random_range(0..train.len())];
+            let v = &self.data.views[view];
+            let (w, h) = (v.intrinsics.width, v.intrinsics.height);
+            let range = |n: u32| {
+                if crop {
+                    let side = ((f64::from(n) * fraction).round() as u32).max(1);
+                    let start = (n - side) / 2;
+                    start..start + side
+                } else {
+                    0..n
+                }
+            };
+            let x = rng.random_range(range(w));
+            let y = rng.random_range(range(h));
+            match pixel_ray(&self.model.to_model(&v.c2w), &v.intrinsics, x, y, offset) {
+                Some(ray) => {
+                    let img = &self.data.images[view];
+                    let (x, y) = (x as usize, y as usize);
+                    rays.push(ray);
+                    targets.push([img[[y, x, 0]], img[[y, x, 1]], img[[y, x, 2]]]);
+                }
+                // A pixel whose distortion cannot be inverted; give up on pathological
+                // cameras rather than loop forever.
+                None => {
+                    misses += 1;
+                    if misses > 100 * n {
+                        break;
+                    }
+                }
+            }
+        }
+        (rays, targets)
+    }
+
+    /// Mean PSNR of the first `eval_views` held-out views.
+    ///
+    /// # Errors
+    /// Rendering and metric errors.
+    pub fn heldout_psnr(&self) -> Result<f64, TrainError> {
+        let views: Vec<usize> = self
+            .split
+            .test
+            .iter()
+            .take(self.state.config.schedule.eval_views.max(1))
+            .copied()
+            .collect();
+        let mut sum = 0.0;
+        for &i in &views {
+            let v = &self.data.views[i];
+            let r = self.model.render_view(&v.c2w, &v.intrinsics, 1)?;
+            sum += nerf_metrics::psnr(&r.rgb.view(), &self.data.images[i].view())?;
+        }
+        Ok(sum / views.len() as f64)
+    }
+
+    /// A divergence found during the step under way.
+    fn diverged(&self, cause: &str) -> TrainError {
+        self.diverged_at(self.state.step + 1, cause)
+    }
+
+    fn diverged_at(&self, step: u64, cause: &str) -> TrainError {
+        let kept = match (&self.checkpoint, self.saved) {
+            (Some(p), Some((restart, step))) if p.is_file() => format!(
+                "the last good checkpoint {} (step {step}, restart {restart}) is kept",
+                p.display()
+            ),
+            (Some(p), _) if p.is_file() => format!("the checkpoint {} is kept", p.display()),
+            _ => "no checkpoint had been written yet".into(),
+        };
+        TrainError::Diverged {
+            step,
+            restart: self.state.restarts,
+            cause: cause.to_owned(),
+            kept,
+            learning_rate: self.state.config.optimizer.learning_rate,
+        }
+    }
+
+    /// One optimisation step: a batch, the gradient through the renderer, Adam on every
+    /// trainable part (the encoding is shared by the coarse and fine networks, so their
+    /// gradients are summed first), and the occupancy grid's update when it is due.
+    ///
+    /// # Errors
+    /// [`TrainError::Diverged`] for a non-finite loss or gradient or a loss blow-up (the
+    /// parameters are left as they were), [`TrainError::Data`] when no pixel gives a ray.
+    pub fn step(&mut self) -> Result<StepReport, TrainError> {
+        let start = Instant::now();
+        let (rays, targets) = self.batch();
+        if rays.is_empty() {
+            return Err(TrainError::Data(
+                "no pixel of the training images gives a valid ray (check the camera distortion)"
+                    .into(),
+            ));
+        }
+        let config = self.render_config();
+        let seed = self
+            .state
+            .seed()
+            .wrapping_mul(0x9e37_79b9_7f4a_7c15)
+            .wrapping_add(self.state.step);
+        let stats = {
+            let coarse = self.model.field(self.model.coarse());
+            let fine = self.model.fine().map(|f| self.model.field(f));
+            train_step(
+                &coarse,
+                fine.as_ref(),
+                &rays,
+                &targets,
+                &config,
+                seed,
+                &mut self.workspace,
+            )
+        };
+        let stats = stats.map_err(|e| self.diverged(&e.to_string()))?;
+        if !stats.loss.is_finite() {
+            return Err(self.diverged(&format!("the loss is {}", stats.loss)));
+        }
+        if let Some(blow_up) = self.state.watch.observe(stats.loss) {
+            return Err(self.diverged(&blow_up));
+        }
+        let lr = self.learning_rate();
+        if let Err(e) = self.apply_gradients(lr) {
+            return Err(self.diverged(&e.to_string()));
+        }
+        self.state.step += 1;
+        let every = self.state.config.occupancy.every.max(1);
+        if self.model.marcher().is_some() && self.state.step.is_multiple_of(every) {
+            self.update_occupancy()?;
+        }
+        let seconds = start.elapsed().as_secs_f64();
+        self.state.seconds += seconds;
+        Ok(StepReport {
+            stats,
+            learning_rate: lr,
+            seconds,
+        })
+    }
+
+    fn apply_gradients(&mut self, lr: f64) -> Result<(), TrainError> {
+        let ws = &mut self.workspace;
+        // The encoding is shared by the coarse and fine fields.
+        if !ws.fine.position_encoding.is_empty() {
+            let fine = std::mem::take(&mut ws.fine.position_encoding);
+            for (a, b) in ws.coarse.position_encoding.iter_mut().zip(&fine) {
+                *a += b;
+            }
+        }
+        let o = &mut self.optimizers;
+        let Some(coarse) = o.coarse.as_mut() else {
+            return Err(TrainError::Config("no optimizer state".into()));
+        };
+        coarse.step(self.model.coarse_mut().params_mut(), &ws.coarse.mlp, lr)?;
+        if let (Some(f), Some(a)) = (self.model.fine_mut(), o.fine.as_mut()) {
+            a.step(f.params_mut(), &ws.fine.mlp, lr)?;
+        }
+        if let Some(a) = o.position_encoding.as_mut() {
+            a.step_sparse(
+                self.model.position_encoding_params_mut(),
+                &ws.coarse.position_encoding,
+                lr,
+            )?;
+        }
+        Ok(())
+    }
+
+    /// Re-estimates the occupancy grid from the network's density at one random point per
+    /// cell (seeded by the step).
+    fn update_occupancy(&mut self) -> Result<(), TrainError> {
+        let Some(marcher) = self.model.marcher() else {
+            return Ok(());
+        };
+        let mut rng = ray_rng(self.state.seed() ^ 0x0cc0_9a4c, self.state.step);
+        let points = marcher.grid().sample_points(&mut rng);
+        let sigma = self.model.densities(&points)?;
+        let decay = self.state.config.occupancy.decay;
+        let updated = match self.model.marcher_mut() {
+            Some(m) => m.grid_mut().update(&sigma, decay),
+            None => return Ok(()),
+        };
+        let occupancy = updated.map_err(|e| self.diverged(&e.to_string()))?;
+        // An empty grid leaves no sample to train: final, unless the images are all
+        // background and the loss says so.
+        let loss = self.state.watch.smoothed.unwrap_or(1.0);
+        if occupancy == 0.0 && loss >= LossWatch::FLOOR {
+            return Err(self.diverged_at(
+                self.state.step,
+                &format!(
+                    "the density collapsed: every cell of the occupancy grid fell below the threshold, so no sample is left to train, while the loss is {loss:.5}"
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Writes the checkpoint (model, optimizers, state) to `path`, atomically.
+    ///
+    /// # Errors
+    /// The model file's errors.
+    pub fn save(&mut self, path: &Path) -> Result<(), TrainError> {
+        let train = serde_json::to_value(&self.state)
+            .map_err(|e| TrainError::Config(format!("cannot write the training state: {e}")))?;
+        self.model
+            .save_checkpoint(path, &self.optimizers, train)?;
+        if self.checkpoint.as_deref() == Some(path) {
+            self.saved = Some((self.state.restarts, self.state.step));
+        }
+        Ok(())
+    }
+
+    fn save_own(&mut self, observer: &mut impl Observer) -> Result<(), TrainError> {
+        if let Some(path) = self.checkpoint.clone() {
+            self.save(&path)?;
+            observer
+                .on_checkpoint(&CheckpointEvent::Saved {
+                    path,
+                    step: self.state.step,
+                })
+                .map_err(TrainError::Observer)?;
+        }
+        Ok(())
+    }
+
+    /// Fresh networks from the next seed.
+    fn restart(&mut self) -> Result<(), TrainError> {
+        self.state.restarts += 1;
+        self.state.step = 0;
+        self.state.watch = LossWatch::default();
+        let seed = self.state.seed();
+        self.model = Model::init(
+            self.model.config().clone(),
+            &network_shape(&self.state.config),
+            seed,
+        )?;
+        self.optimizers = fresh_optimizers(&self.state.config, &self.model)?;
+        Ok(())
+    }
+
+    /// Trains until `budget` is spent or the observer asks to stop: log rows, held-out
+    /// evaluations every `eval_every` steps, the restart check, checkpoints every
+    /// `checkpoint_every` steps (deferred while the loss is rising) and at the end; then the
+    /// final held-out PSNR.
+    ///
+    /// # Errors
+    /// [`TrainError::Config`] for a budget with neither steps nor seconds, the step's
+    /// errors (the last good checkpoint is kept), and the observer's.
+    pub fn run(
+        &mut self,
+        budget: Budget,
+        observer: &mut impl Observer,
+    ) -> Result<RunSummary, TrainError> {
+        if budget.steps == 0 && !(budget.seconds > 0.0) {
+            return Err(TrainError::Config(
+                "nothing to do: give --steps or --minutes".into(),
+            ));
+        }
+        let c = self.state.config.clone();
+        let rays_per_step = c.optimizer.rays_per_step;
+        let obs = |r: Result<(), ObserverError>| r.map_err(TrainError::Observer);
+        let mut window: Vec<f64> = Vec::new();
+        let mut last_heldout: Option<f64> = None;
+        let mut interrupted = false;
+        loop {
+            let done_steps = budget.steps > 0 && self.state.step >= budget.steps;
+            let done_time = budget.seconds > 0.0 && self.state.seconds >= budget.seconds;
+            if done_steps || done_time {
+                break;
+            }
+            if observer.should_stop() {
+                interrupted = true;
+                break;
+            }
+            let report = self.step()?;
+            window.push(report.seconds);
+            if window.len() > RATE_WINDOW {
+                window.remove(0);
+            }
+            let stats = report.stats;
+            let step = self.state.step;
+            let s = &c.schedule;
+            let eval_now = (s.eval_every > 0 && step % s.eval_every == 0)
+                || (s.restart_check_step > 0 && step == s.restart_check_step);
+            let heldout = if eval_now {
+                let p = self.heldout_psnr()?;
+                last_heldout = Some(p);
+                Some(p)
+            } else {
+                None
+            };
+            let samples_per_ray = stats.samples as f64 / rays_per_step as f64;
+            if step % s.log_every.max(1) == 0 || heldout.is_some() || step == 1 {
+                obs(observer.on_log(&LogRow {
+                    step,
+                    seconds: self.state.seconds,
+                    loss: stats.loss,
+                    train_psnr: stats.psnr(),
+                    heldout_psnr: heldout,
+                    learning_rate: report.learning_rate,
+                    restart: self.state.restarts,
+                    samples_per_ray,
+                }))?;
+            }
+            let progress = Progress {
+                step,
+                restart: self.state.restarts,
+                seconds: self.state.seconds,
+                loss: stats.loss,
+                train_psnr: stats.psnr(),
+                heldout_psnr: last_heldout,
+                rays_per_second: (window.len() * rays_per_step) as f64
+                    / window.iter().sum::<f64>(),
+                samples_per_ray,
+                occupancy: self.model.marcher().map(|m| m.grid().occupancy()),
+            };
+            obs(observer.on_step(&progress))?;
+            if let Some(p) = heldout {
+                obs(observer.on_evaluation(&progress))?;
+                if step == s.restart_check_step
+                    && p < s.restart_min_psnr
+                    && self.state.restarts < s.max_restarts
+                {
+                    obs(observer.on_restart(&Restart {
+                        step,
+                        psnr: p,
+                        min_psnr: s.restart_min_psnr,
+                        next_seed: self.state.seed() + 1,
+                    }))?;
+                    self.restart()?;
+                    last_heldout = None;
+                    continue;
+                }
+            }
+            if s.checkpoint_every > 0 && step % s.checkpoint_every == 0 {
+                if self.state.watch.healthy() {
+                    self.save_own(observer)?;
+                } else if self.checkpoint.is_some() {
+                    obs(observer.on_checkpoint(&CheckpointEvent::Deferred { step }))?;
+                }
+            }
+        }
+        self.save_own(observer)?;
+        let heldout_psnr = if interrupted {
+            None
+        } else {
+            Some(self.heldout_psnr()?)
+        };
+        Ok(RunSummary {
+            steps: self.state.step,
+            seconds: self.state.seconds,
+            restarts: self.state.restarts,
+            rays_per_step,
+            interrupted,
+            heldout_psnr,
+            heldout_views: c.schedule.eval_views.min(self.split.test.len()),
+        })
+    }
+}
