@@ -16,7 +16,12 @@ pub struct BenchArgs {
     #[arg(long)]
     data: PathBuf,
     /// Presets, comma-separated.
-    #[arg(long, value_enum, default_value = "tiny,fast,paper", value_delimiter = ',')]
+    #[arg(
+        long,
+        value_enum,
+        default_value = "tiny,fast,paper",
+        value_delimiter = ','
+    )]
     presets: Vec<nerf_train::Preset>,
     /// Training budgets in minutes, comma-separated.
     #[arg(long, default_value = "1,2,5,10", value_delimiter = ',')]

@@ -11,8 +11,8 @@ use ndarray::Array3;
 use nerf_pose::{CameraToWorld, Intrinsics, Move, Turn, fly, turn};
 
 use crate::files::{write_atomically, write_png};
-use nerf_model::Model;
 use crate::views::PoseFile;
+use nerf_model::Model;
 
 #[derive(Debug, clap::Args)]
 pub struct ExploreArgs {

@@ -96,7 +96,10 @@ fn apply_flags(args: &TrainArgs, c: &mut TrainConfig) -> Result<()> {
     }
     if let Some(seed) = args.seed {
         if args.resume && seed != s.seed {
-            bail!("--resume: the run was trained with --seed {}, not {seed}", s.seed);
+            bail!(
+                "--resume: the run was trained with --seed {}, not {seed}",
+                s.seed
+            );
         }
         s.seed = seed;
     }

@@ -518,8 +518,7 @@ pub fn render(args: &RenderArgs) -> Result<()> {
     Ok(())
 }
 
-type ViewWriter<'a> =
-    dyn Fn(&Path, &str, &CameraToWorld, &Intrinsics) -> Result<Rendered> + 'a;
+type ViewWriter<'a> = dyn Fn(&Path, &str, &CameraToWorld, &Intrinsics) -> Result<Rendered> + 'a;
 
 fn render_orbit(
     args: &RenderArgs,

@@ -211,7 +211,9 @@ fn scene(dir: &Path) {
     assert!(out.status.success());
 }
 
-const TRAIN: &[&str] = &["train", "--data", "scene", "--out", "run", "--steps", "1"];
+const TRAIN: &[&str] = &[
+    "train", "--data", "scene", "--out", "run", "--preset", "tiny", "--steps", "1",
+];
 
 #[test]
 fn r08_missing_image_file() {
@@ -349,7 +351,7 @@ fn r15_checkpoint_of_another_architecture() {
     let path = tmp.path().join("run/checkpoint.npz");
     let mut ckpt = nerf_mlp::load_checkpoint::<f32>(&path).unwrap();
     let mut meta: serde_json::Value = serde_json::from_str(&ckpt.metadata).unwrap();
-    meta["run"]["position_frequencies"] = serde_json::json!(4);
+    meta["model"]["position_encoding"]["frequencies"] = serde_json::json!(4);
     ckpt.metadata = meta.to_string();
     nerf_mlp::save_checkpoint(&path, &ckpt).unwrap();
     check(

@@ -26,6 +26,8 @@ fn trained(dir: &Path) -> PathBuf {
         &s(&scene),
         "--out",
         &s(&run),
+        "--preset",
+        "tiny",
         "--steps",
         "3",
         "--set",

@@ -14,6 +14,8 @@ fn scene(dir: &Path) -> String {
 
 /// Settings for a quick run.
 const SMALL: &[&str] = &[
+    "--preset",
+    "tiny",
     "--set",
     "width=32",
     "--set",

@@ -149,10 +149,7 @@ impl ModelConfig {
             return bad(format!("background {:?} is not finite", self.background));
         }
         if !(0.0..=1.0).contains(&self.pixel_offset) {
-            return bad(format!(
-                "pixel offset {}: need 0..=1",
-                self.pixel_offset
-            ));
+            return bad(format!("pixel offset {}: need 0..=1", self.pixel_offset));
         }
         if !(self.scene_scale.is_finite() && self.scene_scale > 0.0) {
             return bad(format!(

@@ -199,7 +199,9 @@ impl Model {
                             a.values.len()
                         )));
                     }
-                    model.position_encoding_params_mut().copy_from_slice(&a.values);
+                    model
+                        .position_encoding_params_mut()
+                        .copy_from_slice(&a.values);
                     optimizers.position_encoding = a.adam;
                     table = true;
                 }
@@ -215,14 +217,17 @@ impl Model {
         if let (Some(m), Some(d), Some(o)) = (model.marcher_mut(), density, occupied) {
             let grid = m.grid().clone();
             let occupied = o.iter().map(|&v| v > 0.5).collect();
-            *m.grid_mut() = grid.with_state(d, occupied).map_err(|e| {
-                file(format!("the occupancy grid: {e}"))
-            })?;
+            *m.grid_mut() = grid
+                .with_state(d, occupied)
+                .map_err(|e| file(format!("the occupancy grid: {e}")))?;
         }
         Ok(Saved {
             model,
             optimizers,
-            train: meta.get("train").cloned().unwrap_or(serde_json::Value::Null),
+            train: meta
+                .get("train")
+                .cloned()
+                .unwrap_or(serde_json::Value::Null),
         })
     }
 }

@@ -83,7 +83,12 @@ fn position_encoding(
         PositionEncoding::Frequency {
             frequencies,
             include_input,
-        } => Box::new(PositionalEncoding::new(3, *frequencies, *include_input, 1.0)?),
+        } => Box::new(PositionalEncoding::new(
+            3,
+            *frequencies,
+            *include_input,
+            1.0,
+        )?),
     })
 }
 
@@ -95,7 +100,12 @@ fn direction_encoding(config: &DirectionEncoding) -> Result<Box<dyn Encoding<f32
         DirectionEncoding::Frequency {
             frequencies,
             include_input,
-        } => Box::new(PositionalEncoding::new(3, *frequencies, *include_input, 1.0)?),
+        } => Box::new(PositionalEncoding::new(
+            3,
+            *frequencies,
+            *include_input,
+            1.0,
+        )?),
     })
 }
 
@@ -173,8 +183,10 @@ impl Model {
     /// As [`Model::new`], and the network's own checks of `shape`.
     pub fn init(config: ModelConfig, shape: &NetworkShape, seed: u64) -> Result<Self, ModelError> {
         config.validate()?;
-        let position_encoding =
-            position_encoding(&config.position_encoding, seed.wrapping_mul(2).wrapping_add(7))?;
+        let position_encoding = position_encoding(
+            &config.position_encoding,
+            seed.wrapping_mul(2).wrapping_add(7),
+        )?;
         let direction_dim = if shape.view_directions {
             direction_encoding(&config.direction_encoding)?.output_dim()
         } else {
@@ -363,17 +375,22 @@ impl Model {
             .map(|chunk| -> Result<Vec<f32>, ModelError> {
                 let p = Array2::from_shape_fn((chunk.len(), 3), |(i, c)| chunk[i][c]);
                 let enc = field.position_encoding.encode(&p.view())?;
-                let out = match field.direction_encoding {
-                    Some(d) => {
-                        let dirs = Array2::from_shape_fn((chunk.len(), 3), |(_, c)| {
-                            if c == 2 { 1.0 } else { 0.0 }
-                        });
-                        let de = d.encode(&dirs.view())?;
-                        field.mlp.forward(&enc.view(), Some(&de.view()))?
-                    }
-                    None => field.mlp.forward(&enc.view(), None)?,
-                };
-                Ok(out.density.iter().map(|&raw| activation.sigma(raw)).collect())
+                let out =
+                    match field.direction_encoding {
+                        Some(d) => {
+                            let dirs = Array2::from_shape_fn((chunk.len(), 3), |(_, c)| {
+                                if c == 2 { 1.0 } else { 0.0 }
+                            });
+                            let de = d.encode(&dirs.view())?;
+                            field.mlp.forward(&enc.view(), Some(&de.view()))?
+                        }
+                        None => field.mlp.forward(&enc.view(), None)?,
+                    };
+                Ok(out
+                    .density
+                    .iter()
+                    .map(|&raw| activation.sigma(raw))
+                    .collect())
             })
             .collect::<Result<_, _>>()?;
         Ok(chunks.concat())

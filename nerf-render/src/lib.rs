@@ -38,8 +38,8 @@ pub use composite::{
 };
 pub use error::RenderError;
 pub use occupancy::{
-    Aabb, MAX_MARCH_SAMPLES, MAX_OCCUPANCY_RESOLUTION, MAX_STEPS_PER_DIAGONAL, Marcher, OccupancyGrid,
-    scene_bounds,
+    Aabb, MAX_MARCH_SAMPLES, MAX_OCCUPANCY_RESOLUTION, MAX_STEPS_PER_DIAGONAL, Marcher,
+    OccupancyGrid, scene_bounds,
 };
 pub use rays::{PIXEL_CENTRE, PIXEL_CORNER, Ray, camera_rays, pixel_ray};
 pub use renderer::{EARLY_STOP_TRANSMITTANCE, Field, RenderConfig, RenderedRay, render_rays};

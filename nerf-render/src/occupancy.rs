@@ -187,7 +187,7 @@ impl OccupancyGrid {
                 "occupancy resolution {resolution}: must lie in 1..={MAX_OCCUPANCY_RESOLUTION}"
             )));
         }
-        if !(threshold >= 0.0) {
+        if threshold.is_nan() || threshold < 0.0 {
             return Err(RenderError::Invalid(format!(
                 "occupancy threshold {threshold}: must be >= 0"
             )));
@@ -424,8 +424,8 @@ impl Marcher {
         let mut t = start + jitter * dt;
         // Bounded even where `t += dt` no longer moves `t` (a far camera in f32); the margin
         // covers the rounding of the running sum, so that ordinary rays stop at `end`.
-        let steps = (1.125 * ((end - start) / dt).ceil() + 4.0).min(4.0 * MAX_STEPS_PER_DIAGONAL)
-            as usize;
+        let steps =
+            (1.125 * ((end - start) / dt).ceil() + 4.0).min(4.0 * MAX_STEPS_PER_DIAGONAL) as usize;
         for _ in 0..steps {
             if t >= end || out.len() >= self.max_samples {
                 break;
@@ -531,7 +531,11 @@ mod tests {
             assert!(Marcher::new(grid.clone(), step, 16).is_err(), "{step}");
         }
         assert!(Marcher::new(grid.clone(), 0.1, 0).is_err());
-        assert!(grid.clone().with_state(vec![0.0; 7], vec![true; 8]).is_err());
+        assert!(
+            grid.clone()
+                .with_state(vec![0.0; 7], vec![true; 8])
+                .is_err()
+        );
         // A camera so far away that `t += dt` cannot move `t` in f32: still terminates.
         let m = Marcher::new(grid, 1e-4 * 3f32.sqrt(), 16).unwrap();
         let far = Ray {

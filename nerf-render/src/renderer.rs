@@ -331,7 +331,12 @@ fn render_chunk(
                 .zip(&coarse_out)
                 .zip(rngs.iter_mut())
                 .map(|((t, c), rng)| {
-                    hierarchical(t, &c.weights, config.fine_samples, config.perturb.then_some(rng))
+                    hierarchical(
+                        t,
+                        &c.weights,
+                        config.fine_samples,
+                        config.perturb.then_some(rng),
+                    )
                 })
                 .collect();
             let (mut density, rgb) = query(field, rays, &t_fine)?;

@@ -124,7 +124,9 @@ pub fn hierarchical(
     rng: Option<&mut ChaCha8Rng>,
 ) -> Vec<f32> {
     let mids: Vec<f32> = t_coarse.windows(2).map(|w| 0.5 * (w[0] + w[1])).collect();
-    let inner = weights.get(1..weights.len().saturating_sub(1)).unwrap_or(&[]);
+    let inner = weights
+        .get(1..weights.len().saturating_sub(1))
+        .unwrap_or(&[]);
     merge_sorted(t_coarse, &sample_pdf(&mids, inner, n, rng))
 }
 
@@ -158,13 +160,19 @@ pub struct PlannedSamples {
 
 /// The coarse (or only) pass's samples for `rays`, drawing from `rngs` (one per ray). The
 /// one implementation the renderer and the training step share.
-pub fn plan_samples(config: &RenderConfig, rays: &[Ray], rngs: &mut [ChaCha8Rng]) -> PlannedSamples {
+pub fn plan_samples(
+    config: &RenderConfig,
+    rays: &[Ray],
+    rngs: &mut [ChaCha8Rng],
+) -> PlannedSamples {
     match &config.march {
         Some(m) => {
             let (t, steps) = rays
                 .iter()
                 .zip(rngs.iter_mut())
-                .map(|(ray, rng)| m.samples(ray, config.near, config.far, config.perturb.then_some(rng)))
+                .map(|(ray, rng)| {
+                    m.samples(ray, config.near, config.far, config.perturb.then_some(rng))
+                })
                 .unzip();
             PlannedSamples {
                 t,

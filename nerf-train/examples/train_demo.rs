@@ -10,7 +10,10 @@ struct Print;
 impl Observer for Print {
     fn on_evaluation(&mut self, p: &Progress) -> Result<(), nerf_train::ObserverError> {
         let psnr = p.heldout_psnr.unwrap_or(f64::NAN);
-        println!("step {} ({:.0} s): held-out PSNR {psnr:.2} dB", p.step, p.seconds);
+        println!(
+            "step {} ({:.0} s): held-out PSNR {psnr:.2} dB",
+            p.step, p.seconds
+        );
         Ok(())
     }
 }
@@ -19,7 +22,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let scene = nerf_scene::SceneConfig::default(); // 60 + 10 views of 64x64
     let data = nerf_scene::dataset(&scene);
     let mut trainer = Trainer::new(Preset::Fast.config(), data, "procedural scene")?;
-    let budget = Budget { steps: 0, seconds: 60.0 };
+    let budget = Budget {
+        steps: 0,
+        seconds: 60.0,
+    };
     let summary = trainer.run(budget, &mut Print)?;
     let test = trainer.split().test.clone();
     let report = evaluate(trainer.model(), trainer.data(), &test, 1)?;

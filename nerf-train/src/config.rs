@@ -275,57 +275,253 @@ const fn f(path: &'static str, flat: &'static str, doc: &'static str) -> Field {
 
 /// Every setting, in file order, with its documentation.
 pub const FIELDS: &[Field] = &[
-    f("preset", "preset", "The preset this configuration started from."),
-    f("network.width", "width", "Width of the network's trunk layers."),
+    f(
+        "preset",
+        "preset",
+        "The preset this configuration started from.",
+    ),
+    f(
+        "network.width",
+        "width",
+        "Width of the network's trunk layers.",
+    ),
     f("network.depth", "depth", "Number of trunk layers."),
-    f("network.skips", "skips", "Trunk layers after which the encoded position is concatenated again (the original: [4])."),
-    f("network.colour_width", "colour_width", "Width of the colour branch's hidden layer (view-direction networks)."),
-    f("network.view_directions", "view_directions", "Whether colour depends on the view direction (a separate direction input and branch)."),
-    f("network.density", "density", "Raw density to sigma: \"relu\" (the original) or \"softplus\"."),
-    f("encoding.position", "position_encoding", "\"frequency\" (the original's sines and cosines) or \"hash\" (instant-ngp's multiresolution hash grid over the scene box)."),
-    f("encoding.position_frequencies", "position_frequencies", "Octaves L of the positional encoding of positions (0 with include_input: unencoded)."),
-    f("encoding.direction", "direction_encoding", "\"frequency\" (direction_frequencies octaves) or \"sh\" (spherical harmonics, degree 4)."),
-    f("encoding.direction_frequencies", "direction_frequencies", "Octaves of the encoding of view directions."),
-    f("encoding.include_input", "include_input", "Whether encodings keep the raw input in front of the sines and cosines."),
+    f(
+        "network.skips",
+        "skips",
+        "Trunk layers after which the encoded position is concatenated again (the original: [4]).",
+    ),
+    f(
+        "network.colour_width",
+        "colour_width",
+        "Width of the colour branch's hidden layer (view-direction networks).",
+    ),
+    f(
+        "network.view_directions",
+        "view_directions",
+        "Whether colour depends on the view direction (a separate direction input and branch).",
+    ),
+    f(
+        "network.density",
+        "density",
+        "Raw density to sigma: \"relu\" (the original) or \"softplus\".",
+    ),
+    f(
+        "encoding.position",
+        "position_encoding",
+        "\"frequency\" (the original's sines and cosines) or \"hash\" (instant-ngp's multiresolution hash grid over the scene box).",
+    ),
+    f(
+        "encoding.position_frequencies",
+        "position_frequencies",
+        "Octaves L of the positional encoding of positions (0 with include_input: unencoded).",
+    ),
+    f(
+        "encoding.direction",
+        "direction_encoding",
+        "\"frequency\" (direction_frequencies octaves) or \"sh\" (spherical harmonics, degree 4).",
+    ),
+    f(
+        "encoding.direction_frequencies",
+        "direction_frequencies",
+        "Octaves of the encoding of view directions.",
+    ),
+    f(
+        "encoding.include_input",
+        "include_input",
+        "Whether encodings keep the raw input in front of the sines and cosines.",
+    ),
     f("encoding.hash_levels", "hash_levels", "Hash grid levels L."),
-    f("encoding.hash_features", "hash_features", "Features per hash grid entry F."),
-    f("encoding.hash_log2_table_size", "hash_log2_table_size", "Hash grid table size per level, log2 (T)."),
-    f("encoding.hash_base_resolution", "hash_base_resolution", "Coarsest hash grid resolution."),
-    f("encoding.hash_finest_resolution", "hash_finest_resolution", "Finest hash grid resolution."),
-    f("sampling.coarse_samples", "coarse_samples", "Stratified samples per ray (coarse network)."),
-    f("sampling.fine_samples", "fine_samples", "Hierarchical samples per ray drawn from the coarse weights; 0: no fine network."),
-    f("sampling.perturb", "perturb", "Jitter stratified samples during training (the original's perturb = 1)."),
-    f("sampling.raw_noise_std", "raw_noise_std", "Std of the noise added to raw density in training (the original's regulariser; 0 = off)."),
-    f("sampling.near", "near", "Near bound along rays; 0 = from the dataset."),
-    f("sampling.far", "far", "Far bound along rays; 0 = from the dataset."),
-    f("sampling.bounds_fraction", "bounds_fraction", "The scene box holds what at least this fraction of the training cameras see."),
-    f("occupancy.enabled", "occupancy_grid", "March rays through an occupancy grid over the scene box (skips empty space; no fine network) instead of stratified + hierarchical sampling."),
-    f("occupancy.resolution", "occupancy_resolution", "Occupancy grid cells per side."),
-    f("occupancy.every", "occupancy_every", "Update the occupancy grid from the network's density every this many steps."),
-    f("occupancy.decay", "occupancy_decay", "Decay of a cell's density estimate per update."),
-    f("occupancy.march_steps", "march_steps", "Marching steps across the scene box's diagonal (sets the step length); 0 = one pixel's footprint at the box centre, from the training cameras."),
-    f("occupancy.max_samples", "max_samples", "At most this many samples per ray when marching."),
-    f("optimizer.rays_per_step", "rays_per_step", "Rays per optimisation step, drawn across all training images."),
-    f("optimizer.learning_rate", "learning_rate", "Adam's learning rate at step 0."),
-    f("optimizer.lr_decay_rate", "lr_decay_rate", "Learning rate factor per lr_decay_steps (exponential decay, as the original)."),
-    f("optimizer.lr_decay_steps", "lr_decay_steps", "Steps over which lr_decay_rate applies once."),
-    f("optimizer.adam_beta2", "adam_beta2", "Adam's second-moment decay (instant-ngp uses 0.99 for its hash tables)."),
-    f("optimizer.adam_epsilon", "adam_epsilon", "Adam's epsilon, added to sqrt(v) (instant-ngp: 1e-15)."),
-    f("schedule.seed", "seed", "Seed of the initialisation and of every random draw (restarts use seed + 1, + 2, ...)."),
-    f("schedule.steps", "steps", "Steps to train in total; 0 = until `minutes`."),
-    f("schedule.minutes", "minutes", "Training time budget in minutes (steps only; evaluation and checkpoints are not counted); 0 = until `steps`."),
-    f("schedule.downscale", "downscale", "Integer image downscale at load (area average; 8 turns 800x800 into 100x100)."),
-    f("schedule.log_every", "log_every", "Write a row to log.csv every this many steps."),
-    f("schedule.eval_every", "eval_every", "Render eval_views held-out views and log their PSNR every this many steps (0 = never)."),
-    f("schedule.eval_views", "eval_views", "Held-out views rendered for the periodic PSNR."),
-    f("schedule.checkpoint_every", "checkpoint_every", "Write RUN/checkpoint.npz every this many steps (also at the end and on Ctrl-C)."),
-    f("schedule.centre_crop_steps", "centre_crop_steps", "For this many first steps draw rays only from the image centre (the original's precrop)."),
-    f("schedule.centre_crop_fraction", "centre_crop_fraction", "Side of the centre crop as a fraction of the image (the original: 0.5)."),
-    f("schedule.restart_check_step", "restart_check_step", "At this step, restart from a fresh initialisation if held-out PSNR is below restart_min_psnr (0 = never)."),
-    f("schedule.restart_min_psnr", "restart_min_psnr", "Held-out PSNR (dB) a run must reach by restart_check_step."),
-    f("schedule.max_restarts", "max_restarts", "How many times a run may restart."),
-    f("compute.lanes", "lanes", "Parallel slices of each batch; fixes the gradient summation order (0 = one per hardware thread at the first start)."),
-    f("compute.chunk_rays", "chunk_rays", "Rays per network call inside a lane (bounds memory)."),
+    f(
+        "encoding.hash_features",
+        "hash_features",
+        "Features per hash grid entry F.",
+    ),
+    f(
+        "encoding.hash_log2_table_size",
+        "hash_log2_table_size",
+        "Hash grid table size per level, log2 (T).",
+    ),
+    f(
+        "encoding.hash_base_resolution",
+        "hash_base_resolution",
+        "Coarsest hash grid resolution.",
+    ),
+    f(
+        "encoding.hash_finest_resolution",
+        "hash_finest_resolution",
+        "Finest hash grid resolution.",
+    ),
+    f(
+        "sampling.coarse_samples",
+        "coarse_samples",
+        "Stratified samples per ray (coarse network).",
+    ),
+    f(
+        "sampling.fine_samples",
+        "fine_samples",
+        "Hierarchical samples per ray drawn from the coarse weights; 0: no fine network.",
+    ),
+    f(
+        "sampling.perturb",
+        "perturb",
+        "Jitter stratified samples during training (the original's perturb = 1).",
+    ),
+    f(
+        "sampling.raw_noise_std",
+        "raw_noise_std",
+        "Std of the noise added to raw density in training (the original's regulariser; 0 = off).",
+    ),
+    f(
+        "sampling.near",
+        "near",
+        "Near bound along rays; 0 = from the dataset.",
+    ),
+    f(
+        "sampling.far",
+        "far",
+        "Far bound along rays; 0 = from the dataset.",
+    ),
+    f(
+        "sampling.bounds_fraction",
+        "bounds_fraction",
+        "The scene box holds what at least this fraction of the training cameras see.",
+    ),
+    f(
+        "occupancy.enabled",
+        "occupancy_grid",
+        "March rays through an occupancy grid over the scene box (skips empty space; no fine network) instead of stratified + hierarchical sampling.",
+    ),
+    f(
+        "occupancy.resolution",
+        "occupancy_resolution",
+        "Occupancy grid cells per side.",
+    ),
+    f(
+        "occupancy.every",
+        "occupancy_every",
+        "Update the occupancy grid from the network's density every this many steps.",
+    ),
+    f(
+        "occupancy.decay",
+        "occupancy_decay",
+        "Decay of a cell's density estimate per update.",
+    ),
+    f(
+        "occupancy.march_steps",
+        "march_steps",
+        "Marching steps across the scene box's diagonal (sets the step length); 0 = one pixel's footprint at the box centre, from the training cameras.",
+    ),
+    f(
+        "occupancy.max_samples",
+        "max_samples",
+        "At most this many samples per ray when marching.",
+    ),
+    f(
+        "optimizer.rays_per_step",
+        "rays_per_step",
+        "Rays per optimisation step, drawn across all training images.",
+    ),
+    f(
+        "optimizer.learning_rate",
+        "learning_rate",
+        "Adam's learning rate at step 0.",
+    ),
+    f(
+        "optimizer.lr_decay_rate",
+        "lr_decay_rate",
+        "Learning rate factor per lr_decay_steps (exponential decay, as the original).",
+    ),
+    f(
+        "optimizer.lr_decay_steps",
+        "lr_decay_steps",
+        "Steps over which lr_decay_rate applies once.",
+    ),
+    f(
+        "optimizer.adam_beta2",
+        "adam_beta2",
+        "Adam's second-moment decay (instant-ngp uses 0.99 for its hash tables).",
+    ),
+    f(
+        "optimizer.adam_epsilon",
+        "adam_epsilon",
+        "Adam's epsilon, added to sqrt(v) (instant-ngp: 1e-15).",
+    ),
+    f(
+        "schedule.seed",
+        "seed",
+        "Seed of the initialisation and of every random draw (restarts use seed + 1, + 2, ...).",
+    ),
+    f(
+        "schedule.steps",
+        "steps",
+        "Steps to train in total; 0 = until `minutes`.",
+    ),
+    f(
+        "schedule.minutes",
+        "minutes",
+        "Training time budget in minutes (steps only; evaluation and checkpoints are not counted); 0 = until `steps`.",
+    ),
+    f(
+        "schedule.downscale",
+        "downscale",
+        "Integer image downscale at load (area average; 8 turns 800x800 into 100x100).",
+    ),
+    f(
+        "schedule.log_every",
+        "log_every",
+        "Write a row to log.csv every this many steps.",
+    ),
+    f(
+        "schedule.eval_every",
+        "eval_every",
+        "Render eval_views held-out views and log their PSNR every this many steps (0 = never).",
+    ),
+    f(
+        "schedule.eval_views",
+        "eval_views",
+        "Held-out views rendered for the periodic PSNR.",
+    ),
+    f(
+        "schedule.checkpoint_every",
+        "checkpoint_every",
+        "Write RUN/checkpoint.npz every this many steps (also at the end and on Ctrl-C).",
+    ),
+    f(
+        "schedule.centre_crop_steps",
+        "centre_crop_steps",
+        "For this many first steps draw rays only from the image centre (the original's precrop).",
+    ),
+    f(
+        "schedule.centre_crop_fraction",
+        "centre_crop_fraction",
+        "Side of the centre crop as a fraction of the image (the original: 0.5).",
+    ),
+    f(
+        "schedule.restart_check_step",
+        "restart_check_step",
+        "At this step, restart from a fresh initialisation if held-out PSNR is below restart_min_psnr (0 = never).",
+    ),
+    f(
+        "schedule.restart_min_psnr",
+        "restart_min_psnr",
+        "Held-out PSNR (dB) a run must reach by restart_check_step.",
+    ),
+    f(
+        "schedule.max_restarts",
+        "max_restarts",
+        "How many times a run may restart.",
+    ),
+    f(
+        "compute.lanes",
+        "lanes",
+        "Parallel slices of each batch; fixes the gradient summation order (0 = one per hardware thread at the first start).",
+    ),
+    f(
+        "compute.chunk_rays",
+        "chunk_rays",
+        "Rays per network call inside a lane (bounds memory).",
+    ),
 ];
 
 /// The field a key names: `section.key`, or a flat key (`width`, `occupancy_grid`).
@@ -599,7 +795,10 @@ impl TrainConfig {
         }
         let o = &self.optimizer;
         if !(o.learning_rate.is_finite() && o.learning_rate > 0.0) {
-            return bad(format!("learning_rate {} must be positive", o.learning_rate));
+            return bad(format!(
+                "learning_rate {} must be positive",
+                o.learning_rate
+            ));
         }
         let s = &self.schedule;
         if !(s.minutes >= 0.0 && s.minutes.is_finite()) {
@@ -647,7 +846,10 @@ impl TrainConfig {
                 s => table.get(s).and_then(|t| t.get(key)),
             }
             .ok_or_else(|| {
-                config_error(format!("setting {} missing from the serialised config", field.path))
+                config_error(format!(
+                    "setting {} missing from the serialised config",
+                    field.path
+                ))
             })?;
             if sec != section {
                 out.push_str(&format!("\n[{sec}]\n"));
@@ -687,7 +889,11 @@ mod tests {
                 .iter()
                 .map(|f| {
                     let (s, k) = f.path.split_once('.').unwrap_or(("", f.path));
-                    let v = if s.is_empty() { &table[k] } else { &table[s][k] };
+                    let v = if s.is_empty() {
+                        &table[k]
+                    } else {
+                        &table[s][k]
+                    };
                     format!("{} = {v}\n", f.flat)
                 })
                 .collect();
@@ -714,7 +920,10 @@ mod tests {
         assert!(c.occupancy.enabled);
         let err = TrainConfig::tiny().set("widht=64").unwrap_err().to_string();
         assert!(err.contains("unknown setting \"widht\""), "{err}");
-        let err = TrainConfig::tiny().set("width=\"wide\"").unwrap_err().to_string();
+        let err = TrainConfig::tiny()
+            .set("width=\"wide\"")
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("wrong type"), "{err}");
         assert!(TrainConfig::tiny().set("density=sigmoid").is_err());
         assert!(TrainConfig::tiny().set("width=0").is_err());

@@ -38,8 +38,8 @@ mod trainer;
 
 pub use config::{
     ComputeSettings, DirectionKind, EncodingSettings, FIELDS, Field, NetworkSettings,
-    OccupancySettings, OptimizerSettings, PositionKind, Preset, SamplingSettings,
-    ScheduleSettings, TrainConfig,
+    OccupancySettings, OptimizerSettings, PositionKind, Preset, SamplingSettings, ScheduleSettings,
+    TrainConfig,
 };
 pub use error::{ObserverError, TrainError};
 pub use eval::{EvalReport, ViewScore, evaluate, evaluate_with, ground_truth};

@@ -9,10 +9,12 @@ use nerf_colmap::{Dataset, TrainTestSplit};
 use nerf_encoding::HashGridConfig;
 use nerf_mlp::{Adam, AdamConfig, ExponentialDecay};
 use nerf_model::{
-    DirectionEncoding, MarchConfig, Model, ModelConfig, NetworkShape, Optimizers,
-    PositionEncoding, Saved, scaled_pose, scene_scale_for,
+    DirectionEncoding, MarchConfig, Model, ModelConfig, NetworkShape, Optimizers, PositionEncoding,
+    Saved, scaled_pose, scene_scale_for,
 };
-use nerf_render::{Aabb, Ray, RenderConfig, StepStats, TrainWorkspace, pixel_ray, ray_rng, train_step};
+use nerf_render::{
+    Aabb, Ray, RenderConfig, StepStats, TrainWorkspace, pixel_ray, ray_rng, train_step,
+};
 use rand::Rng;
 
 use crate::config::{DirectionKind, PositionKind};
@@ -398,11 +400,7 @@ impl Trainer {
     ///
     /// # Errors
     /// As [`Trainer::resume`].
-    pub fn resume_with(
-        saved: Saved,
-        state: TrainState,
-        data: Dataset,
-    ) -> Result<Self, TrainError> {
+    pub fn resume_with(saved: Saved, state: TrainState, data: Dataset) -> Result<Self, TrainError> {
         state.config.validate()?;
         if saved.optimizers.coarse.is_none() {
             return Err(TrainError::Config(
@@ -702,8 +700,7 @@ impl Trainer {
     pub fn save(&mut self, path: &Path) -> Result<(), TrainError> {
         let train = serde_json::to_value(&self.state)
             .map_err(|e| TrainError::Config(format!("cannot write the training state: {e}")))?;
-        self.model
-            .save_checkpoint(path, &self.optimizers, train)?;
+        self.model.save_checkpoint(path, &self.optimizers, train)?;
         if self.checkpoint.as_deref() == Some(path) {
             self.saved = Some((self.state.restarts, self.state.step));
         }
@@ -751,7 +748,7 @@ impl Trainer {
         budget: Budget,
         observer: &mut impl Observer,
     ) -> Result<RunSummary, TrainError> {
-        if budget.steps == 0 && !(budget.seconds > 0.0) {
+        if budget.steps == 0 && (budget.seconds.is_nan() || budget.seconds <= 0.0) {
             return Err(TrainError::Config(
                 "nothing to do: give --steps or --minutes".into(),
             ));
@@ -780,7 +777,7 @@ impl Trainer {
             let stats = report.stats;
             let step = self.state.step;
             let s = &c.schedule;
-            let eval_now = (s.eval_every > 0 && step % s.eval_every == 0)
+            let eval_now = (s.eval_every > 0 && step.is_multiple_of(s.eval_every))
                 || (s.restart_check_step > 0 && step == s.restart_check_step);
             let heldout = if eval_now {
                 let p = self.heldout_psnr()?;
@@ -790,7 +787,7 @@ impl Trainer {
                 None
             };
             let samples_per_ray = stats.samples as f64 / rays_per_step as f64;
-            if step % s.log_every.max(1) == 0 || heldout.is_some() || step == 1 {
+            if step.is_multiple_of(s.log_every.max(1)) || heldout.is_some() || step == 1 {
                 obs(observer.on_log(&LogRow {
                     step,
                     seconds: self.state.seconds,
@@ -809,8 +806,7 @@ impl Trainer {
                 loss: stats.loss,
                 train_psnr: stats.psnr(),
                 heldout_psnr: last_heldout,
-                rays_per_second: (window.len() * rays_per_step) as f64
-                    / window.iter().sum::<f64>(),
+                rays_per_second: (window.len() * rays_per_step) as f64 / window.iter().sum::<f64>(),
                 samples_per_ray,
                 occupancy: self.model.marcher().map(|m| m.grid().occupancy()),
             };
@@ -832,7 +828,7 @@ impl Trainer {
                     continue;
                 }
             }
-            if s.checkpoint_every > 0 && step % s.checkpoint_every == 0 {
+            if s.checkpoint_every > 0 && step.is_multiple_of(s.checkpoint_every) {
                 if self.state.watch.healthy() {
                     self.save_own(observer)?;
                 } else if self.checkpoint.is_some() {

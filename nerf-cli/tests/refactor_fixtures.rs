@@ -1,0 +1,146 @@
+//! Nothing changed for users when training moved into nerf-model and nerf-train: fixed-step
+//! runs log the losses the build before the move logged (`fixtures/prerefactor/*.log.csv`,
+//! 60 steps, written by that build with `--seed 0 --set lanes=2 --set log_every=1`), and its
+//! checkpoints (metadata `run`, checkpoint version 2) still load and render its numbers.
+//!
+//! The CI runs compare the first 20 steps of each log (the full 60 were compared when the
+//! fixtures were made; see the closing note of issue 14). The comparison is bit for bit
+//! where this machine runs the fixtures' matrix kernels (`info.txt`), else within 1e-4.
+#![allow(clippy::unwrap_used)]
+
+use std::path::{Path, PathBuf};
+
+mod common;
+use common::{nerf, ok, s};
+
+fn fixtures() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/prerefactor")
+}
+
+/// Whether this machine's matrix kernels are the ones the fixtures were made with.
+fn same_kernels() -> bool {
+    let recorded = std::fs::read_to_string(fixtures().join("info.txt")).unwrap();
+    let here = ok(&nerf(&["info"]));
+    let kernels = |t: &str| t.lines().find(|l| l.contains("kernels")).map(str::to_owned);
+    kernels(&recorded) == kernels(&here)
+}
+
+/// step, loss, train PSNR, held-out PSNR, learning rate, restart, samples/ray (not seconds).
+fn rows(path: &Path, steps: usize) -> Vec<Vec<String>> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .skip(1)
+        .take(steps)
+        .map(|l| {
+            let mut f: Vec<String> = l.split(',').map(str::to_owned).collect();
+            f.remove(1);
+            f
+        })
+        .collect()
+}
+
+fn compare(name: &str, data: &str, extra: &[&str], steps: usize) {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join(name);
+    let preset = if name.ends_with("tiny") {
+        "tiny"
+    } else {
+        "fast"
+    };
+    let n = steps.to_string();
+    let mut args = vec!["train", "--data", data, "--out"];
+    let run_s = s(&run);
+    args.push(&run_s);
+    args.extend_from_slice(&["--preset", preset, "--steps", &n, "--seed", "0"]);
+    args.extend_from_slice(&["--set", "lanes=2", "--set", "log_every=1"]);
+    args.extend_from_slice(extra);
+    ok(&nerf(&args));
+    let want = rows(&fixtures().join(format!("{name}.log.csv")), steps);
+    let got = rows(&run.join("log.csv"), steps);
+    assert_eq!(got.len(), steps, "{name}");
+    if same_kernels() {
+        assert_eq!(
+            got, want,
+            "{name}: the losses differ from the build before the move"
+        );
+    } else {
+        for (g, w) in got.iter().zip(&want) {
+            for (a, b) in g.iter().zip(w) {
+                let (a, b): (f64, f64) = (a.parse().unwrap_or(0.0), b.parse().unwrap_or(0.0));
+                assert!(
+                    (a - b).abs() <= 1e-4 * b.abs().max(1.0),
+                    "{name}: {g:?} vs {w:?}"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn demo_scene_losses_are_those_of_the_build_before_the_move() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = common::scene_at(&tmp.path().join("scene"), 64, 60, 10, 1.0);
+    compare("demo_tiny", &scene, &[], 20);
+    compare("demo_fast", &scene, &[], 20);
+}
+
+#[test]
+fn lego_losses_are_those_of_the_build_before_the_move() {
+    let Some(lego) = nerf_tests::data_dir("lego") else {
+        return;
+    };
+    let lego = s(&lego);
+    compare("lego_tiny", &lego, &["--downscale", "8"], 20);
+    compare("lego_fast", &lego, &["--downscale", "8"], 20);
+}
+
+#[test]
+fn checkpoints_of_the_build_before_the_move_load_and_render_its_numbers() {
+    let tmp = tempfile::tempdir().unwrap();
+    let small = common::scene_at(&tmp.path().join("small"), 16, 4, 1, 1.0);
+    for name in ["legacy_tiny", "legacy_fast"] {
+        let run = tmp.path().join(name);
+        std::fs::create_dir_all(&run).unwrap();
+        std::fs::copy(
+            fixtures().join(name).join("checkpoint.npz"),
+            run.join("checkpoint.npz"),
+        )
+        .unwrap();
+        let out = run.join("eval");
+        ok(&nerf(&[
+            "eval",
+            "--run",
+            &s(&run),
+            "--data",
+            &small,
+            "--out",
+            &s(&out),
+        ]));
+        let read = |p: PathBuf| -> serde_json::Value {
+            serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+        };
+        let got = read(out.join("metrics.json"));
+        let want = read(fixtures().join(name).join("metrics.json"));
+        for key in [
+            "mean_psnr",
+            "mean_ssim",
+            "steps",
+            "preset",
+            "occupancy_grid",
+        ] {
+            assert_eq!(got[key], want[key], "{name}: {key}");
+        }
+        // And training resumes from them.
+        ok(&nerf(&[
+            "train",
+            "--data",
+            &small,
+            "--out",
+            &s(&run),
+            "--resume",
+            "--steps",
+            "25",
+        ]));
+    }
+}
