@@ -147,7 +147,15 @@ impl Model {
     /// # Errors
     /// [`ModelError::File`] naming the file and what is wrong with it.
     pub fn load_checkpoint(path: &Path) -> Result<Saved, ModelError> {
-        let ckpt = nerf_mlp::load_checkpoint::<f32>(path)?;
+        Self::from_checkpoint(nerf_mlp::load_checkpoint::<f32>(path)?, path)
+    }
+
+    /// [`Model::load_checkpoint`] for a checkpoint already parsed (from memory, by
+    /// `nerf_mlp::parse_checkpoint`); `path` names it in errors.
+    ///
+    /// # Errors
+    /// As [`Model::load_checkpoint`].
+    pub fn from_checkpoint(ckpt: Checkpoint<f32>, path: &Path) -> Result<Saved, ModelError> {
         let named = |e: ModelError| match e {
             ModelError::File { .. } => e,
             other => ModelError::File {

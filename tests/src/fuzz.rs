@@ -68,9 +68,24 @@ pub fn run(target: &str, data: &[u8]) -> bool {
             }
             Err(_) => false,
         },
-        "checkpoint" => nerf_mlp::parse_checkpoint::<f32>(data, path).is_ok(),
+        "checkpoint" => checkpoint(data, path),
         other => panic!("unknown fuzz target {other:?}"),
     }
+}
+
+/// A checkpoint that parses must also load as a model (or be refused with an error) and,
+/// when it loads, render one ray without panicking or hanging.
+fn checkpoint(data: &[u8], path: &Path) -> bool {
+    let Ok(ckpt) = nerf_mlp::parse_checkpoint::<f32>(data, path) else {
+        return false;
+    };
+    let Ok(saved) = nerf_model::Model::from_checkpoint(ckpt, path) else {
+        return true;
+    };
+    let k = nerf_pose::Intrinsics::pinhole(1.0, 1.0, 0.5, 0.5, 1, 1);
+    let c2w = nerf_pose::pose_spherical(0.0, -30.0, 4.0);
+    let _ = saved.model.render_view(&c2w, &k, 1);
+    true
 }
 
 fn text(data: &[u8]) -> Option<&str> {
