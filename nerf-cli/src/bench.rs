@@ -8,6 +8,7 @@ use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
+use nerf_train::BenchRow;
 use plotters::prelude::*;
 
 #[derive(Debug, clap::Args)]
@@ -47,29 +48,8 @@ pub struct BenchArgs {
     out: PathBuf,
 }
 
-/// One configuration to benchmark.
-struct Variant {
-    label: String,
-    preset: nerf_train::Preset,
-    set: Vec<String>,
-}
-
-/// One measured row.
-#[derive(Debug, Clone)]
-struct Row {
-    label: String,
-    minutes: f64,
-    steps: u64,
-    samples_per_ray: f64,
-    psnr: f64,
-    ssim: f64,
-    peak_rss_mib: f64,
-    rays_per_s: f64,
-    render_s: f64,
-}
-
 /// Runs `nerf ARGS` as a child, polling its peak resident memory (VmHWM).
-fn child(args: &[String]) -> Result<(String, f64)> {
+fn child(args: &[&str]) -> Result<(String, f64)> {
     let exe = std::env::current_exe().context("cannot find the nerf executable")?;
     let mut c = Command::new(exe)
         .args(args)
@@ -107,108 +87,38 @@ fn child(args: &[String]) -> Result<(String, f64)> {
     Ok((out, peak_kib / 1024.0))
 }
 
-fn variants(args: &BenchArgs) -> Result<Vec<Variant>> {
-    match &args.sweep {
-        None => Ok(args
-            .presets
-            .iter()
-            .map(|p| Variant {
-                label: p.to_string(),
-                preset: *p,
-                set: args.set.clone(),
-            })
-            .collect()),
-        Some(s) => {
-            let Some((field, values)) = s.split_once('=') else {
-                bail!("--sweep {s:?}: expected field=v1,v2,...");
-            };
-            let preset = args.presets.first().context("--presets is empty")?;
-            Ok(values
-                .split(',')
-                .map(|v| {
-                    let mut set = args.set.clone();
-                    set.push(format!("{field}={v}"));
-                    Variant {
-                        label: format!("{preset} {field}={v}"),
-                        preset: *preset,
-                        set,
-                    }
-                })
-                .collect())
-        }
-    }
-}
-
 pub fn run(args: &BenchArgs) -> Result<()> {
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("{}: cannot create", args.out.display()))?;
+    crate::files::create_dir(&args.out)?;
     let mut rows = Vec::new();
-    for v in variants(args)? {
+    for v in nerf_train::bench_variants(&args.presets, args.sweep.as_deref(), &args.set)? {
         for &m in &args.minutes {
             let name = format!("{}_{m}min", v.label.replace([' ', '=', '/'], "_"));
             let run = args.out.join(&name);
             eprintln!("bench: {} for {m} min -> {}", v.label, run.display());
-            let mut train: Vec<String> = [
+            let (data, out) = (args.data.display().to_string(), run.display().to_string());
+            let (minutes, down, seed) = (
+                m.to_string(),
+                args.downscale.to_string(),
+                args.seed.to_string(),
+            );
+            let mut train = vec![
                 "train",
                 "--data",
-                &args.data.display().to_string(),
+                &data,
                 "--out",
-                &run.display().to_string(),
+                &out,
                 "--preset",
                 v.preset.name(),
-                "--minutes",
-                &m.to_string(),
-                "--downscale",
-                &args.downscale.to_string(),
-                "--seed",
-                &args.seed.to_string(),
-            ]
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
+            ];
+            train.extend(["--minutes", &minutes, "--downscale", &down, "--seed", &seed]);
             for s in &v.set {
-                train.push("--set".into());
-                train.push(s.clone());
+                train.extend(["--set", s]);
             }
             let (_, peak_train) = child(&train)?;
-            // The child's structured summary (RUN/train.json), not its printed line.
-            let summary: serde_json::Value = serde_json::from_str(
-                &std::fs::read_to_string(run.join("train.json"))
-                    .context("bench: train wrote no train.json")?,
-            )?;
-            let rays_per_s = summary["rays_per_second"].as_f64().unwrap_or(f64::NAN);
-            let eval: Vec<String> = [
-                "eval",
-                "--run",
-                &run.display().to_string(),
-                "--limit",
-                &args.eval_views.to_string(),
-            ]
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
-            let (_, peak_eval) = child(&eval)?;
-            let metrics: serde_json::Value = serde_json::from_str(
-                &std::fs::read_to_string(run.join("eval/metrics.json"))
-                    .context("bench: eval wrote no metrics.json")?,
-            )?;
-            let log = nerf_train::read_log(&run.join("log.csv"));
-            let spr = if log.is_empty() {
-                f64::NAN
-            } else {
-                log.iter().map(|r| r.samples_per_ray).sum::<f64>() / log.len() as f64
-            };
-            let row = Row {
-                label: v.label.clone(),
-                minutes: m,
-                steps: metrics["steps"].as_u64().unwrap_or(0),
-                samples_per_ray: spr,
-                psnr: metrics["mean_psnr"].as_f64().unwrap_or(f64::NAN),
-                ssim: metrics["mean_ssim"].as_f64().unwrap_or(f64::NAN),
-                peak_rss_mib: peak_train.max(peak_eval),
-                rays_per_s,
-                render_s: metrics["seconds_per_image"].as_f64().unwrap_or(f64::NAN),
-            };
+            let limit = args.eval_views.to_string();
+            let (_, peak_eval) = child(&["eval", "--run", &out, "--limit", &limit])?;
+            // The children's structured summaries, not their printed lines.
+            let row = BenchRow::read(&v.label, m, &run, peak_train.max(peak_eval))?;
             eprintln!(
                 "bench: {} {m} min: {} steps, {:.2} dB, SSIM {:.3}",
                 row.label, row.steps, row.psnr, row.ssim
@@ -226,51 +136,24 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     Ok(())
 }
 
-fn write_outputs(dir: &Path, rows: &[Row], args: &BenchArgs) -> Result<()> {
-    let mut csv = String::from(
-        "preset,minutes,steps,samples_per_ray,heldout_psnr,ssim,peak_rss_mib,rays_per_s,render_s_per_image\n",
-    );
-    let mut md = format!(
-        "Held-out PSNR/SSIM on the first {} test views of `{}` at downscale {}, seed {}.\n\n\
-         | preset | minutes | steps | samples/ray | PSNR (dB) | SSIM | peak RSS (MiB) | train rays/s | render s/image |\n\
-         | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n",
+fn write_outputs(dir: &Path, rows: &[BenchRow], args: &BenchArgs) -> Result<()> {
+    let caption = format!(
+        "Held-out PSNR/SSIM on the first {} test views of `{}` at downscale {}, seed {}.",
         args.eval_views,
         args.data.display(),
         args.downscale,
         args.seed
     );
-    for r in rows {
-        csv.push_str(&format!(
-            "{},{},{},{:.1},{:.3},{:.4},{:.0},{:.0},{:.3}\n",
-            r.label,
-            r.minutes,
-            r.steps,
-            r.samples_per_ray,
-            r.psnr,
-            r.ssim,
-            r.peak_rss_mib,
-            r.rays_per_s,
-            r.render_s
-        ));
-        md.push_str(&format!(
-            "| {} | {} | {} | {:.1} | {:.2} | {:.3} | {:.0} | {:.0} | {:.2} |\n",
-            r.label,
-            r.minutes,
-            r.steps,
-            r.samples_per_ray,
-            r.psnr,
-            r.ssim,
-            r.peak_rss_mib,
-            r.rays_per_s,
-            r.render_s
-        ));
-    }
-    crate::files::write_atomically(&dir.join("bench.csv"), csv.as_bytes())?;
+    let md = nerf_train::bench_markdown(&caption, rows);
+    crate::files::write_atomically(
+        &dir.join("bench.csv"),
+        nerf_train::bench_csv(rows).as_bytes(),
+    )?;
     crate::files::write_atomically(&dir.join("bench.md"), md.as_bytes())?;
     plot(&dir.join("bench.png"), rows)
 }
 
-fn plot(path: &Path, rows: &[Row]) -> Result<()> {
+fn plot(path: &Path, rows: &[BenchRow]) -> Result<()> {
     let err = |e: &dyn std::fmt::Display| anyhow::anyhow!("plot: {e}");
     let mut labels: Vec<&str> = Vec::new();
     for r in rows {

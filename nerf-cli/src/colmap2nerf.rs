@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, Result, bail};
+use anyhow::Result;
 use nerf_colmap::{ConvertOptions, Recentre, Reconstruction, TransformsJson};
 
 /// Where to centre the scene.
@@ -75,18 +75,8 @@ pub fn run(args: &Args) -> Result<()> {
         ..ConvertOptions::default()
     };
     let scene = nerf_colmap::colmap_to_nerf(&model, &options, &args.model)?;
-    for frame in &scene.frames {
-        let path = args.images.join(&frame.name);
-        if !path.is_file() {
-            bail!(
-                "{}: image of COLMAP image {} is missing",
-                path.display(),
-                frame.image_id
-            );
-        }
-    }
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("{}: cannot create", args.out.display()))?;
+    scene.check_images(&args.images)?;
+    crate::files::create_dir(&args.out)?;
     let images = std::path::absolute(&args.images)?;
     let out = std::path::absolute(&args.out)?;
     let relative = pathdiff::diff_paths(&images, &out).unwrap_or(images);
@@ -116,12 +106,6 @@ pub fn run(args: &Args) -> Result<()> {
         };
         let data = nerf_colmap::load_colmap(&args.model, &args.images, &options)?;
         bar.finish_and_clear();
-        if data.views.iter().any(|v| v.intrinsics.is_distorted()) {
-            bail!(
-                "{}: the npz format has no distortion coefficients; undistort the images with `colmap image_undistorter` or use --format json",
-                args.model.display()
-            );
-        }
         let path = args.out.join("dataset.npz");
         let (focal, spread) = data.write_npz(&path)?;
         let k = &data.views[0].intrinsics;

@@ -5,10 +5,9 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::Result;
-use nerf_pose::nalgebra::Vector3;
 
 use crate::train::TrainArgs;
-use crate::views::{EvalArgs, Frames, RenderArgs};
+use crate::views::{EvalArgs, RenderArgs};
 
 #[derive(Debug, clap::Args)]
 pub struct DemoArgs {
@@ -51,49 +50,30 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         scene.height,
         scene_dir.display()
     );
-    crate::train::run(&TrainArgs {
-        data: scene_dir.clone(),
-        out: run_dir.clone(),
-        preset: args.preset,
-        config: None,
-        set: args.set.clone(),
-        downscale: None,
-        steps: None,
-        minutes: Some(args.minutes),
-        seed: Some(args.seed),
-        resume: false,
-    })?;
-    crate::views::eval(&EvalArgs {
-        run: run_dir.clone(),
-        data: None,
-        split: "test".into(),
-        limit: None,
-        downscale: None,
-        out: None,
-        dense: false,
-    })?;
+    let (scene_s, run_s) = (
+        scene_dir.display().to_string(),
+        run_dir.display().to_string(),
+    );
+    let mut train = vec![
+        "--data",
+        &scene_s,
+        "--out",
+        &run_s,
+        "--preset",
+        args.preset.name(),
+    ];
+    let (minutes, seed) = (args.minutes.to_string(), args.seed.to_string());
+    train.extend(["--minutes", &minutes, "--seed", &seed]);
+    for s in &args.set {
+        train.extend(["--set", s]);
+    }
+    crate::train::run(&parse::<TrainArgs>(&train)?)?;
+    crate::views::eval(&parse::<EvalArgs>(&["--run", &run_s])?)?;
     let gif = run_dir.join("orbit.gif");
-    crate::views::render(&RenderArgs {
-        run: run_dir.clone(),
-        data: None,
-        split: "test".into(),
-        views: 1,
-        orbit: true,
-        frames: Frames {
-            start: 0,
-            end: 40,
-            total: Some(40),
-        },
-        total: 40,
-        elevation: -30.0,
-        radius: None,
-        target: Vector3::zeros(),
-        up: Vector3::z(),
-        pose: None,
-        depth: true,
-        downscale: None,
-        out: gif.clone(),
-    })?;
+    let gif_s = gif.display().to_string();
+    crate::views::render(&parse::<RenderArgs>(&[
+        "--run", &run_s, "--orbit", "--depth", "--out", &gif_s,
+    ])?)?;
     println!(
         "demo done in {:.0} s: {} (PSNR, SSIM), {} (loss and PSNR curves), {} (orbit; frames and depth maps in {}), run folder {}",
         start.elapsed().as_secs_f64(),
@@ -104,4 +84,16 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         run_dir.display()
     );
     Ok(())
+}
+
+/// A subcommand's arguments parsed as the command line would, so that the demo runs with the
+/// commands' own defaults.
+fn parse<T: clap::Args>(argv: &[&str]) -> Result<T> {
+    #[derive(clap::Parser)]
+    struct With<T: clap::Args> {
+        #[command(flatten)]
+        inner: T,
+    }
+    let argv = std::iter::once("nerf").chain(argv.iter().copied());
+    Ok(<With<T> as clap::Parser>::try_parse_from(argv)?.inner)
 }

@@ -8,10 +8,10 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use ndarray::Array3;
-use nerf_pose::{CameraToWorld, Intrinsics, Move, Turn, fly, turn};
+use nerf_pose::{Action, Flight, Intrinsics, Move, Turn};
 
-use crate::files::{write_atomically, write_png};
-use crate::views::PoseFile;
+use crate::files::write_png;
+use nerf_colmap::PoseFile;
 use nerf_model::Model;
 
 #[derive(Debug, clap::Args)]
@@ -43,71 +43,6 @@ pub struct ExploreArgs {
     downscale: Option<u32>,
 }
 
-/// What a key does.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Action {
-    Move(Move),
-    Turn(Turn),
-    Faster,
-    Slower,
-    Reset,
-    Save,
-}
-
-/// The headless key letters (the window maps its keys onto the same actions).
-pub fn action_of(c: char) -> Option<Action> {
-    Some(match c.to_ascii_lowercase() {
-        'w' => Action::Move(Move::Forward),
-        's' => Action::Move(Move::Backward),
-        'a' => Action::Move(Move::Left),
-        'd' => Action::Move(Move::Right),
-        'q' => Action::Move(Move::Down),
-        'e' => Action::Move(Move::Up),
-        'j' => Action::Turn(Turn::Left),
-        'l' => Action::Turn(Turn::Right),
-        'i' => Action::Turn(Turn::Up),
-        'k' => Action::Turn(Turn::Down),
-        '+' | '=' => Action::Faster,
-        '-' => Action::Slower,
-        'r' => Action::Reset,
-        'p' => Action::Save,
-        _ => return None,
-    })
-}
-
-/// The flight state: the pose, its start, and the step sizes.
-#[derive(Debug, Clone)]
-pub struct Flight {
-    pub pose: CameraToWorld,
-    pub start: CameraToWorld,
-    pub step: f64,
-    pub turn_deg: f64,
-}
-
-impl Flight {
-    /// Applies an action; whether the pose changed.
-    pub fn apply(&mut self, a: Action) -> bool {
-        let before = self.pose;
-        match a {
-            Action::Move(m) => self.pose = fly(&self.pose, m, self.step),
-            Action::Turn(t) => self.pose = turn(&self.pose, t, self.turn_deg.to_radians()),
-            Action::Faster => self.step *= 1.5,
-            Action::Slower => self.step /= 1.5,
-            Action::Reset => self.pose = self.start,
-            Action::Save => {}
-        }
-        self.pose != before
-    }
-
-    pub fn status(&self, fps: f64) -> String {
-        let p = self.pose.position();
-        format!(
-            "{fps:.1} fps  position ({:.2}, {:.2}, {:.2})  step {:.3}  [WASD QE move, arrows turn, +/- step, R reset, P save, Esc quit]",
-            p.x, p.y, p.z, self.step
-        )
-    }
-}
-
 struct Setup {
     model: Model,
     flight: Flight,
@@ -116,31 +51,16 @@ struct Setup {
 }
 
 fn setup(args: &ExploreArgs) -> Result<Setup> {
-    let loaded = crate::views::load_run(&args.run)?;
-    let data_path = loaded.data_path(args.data.as_ref())?;
+    let loaded = nerf_train::TrainedRun::open(&args.run)?;
+    let data_path = loaded.data_path(args.data.as_deref())?;
     let downscale = loaded.downscale(args.downscale);
     let model = loaded.model;
-    let data = nerf_colmap::load(
-        &data_path,
-        &nerf_colmap::LoadOptions {
-            downscale,
-            cameras_only: true,
-            ..nerf_colmap::LoadOptions::default()
-        },
-    )?;
+    let data = crate::progress::load(&data_path, downscale, [1.0; 3], true)?;
     let train_views = data.train_test_split().train;
     let first = &data.views[*train_views.first().context("the dataset has no views")?];
-    let step = args
-        .step
-        .unwrap_or(0.05 * first.c2w.position().coords.norm().max(1e-3));
     Ok(Setup {
         model,
-        flight: Flight {
-            pose: first.c2w,
-            start: first.c2w,
-            step,
-            turn_deg: args.turn,
-        },
+        flight: Flight::new(first.c2w, args.step, args.turn),
         k: first.intrinsics,
         downscale,
     })
@@ -155,19 +75,17 @@ pub fn run(args: &ExploreArgs) -> Result<()> {
 }
 
 fn headless(args: &ExploreArgs, s: &mut Setup, keys: &str) -> Result<()> {
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("{}: cannot create", args.out.display()))?;
+    crate::files::create_dir(&args.out)?;
     let mut written = 0;
     for (i, c) in keys.chars().enumerate() {
-        let Some(action) = action_of(c) else {
+        let Some(action) = Action::from_key(c) else {
             bail!("--keys: {c:?} (key {i}) is not a key (w a s d q e j l i k + - r p)");
         };
         s.flight.apply(action);
         let r = s.model.render_view(&s.flight.pose, &s.k, s.downscale)?;
         let name = format!("frame_{i:03}");
         write_png(&args.out.join(format!("{name}.png")), &r.rgb)?;
-        let json = serde_json::to_string_pretty(&PoseFile::new(&s.flight.pose, &s.k))?;
-        write_atomically(&args.out.join(format!("{name}.json")), json.as_bytes())?;
+        PoseFile::new(&s.flight.pose, &s.k).write(&args.out.join(format!("{name}.json")))?;
         written += 1;
     }
     println!(
@@ -255,8 +173,7 @@ fn window(args: &ExploreArgs, s: &mut Setup) -> Result<()> {
         let mut changed = first;
         first = false;
         for (key, action) in bindings {
-            let held = matches!(action, Action::Move(_) | Action::Turn(_));
-            let pressed = if held {
+            let pressed = if action.repeats() {
                 win.is_key_down(key)
             } else {
                 win.is_key_pressed(key, KeyRepeat::No)
@@ -269,13 +186,7 @@ fn window(args: &ExploreArgs, s: &mut Setup) -> Result<()> {
         let mouse = win.get_mouse_pos(minifb::MouseMode::Clamp);
         if win.get_mouse_down(minifb::MouseButton::Left) {
             if let (Some((x0, y0)), Some((x1, y1))) = (last_mouse, mouse) {
-                let (dx, dy) = (f64::from(x1 - x0), f64::from(y1 - y0));
-                if dx.abs() + dy.abs() > 0.0 {
-                    let deg = 0.3;
-                    s.flight.pose = turn(&s.flight.pose, Turn::Right, (dx * deg).to_radians());
-                    s.flight.pose = turn(&s.flight.pose, Turn::Down, (dy * deg).to_radians());
-                    changed = true;
-                }
+                changed |= s.flight.drag(f64::from(x1 - x0), f64::from(y1 - y0), 0.3);
             }
             last_mouse = mouse;
         } else {
@@ -304,17 +215,20 @@ fn window(args: &ExploreArgs, s: &mut Setup) -> Result<()> {
             }
         }
         if win.is_key_pressed(Key::P, KeyRepeat::No) {
-            std::fs::create_dir_all(&args.out)
-                .with_context(|| format!("{}: cannot create", args.out.display()))?;
+            crate::files::create_dir(&args.out)?;
             let r = s.model.render_view(&s.flight.pose, &s.k, s.downscale)?;
             let path = args.out.join(format!("snapshot_{saved:03}.png"));
             write_png(&path, &r.rgb)?;
-            let json = serde_json::to_string_pretty(&PoseFile::new(&s.flight.pose, &s.k))?;
-            write_atomically(&path.with_extension("json"), json.as_bytes())?;
+            PoseFile::new(&s.flight.pose, &s.k).write(&path.with_extension("json"))?;
             eprintln!("saved {}", path.display());
             saved += 1;
         }
-        overlay(&mut buffer, ww, wh, &s.flight.status(fps))?;
+        let p = s.flight.pose.position();
+        let status = format!(
+            "{fps:.1} fps  position ({:.2}, {:.2}, {:.2})  step {:.3}  [WASD QE move, arrows turn, +/- step, R reset, P save, Esc quit]",
+            p.x, p.y, p.z, s.flight.step
+        );
+        overlay(&mut buffer, ww, wh, &status)?;
         win.update_with_buffer(&buffer, ww, wh)
             .map_err(|e| anyhow::anyhow!("window: {e}"))?;
     }

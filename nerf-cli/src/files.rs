@@ -24,3 +24,8 @@ pub fn write_png(path: &Path, rgb: &Array3<f32>) -> Result<()> {
         .with_context(|| format!("{}: cannot encode", path.display()))?;
     write_atomically(path, bytes.get_ref())
 }
+
+/// Creates the folder `path` (and its parents) unless it exists.
+pub fn create_dir(path: &Path) -> Result<()> {
+    std::fs::create_dir_all(path).with_context(|| format!("{}: cannot create", path.display()))
+}

@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use nerf_colmap::{Format, LoadOptions, View};
+use nerf_colmap::{LoadOptions, View};
 use nerf_pose::nalgebra::{Point3, Vector3};
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -25,26 +25,6 @@ pub struct Scene {
     pub held_out: Vec<usize>,
     pub points: Vec<[f64; 3]>,
     pub title: String,
-}
-
-/// A camera's frustum: centre and the four image corners at `depth` along the view.
-fn frustum(v: &View, depth: f64) -> (Point3<f64>, [Point3<f64>; 4]) {
-    let k = &v.intrinsics;
-    let o = v.c2w.position();
-    let corner = |x: f64, y: f64| {
-        let d = Vector3::new((x - k.cx) / k.fx, -(y - k.cy) / k.fy, -1.0);
-        o + v.c2w.direction_to_world(&d) * depth
-    };
-    let (w, h) = (f64::from(k.width), f64::from(k.height));
-    (
-        o,
-        [
-            corner(0.0, 0.0),
-            corner(w, 0.0),
-            corner(w, h),
-            corner(0.0, h),
-        ],
-    )
 }
 
 fn err<E: std::fmt::Display>(e: E) -> anyhow::Error {
@@ -142,7 +122,7 @@ where
             } else {
                 RGBColor(30, 60, 200)
             };
-            let (o, c) = frustum(v, depth);
+            let (o, c) = nerf_pose::frustum_corners(&v.c2w, &v.intrinsics, depth);
             let mut lines = vec![];
             for j in 0..4 {
                 lines.push(vec![p3(&o), p3(&c[j])]);
@@ -167,21 +147,7 @@ pub fn scene_of(path: &Path) -> Result<Scene> {
             ..LoadOptions::default()
         },
     )?;
-    let points = match nerf_colmap::detect(path)? {
-        Format::Colmap { model, .. } => {
-            let rec = nerf_colmap::Reconstruction::read(&model)?;
-            let converted =
-                nerf_colmap::colmap_to_nerf(&rec, &nerf_colmap::ConvertOptions::default(), &model)?;
-            rec.points3d
-                .values()
-                .map(|p| {
-                    let q = converted.transform.apply_point(&Point3::from(p.xyz));
-                    [q.x, q.y, q.z]
-                })
-                .collect()
-        }
-        _ => Vec::new(),
-    };
+    let points = nerf_colmap::points(path)?;
     let held_out = data.train_test_split().test;
     Ok(Scene {
         title: format!(

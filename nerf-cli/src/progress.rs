@@ -23,3 +23,33 @@ pub fn seconds_bar(total_seconds: u64, message: &'static str) -> ProgressBar {
     bar.set_message(message);
     bar
 }
+
+/// `nerf_colmap::load` with a bar over the images (`cameras_only`: the cameras alone).
+pub fn load(
+    path: &std::path::Path,
+    downscale: u32,
+    background: [f32; 3],
+    cameras_only: bool,
+) -> anyhow::Result<nerf_colmap::Dataset> {
+    let bar = bar(
+        0,
+        if cameras_only {
+            "loading cameras"
+        } else {
+            "loading images"
+        },
+    );
+    let report = |done: usize, total: usize| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    };
+    let options = nerf_colmap::LoadOptions {
+        downscale,
+        background,
+        progress: Some(&report),
+        cameras_only,
+    };
+    let data = nerf_colmap::load(path, &options)?;
+    bar.finish_and_clear();
+    Ok(data)
+}

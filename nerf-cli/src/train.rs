@@ -2,17 +2,15 @@
 //! progress bar, `log.csv`, `curve.png`, messages) with Ctrl-C.
 
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use indicatif::ProgressBar;
-use nerf_colmap::{Dataset, LoadOptions};
-use nerf_model::{Model, checkpoint_path};
+use nerf_model::checkpoint_path;
 use nerf_train::{
-    Budget, CheckpointEvent, LOG_HEADER, LogRow, Observer, ObserverError, Preset, Progress,
-    Restart, TrainConfig, TrainState, Trainer,
+    Budget, CheckpointEvent, LogRow, Observer, ObserverError, Preset, Progress, Restart, Trainer,
 };
 
 #[derive(Debug, clap::Args)]
@@ -52,98 +50,31 @@ pub struct TrainArgs {
     pub resume: bool,
 }
 
-fn load_data(path: &Path, downscale: u32) -> Result<Dataset> {
-    let bar = crate::progress::bar(0, "loading images");
-    let report = |done: usize, total: usize| {
-        bar.set_length(total as u64);
-        bar.set_position(done as u64);
-    };
-    let options = LoadOptions {
-        downscale,
-        background: [1.0; 3],
-        progress: Some(&report),
-        cameras_only: false,
-    };
-    let data = nerf_colmap::load(path, &options)?;
-    bar.finish_and_clear();
-    Ok(data)
-}
-
-/// The flags over a configuration: `--downscale`, `--steps`, `--minutes`, `--seed` (the
-/// last two may not change a resumed run).
-fn apply_flags(args: &TrainArgs, c: &mut TrainConfig) -> Result<()> {
-    let s = &mut c.schedule;
-    if let Some(d) = args.downscale {
-        if args.resume && d != s.downscale {
-            bail!(
-                "--resume: the run was trained at --downscale {}, not {d}",
-                s.downscale
-            );
-        }
-        s.downscale = d;
+fn flags(args: &TrainArgs) -> nerf_train::ScheduleFlags {
+    nerf_train::ScheduleFlags {
+        downscale: args.downscale,
+        steps: args.steps,
+        minutes: args.minutes,
+        seed: args.seed,
     }
-    if let Some(steps) = args.steps {
-        s.steps = steps;
-        if args.minutes.is_none() {
-            s.minutes = 0.0;
-        }
-    }
-    if let Some(m) = args.minutes {
-        s.minutes = m;
-        if args.steps.is_none() {
-            s.steps = 0;
-        }
-    }
-    if let Some(seed) = args.seed {
-        if args.resume && seed != s.seed {
-            bail!(
-                "--resume: the run was trained with --seed {}, not {seed}",
-                s.seed
-            );
-        }
-        s.seed = seed;
-    }
-    c.validate()?;
-    if c.schedule.steps == 0 && c.schedule.minutes == 0.0 {
-        bail!("nothing to do: give --steps or --minutes");
-    }
-    Ok(())
 }
 
 /// Builds the trainer for `args`: a fresh run, or the checkpoint's with `--resume`.
 pub fn prepare(args: &TrainArgs) -> Result<Trainer> {
     let ckpt = checkpoint_path(&args.out);
     let trainer = if args.resume {
-        if !ckpt.is_file() {
-            bail!(
-                "--resume: {} does not exist: {} has no checkpoint yet (start without --resume)",
-                ckpt.display(),
-                args.out.display()
-            );
-        }
-        nerf_model::remove_stale_temporaries(&args.out);
-        let saved = Model::load_checkpoint(&ckpt)
+        let (saved, mut state) = nerf_train::open_to_resume(&args.out)
             .with_context(|| format!("--resume: cannot read the run in {}", args.out.display()))?;
-        let mut state = TrainState::from_json(&saved.train).with_context(|| {
-            format!(
-                "{}: not a checkpoint of `nerf train` (no training state)",
-                ckpt.display()
-            )
-        })?;
-        apply_flags(args, &mut state.config)?;
-        let data = load_data(&args.data, state.config.schedule.downscale)?;
+        flags(args).apply(&mut state.config, true)?;
+        let data =
+            crate::progress::load(&args.data, state.config.schedule.downscale, [1.0; 3], false)?;
         state.data = args.data.clone();
         Trainer::resume_with(saved, state, data).with_context(|| format!("{}", ckpt.display()))?
     } else {
-        let mut config = args.preset.config();
-        if let Some(file) = &args.config {
-            config = config.merge_file(file)?;
-        }
-        for s in &args.set {
-            config = config.set(s)?;
-        }
-        apply_flags(args, &mut config)?;
-        let data = load_data(&args.data, config.schedule.downscale)?;
+        let mut config =
+            nerf_train::TrainConfig::layered(args.preset, args.config.as_deref(), &args.set)?;
+        flags(args).apply(&mut config, false)?;
+        let data = crate::progress::load(&args.data, config.schedule.downscale, [1.0; 3], false)?;
         Trainer::new(config, data, args.data.clone())?
     };
     Ok(trainer.with_checkpoint(ckpt))
@@ -232,16 +163,6 @@ impl Observer for Cli {
     }
 }
 
-fn write_log(path: &Path, rows: &[LogRow]) -> Result<()> {
-    let mut text = String::from(LOG_HEADER);
-    text.push('\n');
-    for r in rows {
-        text.push_str(&r.to_csv());
-        text.push('\n');
-    }
-    crate::files::write_atomically(path, text.as_bytes())
-}
-
 /// A short summary of the configuration file: its settings without comments.
 fn summary(config_text: &str) -> String {
     config_text
@@ -254,7 +175,7 @@ fn summary(config_text: &str) -> String {
 pub fn run(args: &TrainArgs) -> Result<()> {
     let mut t = prepare(args)?;
     let dir = args.out.clone();
-    std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+    crate::files::create_dir(&dir)?;
     let config_text = t.config().to_documented_toml()?;
     crate::files::write_atomically(&dir.join("config.toml"), config_text.as_bytes())?;
     let state = t.state();
@@ -318,14 +239,11 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     };
     // The log of a resumed run keeps its rows up to the checkpoint.
     let log_path = dir.join("log.csv");
-    let mut log = if args.resume {
-        nerf_train::read_log(&log_path)
-    } else {
-        Vec::new()
-    };
     let (restarts, step) = (t.state().restarts, t.state().step);
-    log.retain(|r| r.restart < restarts || (r.restart == restarts && r.step <= step));
-    write_log(&log_path, &log)?;
+    if !args.resume {
+        crate::files::write_atomically(&log_path, b"")?;
+    }
+    let log = nerf_train::log_up_to(&log_path, restarts, step)?;
     let log_file = std::fs::OpenOptions::new()
         .append(true)
         .open(&log_path)
@@ -352,12 +270,12 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         );
         return Ok(());
     }
-    let rays = summary.steps as f64 * summary.rays_per_step as f64;
+    let record = nerf_train::TrainRecord::from(&summary);
     println!(
         "trained {} steps in {:.1} s ({:.0} rays/s{}); held-out PSNR {:.2} dB on {} view(s); wrote {}, {}, {}",
         summary.steps,
         summary.seconds,
-        rays / summary.seconds.max(1e-9),
+        record.rays_per_second,
         if summary.restarts > 0 {
             format!(", {} restart(s)", summary.restarts)
         } else {
@@ -370,17 +288,9 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         cli.curve.display()
     );
     // A structured summary beside the log, for `nerf bench` and scripts.
-    let json = serde_json::json!({
-        "steps": summary.steps,
-        "seconds": summary.seconds,
-        "restarts": summary.restarts,
-        "rays_per_second": rays / summary.seconds.max(1e-9),
-        "heldout_psnr": summary.heldout_psnr,
-        "heldout_views": summary.heldout_views,
-    });
     crate::files::write_atomically(
         &dir.join("train.json"),
-        serde_json::to_string_pretty(&json)?.as_bytes(),
+        serde_json::to_string_pretty(&record)?.as_bytes(),
     )?;
     Ok(())
 }

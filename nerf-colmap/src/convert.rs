@@ -82,6 +82,22 @@ pub struct NerfScene {
     pub options: ConvertOptions,
 }
 
+impl NerfScene {
+    /// Checks that every frame's image is a file in `images`.
+    ///
+    /// # Errors
+    /// [`ColmapError::Model`] naming the first missing image and its COLMAP image id.
+    pub fn check_images(&self, images: &std::path::Path) -> Result<(), ColmapError> {
+        match self.frames.iter().find(|f| !images.join(&f.name).is_file()) {
+            Some(f) => Err(ColmapError::Model {
+                path: images.join(&f.name),
+                message: format!("image of COLMAP image {} is missing", f.image_id),
+            }),
+            None => Ok(()),
+        }
+    }
+}
+
 fn percentile(sorted: &[f64], q: f64) -> f64 {
     let pos = q.clamp(0.0, 1.0) * (sorted.len() - 1) as f64;
     let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);

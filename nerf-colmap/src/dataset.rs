@@ -168,6 +168,29 @@ pub fn load(path: &Path, options: &LoadOptions<'_>) -> Result<Dataset, ColmapErr
     }
 }
 
+/// The sparse points of the dataset at `path`, in the frame [`load`] puts its cameras in
+/// (COLMAP models; other formats have none and give an empty list).
+///
+/// # Errors
+/// [`detect`]'s errors, and reading or converting the COLMAP model.
+pub fn points(path: &Path) -> Result<Vec<[f64; 3]>, ColmapError> {
+    let Format::Colmap { model, .. } = detect(path)? else {
+        return Ok(Vec::new());
+    };
+    let rec = Reconstruction::read(&model)?;
+    let scene = colmap_to_nerf(&rec, &ConvertOptions::default(), &model)?;
+    Ok(rec
+        .points3d
+        .values()
+        .map(|p| {
+            let q = scene
+                .transform
+                .apply_point(&nerf_pose::nalgebra::Point3::from(p.xyz));
+            [q.x, q.y, q.z]
+        })
+        .collect())
+}
+
 /// Decodes one image as linear RGB in `[0, 1]`, compositing alpha on `background`.
 ///
 /// # Errors
@@ -361,6 +384,33 @@ impl Dataset {
         } else {
             TrainTestSplit { train, test }
         }
+    }
+
+    /// The views of the split `name`: `train` and `test` as [`Dataset::train_test_split`]
+    /// chooses them, any other name from [`Dataset::splits`].
+    ///
+    /// # Errors
+    /// [`ColmapError::Model`] naming `source`: no such split, or an empty one.
+    pub fn split(&self, name: &str, source: &Path) -> Result<Vec<usize>, ColmapError> {
+        let bad = |message: String| ColmapError::Model {
+            path: source.to_path_buf(),
+            message,
+        };
+        let TrainTestSplit { train, test } = self.train_test_split();
+        let views = match name {
+            "test" => test,
+            "train" => train,
+            other => self.splits.get(other).cloned().ok_or_else(|| {
+                bad(format!(
+                    "no split {other:?} (have {:?})",
+                    self.splits.keys().collect::<Vec<_>>()
+                ))
+            })?,
+        };
+        if views.is_empty() {
+            return Err(bad(format!("split {name:?} is empty")));
+        }
+        Ok(views)
     }
 }
 
@@ -830,9 +880,9 @@ impl Dataset {
     /// relative deviation from it.
     ///
     /// # Errors
-    /// [`ColmapError::Model`] when the images differ in size or a focal length deviates from
-    /// the mean by more than 1% (the format has one of each), [`ColmapError::Io`] when
-    /// writing fails.
+    /// [`ColmapError::Model`] when a view has lens distortion, the images differ in size or a
+    /// focal length deviates from the mean by more than 1% (the format has one of each),
+    /// [`ColmapError::Io`] when writing fails.
     pub fn write_npz(&self, path: &Path) -> Result<(f64, f64), ColmapError> {
         use npyz::WriterBuilder;
         let fail = |message: String| ColmapError::Model {
@@ -842,6 +892,11 @@ impl Dataset {
         let Some(first_image) = self.images.first() else {
             return Err(fail("no views to write".into()));
         };
+        if self.views.iter().any(|v| v.intrinsics.is_distorted()) {
+            return Err(fail(
+                "the npz format has no distortion coefficients; undistort the images with `colmap image_undistorter` or use --format json".into(),
+            ));
+        }
         let (h, w, _) = first_image.dim();
         if self.images.iter().any(|i| i.dim() != (h, w, 3)) {
             return Err(fail(

@@ -47,10 +47,10 @@ pub use convert::{
 pub use dataset::{
     Dataset, Format, LlffPose, LoadOptions, TrainTestSplit, View, detect, downscale_image, load,
     load_blender, load_colmap, load_llff, load_npz, load_npz_bytes, load_transforms,
-    parse_poses_bounds, read_image,
+    parse_poses_bounds, points, read_image,
 };
 pub use nerf_pose::Intrinsics;
-pub use transforms::{CameraFields, TransformsFrame, TransformsJson};
+pub use transforms::{CameraFields, PoseFile, TransformsFrame, TransformsJson};
 
 pub use error::ColmapError;
 pub use model::{

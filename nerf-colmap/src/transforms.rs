@@ -316,3 +316,114 @@ impl TransformsJson {
         }
     }
 }
+
+/// One camera in a file of its own, as `nerf render --pose` reads and `nerf render --orbit`
+/// and `nerf explore` write: a camera-to-world `transform_matrix` (OpenGL axes, as in
+/// `transforms.json`) and optionally its intrinsics (`camera_angle_x` or `fl_x`, `w`, `h`, ...).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PoseFile {
+    /// Camera-to-world, OpenGL axes, row-major.
+    pub transform_matrix: [[f64; 4]; 4],
+    /// The intrinsics given (missing ones come from a base camera).
+    #[serde(flatten)]
+    pub camera: CameraFields,
+}
+
+impl PoseFile {
+    /// The file of the camera `c2w` with pinhole intrinsics `k`.
+    pub fn new(c2w: &CameraToWorld, k: &Intrinsics) -> Self {
+        let m = c2w.to_matrix();
+        Self {
+            transform_matrix: std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)])),
+            camera: CameraFields {
+                fl_x: Some(k.fx),
+                fl_y: Some(k.fy),
+                cx: Some(k.cx),
+                cy: Some(k.cy),
+                w: Some(k.width),
+                h: Some(k.height),
+                ..CameraFields::default()
+            },
+        }
+    }
+
+    /// Reads a pose file.
+    ///
+    /// # Errors
+    /// [`ColmapError::Io`], or [`ColmapError::Text`] with the line of a JSON error.
+    pub fn read(path: &Path) -> Result<Self, ColmapError> {
+        let text = std::fs::read(path).map_err(|e| ColmapError::io(path, e))?;
+        serde_json::from_slice(&text).map_err(|e| ColmapError::Text {
+            path: path.to_path_buf(),
+            line: e.line(),
+            message: format!(
+                "{e} (expected {{\"transform_matrix\": 4x4, optional camera_angle_x or fl_x, w, h}})"
+            ),
+        })
+    }
+
+    /// Writes the file atomically (pretty JSON).
+    ///
+    /// # Errors
+    /// [`ColmapError::Io`].
+    pub fn write(&self, path: &Path) -> Result<(), ColmapError> {
+        let text = serde_json::to_string_pretty(self).map_err(|e| {
+            ColmapError::io(
+                path,
+                std::io::Error::new(std::io::ErrorKind::InvalidData, e),
+            )
+        })?;
+        write_atomically(path, text.as_bytes())
+    }
+
+    /// The pose, checked (finite, rigid) and re-orthonormalised.
+    ///
+    /// # Errors
+    /// [`ColmapError::Model`] naming `source`.
+    pub fn pose(&self, source: &Path) -> Result<CameraToWorld, ColmapError> {
+        let m = Matrix4::from_fn(|r, c| self.transform_matrix[r][c]);
+        CameraToWorld::from_matrix_reorthonormalized(&m, DEFAULT_RIGID_TOLERANCE).map_err(|e| {
+            ColmapError::Model {
+                path: source.to_path_buf(),
+                message: format!("transform_matrix: {e}"),
+            }
+        })
+    }
+
+    /// The camera's pinhole intrinsics: the file's, the rest from `base` (its focal length
+    /// scaled to the width when only the size is given, the principal point centred).
+    ///
+    /// # Errors
+    /// [`ColmapError::Model`] naming `source`: an empty size, or a focal length or principal
+    /// point that is not finite (and positive, for the focal length).
+    pub fn intrinsics(&self, base: &Intrinsics, source: &Path) -> Result<Intrinsics, ColmapError> {
+        let bad = |message: String| ColmapError::Model {
+            path: source.to_path_buf(),
+            message,
+        };
+        let c = &self.camera;
+        let (w, h) = (c.w.unwrap_or(base.width), c.h.unwrap_or(base.height));
+        if w == 0 || h == 0 {
+            return Err(bad(format!("image size {w}x{h} is empty")));
+        }
+        let from_angle = c
+            .camera_angle_x
+            .map(|a| 0.5 * f64::from(w) / (0.5 * a).tan());
+        let fx = c
+            .fl_x
+            .or(from_angle)
+            .unwrap_or(base.fx * f64::from(w) / f64::from(base.width));
+        let fy = c.fl_y.unwrap_or(fx);
+        let cx = c.cx.unwrap_or(0.5 * f64::from(w));
+        let cy = c.cy.unwrap_or(0.5 * f64::from(h));
+        for (name, v) in [("focal length x", fx), ("focal length y", fy)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(bad(format!("{name} is {v}, not a positive number")));
+            }
+        }
+        if !(cx.is_finite() && cy.is_finite()) {
+            return Err(bad(format!("principal point ({cx}, {cy}) is not finite")));
+        }
+        Ok(Intrinsics::pinhole(fx, fy, cx, cy, w, h))
+    }
+}

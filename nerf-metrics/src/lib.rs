@@ -271,3 +271,27 @@ mod tests {
         assert!(ssim(&ramp.view(), &inverted.view()).unwrap() < 0.0);
     }
 }
+
+/// The three scores of one image pair.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Scores {
+    /// [`mse`].
+    pub mse: f64,
+    /// [`psnr`] (`+inf` for identical images).
+    pub psnr: f64,
+    /// [`ssim`].
+    pub ssim: f64,
+}
+
+/// [`mse`], [`psnr`] and [`ssim`] of `a` against `b`.
+///
+/// # Errors
+/// As [`ssim`] (which also refuses images smaller than its window).
+pub fn compare(a: &ArrayView3<'_, f32>, b: &ArrayView3<'_, f32>) -> Result<Scores, MetricError> {
+    let mse = mse(a, b)?;
+    Ok(Scores {
+        mse,
+        psnr: psnr(a, b)?,
+        ssim: ssim(a, b)?,
+    })
+}

@@ -121,6 +121,18 @@ fn marcher(config: &ModelConfig) -> Result<Option<Arc<Marcher>>, ModelError> {
 }
 
 impl Model {
+    /// The original NeRF's published lego model from its exported TensorFlow weights (a
+    /// folder with `coarse/` and `fine/`): 8x256 networks, near 2, far 6, 64 + 128 samples,
+    /// white background, rays through pixel corners ([`ModelConfig::original`]).
+    ///
+    /// # Errors
+    /// The weight files' errors ([`ModelError::Checkpoint`]), as for [`Model::new`].
+    pub fn from_original_weights(dir: &std::path::Path) -> Result<Self, ModelError> {
+        let coarse = Mlp::<f32>::from_tf_weights(&dir.join("coarse"))?;
+        let fine = Mlp::<f32>::from_tf_weights(&dir.join("fine"))?;
+        Self::new(ModelConfig::original(), coarse, Some(fine), 0)
+    }
+
     /// A model from its settings and networks, with fresh encodings (a hash grid initialised
     /// from `encoding_seed`) and, when it marches, an occupancy grid with every cell
     /// occupied. Every setting is checked first.

@@ -107,4 +107,12 @@ pub enum PoseError {
         /// What is required of it.
         reason: &'static str,
     },
+    /// A frame selection (`N` or `A..B`) that does not parse or selects nothing.
+    #[error("frames {spec:?}: {reason}")]
+    BadFrames {
+        /// The text given.
+        spec: String,
+        /// What is wrong with it.
+        reason: String,
+    },
 }

@@ -11,7 +11,7 @@
 //! - Statistics for dataset import: [`mean_camera_centre`], [`centre_of_attention`],
 //!   [`mean_up`], [`average_pose`], [`rotation_aligning`], [`scale_to_mean_radius`], and
 //!   [`umeyama`] alignment returning a [`Similarity`].
-//! - The fly-through controller: [`fly`] and [`turn`].
+//! - The fly-through controller: [`fly`], [`turn`], and [`Flight`] driven by [`Action`]s.
 //!
 //! Every fallible function returns a [`PoseError`]; none panics on bad numbers.
 //! With the `proptest` feature, `strategies` exports proptest strategies for these types.
@@ -46,10 +46,12 @@ pub mod strategies;
 mod vector;
 
 pub use axes::CameraAxes;
-pub use controller::{Move, Turn, fly, turn};
+pub use controller::{Action, Flight, Move, Turn, fly, turn};
 pub use error::PoseError;
 pub use intrinsics::Intrinsics;
-pub use paths::{OrbitConfig, SpiralConfig, look_at, orbit, pose_spherical, spiral};
+pub use paths::{
+    FrameRange, OrbitConfig, SpiralConfig, frustum_corners, look_at, orbit, pose_spherical, spiral,
+};
 pub use pose::{CameraToWorld, DEFAULT_RIGID_TOLERANCE, WorldToCamera};
 pub use quaternion::{
     colmap_quaternion, nearest_rotation, orthonormality_error, rotation_from_matrix,
@@ -57,8 +59,8 @@ pub use quaternion::{
 };
 pub use similarity::{RobustFit, Similarity, umeyama, umeyama_robust};
 pub use stats::{
-    average_pose, centre_of_attention, mean_camera_centre, mean_up, rotation_aligning,
-    scale_to_mean_radius,
+    average_pose, centre_of_attention, mean_camera_centre, mean_distance_to, mean_up,
+    rotation_aligning, scale_to_mean_radius,
 };
 
 /// Re-exported so that users name the same nalgebra version as this crate.

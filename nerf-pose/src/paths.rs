@@ -200,3 +200,111 @@ pub fn spiral(config: &SpiralConfig) -> Result<Vec<CameraToWorld>, PoseError> {
         })
         .collect()
 }
+
+/// Which frames of a camera path to render: all `N` frames of an `N`-frame path, or the
+/// slice `A..B` of a longer path (so that one video can be split across machines).
+///
+/// ```
+/// use nerf_pose::FrameRange;
+/// let all: FrameRange = "40".parse().unwrap();
+/// assert_eq!((all.start, all.end, all.total(100)), (0, 40, 40));
+/// let slice: FrameRange = "10..20".parse().unwrap();
+/// assert_eq!(slice.check(100).unwrap(), 100);
+/// assert!(slice.check(15).is_err());
+/// assert!("5..5".parse::<FrameRange>().is_err());
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FrameRange {
+    /// The first frame rendered.
+    pub start: usize,
+    /// One past the last frame rendered.
+    pub end: usize,
+    /// The path's length when the selection names it (`N`); `None` for a slice.
+    pub path_frames: Option<usize>,
+}
+
+impl FrameRange {
+    /// The path's length: `N` for a selection `N`, else `default`.
+    pub fn total(&self, default: usize) -> usize {
+        self.path_frames.unwrap_or(default)
+    }
+
+    /// The path's length (see [`FrameRange::total`]) once the selection is known to lie in it.
+    ///
+    /// # Errors
+    /// [`PoseError::BadFrames`] when the slice reaches past the path's end.
+    pub fn check(&self, default: usize) -> Result<usize, PoseError> {
+        let total = self.total(default);
+        if self.end > total {
+            return Err(PoseError::BadFrames {
+                spec: format!("{}..{}", self.start, self.end),
+                reason: format!("lies outside the {total} frames of the path"),
+            });
+        }
+        Ok(total)
+    }
+
+    /// How many frames are selected.
+    pub fn len(&self) -> usize {
+        self.end - self.start
+    }
+
+    /// Whether no frame is selected (never, for a parsed range).
+    pub fn is_empty(&self) -> bool {
+        self.end <= self.start
+    }
+}
+
+impl std::str::FromStr for FrameRange {
+    type Err = PoseError;
+
+    fn from_str(s: &str) -> Result<Self, PoseError> {
+        let bad = |reason: &str| PoseError::BadFrames {
+            spec: s.to_owned(),
+            reason: reason.to_owned(),
+        };
+        let number = |t: &str, what: &str| t.trim().parse::<usize>().map_err(|_| bad(what));
+        if let Some((a, b)) = s.split_once("..") {
+            let (start, end) = (number(a, "expected A..B")?, number(b, "expected A..B")?);
+            if end <= start {
+                return Err(bad("the slice is empty"));
+            }
+            return Ok(Self {
+                start,
+                end,
+                path_frames: None,
+            });
+        }
+        let n = number(s, "expected N or A..B")?;
+        if n == 0 {
+            return Err(bad("nothing to render"));
+        }
+        Ok(Self {
+            start: 0,
+            end: n,
+            path_frames: Some(n),
+        })
+    }
+}
+
+/// A camera's viewing pyramid for drawing: its centre and the image corners (top-left,
+/// top-right, bottom-right, bottom-left, pinhole model) at `depth` along the view.
+pub fn frustum_corners(
+    c2w: &CameraToWorld,
+    k: &crate::Intrinsics,
+    depth: f64,
+) -> (Point3<f64>, [Point3<f64>; 4]) {
+    let o = c2w.position();
+    let corner = |x: f64, y: f64| {
+        let d = Vector3::new((x - k.cx) / k.fx, -(y - k.cy) / k.fy, -1.0);
+        o + c2w.direction_to_world(&d) * depth
+    };
+    let (w, h) = (f64::from(k.width), f64::from(k.height));
+    let corners = [
+        corner(0.0, 0.0),
+        corner(w, 0.0),
+        corner(w, h),
+        corner(0.0, h),
+    ];
+    (o, corners)
+}

@@ -23,6 +23,21 @@ fn require(poses: &[CameraToWorld], needed: usize, what: &'static str) -> Result
     Ok(())
 }
 
+/// The mean distance of the camera centres from `target` (an orbit's natural radius).
+///
+/// # Errors
+/// [`PoseError::TooFew`] for no poses, [`PoseError::NonFinite`] for a non-finite pose or target.
+pub fn mean_distance_to(poses: &[CameraToWorld], target: &Point3<f64>) -> Result<f64, PoseError> {
+    require(poses, 1, "camera poses")?;
+    if !target.iter().all(|c| c.is_finite()) {
+        return Err(PoseError::NonFinite {
+            what: "orbit target",
+        });
+    }
+    let sum: f64 = poses.iter().map(|p| (p.position() - target).norm()).sum();
+    Ok(sum / poses.len() as f64)
+}
+
 /// The mean of the camera centres.
 ///
 /// # Errors

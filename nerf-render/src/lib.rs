@@ -26,6 +26,7 @@
 
 mod composite;
 mod error;
+mod images;
 mod occupancy;
 mod rays;
 mod renderer;
@@ -37,6 +38,7 @@ pub use composite::{
     composite_backward,
 };
 pub use error::RenderError;
+pub use images::{depth_colours, side_by_side};
 pub use occupancy::{
     Aabb, MAX_MARCH_SAMPLES, MAX_OCCUPANCY_RESOLUTION, MAX_STEPS_PER_DIAGONAL, Marcher,
     OccupancyGrid, scene_bounds,

@@ -705,6 +705,22 @@ impl TrainConfig {
         c
     }
 
+    /// `preset`, then the TOML file `file`, then each `key=value` of `sets`, in that order.
+    ///
+    /// # Errors
+    /// As [`TrainConfig::merge_file`] and [`TrainConfig::set`].
+    pub fn layered(
+        preset: Preset,
+        file: Option<&Path>,
+        sets: &[String],
+    ) -> Result<Self, TrainError> {
+        let mut config = preset.config();
+        if let Some(file) = file {
+            config = config.merge_file(file)?;
+        }
+        sets.iter().try_fold(config, |c, s| c.set(s))
+    }
+
     /// Applies a TOML file's settings (sectioned as `config.toml`, or flat) over this one.
     ///
     /// # Errors

@@ -8,6 +8,9 @@
 //!   [`Observer`] that receives log rows, held-out evaluations, checkpoints and restarts.
 //!   The loss watch stops a diverging run with the step and the checkpoint kept.
 //! - [`evaluate`]: per-view PSNR, SSIM and seconds on held-out views ([`EvalReport`]).
+//! - Run folders: [`TrainedRun`] (a checkpoint with its training state), [`ScheduleFlags`]
+//!   over a configuration, [`log_up_to`] for a resumed log, [`TrainRecord`] (`train.json`);
+//!   the speed/accuracy table of `nerf bench` ([`bench_variants`], [`BenchRow`]).
 //!
 //! A resumed run repeats the uninterrupted run's losses exactly: the pixels of step `k`
 //! come from the random stream (seed, k), and gradients are summed over a fixed number of
@@ -30,12 +33,15 @@
 //! ```
 #![deny(missing_docs)]
 
+mod bench;
 mod config;
 mod error;
 mod eval;
+mod run;
 mod state;
 mod trainer;
 
+pub use bench::{BenchRow, BenchVariant, bench_csv, bench_markdown, bench_variants};
 pub use config::{
     ComputeSettings, DirectionKind, EncodingSettings, FIELDS, Field, NetworkSettings,
     OccupancySettings, OptimizerSettings, PositionKind, Preset, SamplingSettings, ScheduleSettings,
@@ -43,6 +49,9 @@ pub use config::{
 };
 pub use error::{ObserverError, TrainError};
 pub use eval::{EvalReport, ViewScore, evaluate, evaluate_with, ground_truth};
+pub use run::{
+    ScheduleFlags, TrainRecord, TrainedRun, finite_or_string, log_up_to, open_to_resume,
+};
 pub use state::{LOG_HEADER, LogRow, LossWatch, TrainState, read_log};
 pub use trainer::{
     Budget, CheckpointEvent, Observer, Progress, Restart, RunSummary, StepReport, Trainer,

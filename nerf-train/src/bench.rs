@@ -1,0 +1,205 @@
+//! The speed/accuracy table of `nerf bench`: which configurations to compare (presets, or
+//! one setting swept over values) and the measured rows as CSV and Markdown.
+
+use std::path::Path;
+
+use serde::Serialize;
+
+use crate::{Preset, TrainError};
+
+/// One configuration to benchmark: a preset and settings over it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BenchVariant {
+    /// The row label (`fast`, `fast width=64`).
+    pub label: String,
+    /// The preset.
+    pub preset: Preset,
+    /// `key=value` settings over the preset.
+    pub set: Vec<String>,
+}
+
+/// The variants: each preset with `set`, or with a `sweep` (`field=v1,v2,...`) the first
+/// preset once per value.
+///
+/// # Errors
+/// [`TrainError::Config`] for a sweep without `=` or with no preset.
+pub fn bench_variants(
+    presets: &[Preset],
+    sweep: Option<&str>,
+    set: &[String],
+) -> Result<Vec<BenchVariant>, TrainError> {
+    let Some(sweep) = sweep else {
+        return Ok(presets
+            .iter()
+            .map(|&preset| BenchVariant {
+                label: preset.to_string(),
+                preset,
+                set: set.to_vec(),
+            })
+            .collect());
+    };
+    let bad = |m: String| TrainError::Config(format!("--sweep {sweep:?}: {m}"));
+    let (field, values) = sweep
+        .split_once('=')
+        .ok_or_else(|| bad("expected field=v1,v2,...".into()))?;
+    let preset = *presets.first().ok_or_else(|| bad("no preset".into()))?;
+    Ok(values
+        .split(',')
+        .map(|v| BenchVariant {
+            label: format!("{preset} {field}={v}"),
+            preset,
+            set: set
+                .iter()
+                .cloned()
+                .chain([format!("{field}={v}")])
+                .collect(),
+        })
+        .collect())
+}
+
+/// One measured run.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct BenchRow {
+    /// The variant's label.
+    pub label: String,
+    /// The training budget.
+    pub minutes: f64,
+    /// Steps trained.
+    pub steps: u64,
+    /// Mean samples per ray over the log.
+    pub samples_per_ray: f64,
+    /// Held-out PSNR, dB.
+    pub psnr: f64,
+    /// Held-out SSIM.
+    pub ssim: f64,
+    /// Peak resident memory of training or evaluation, MiB.
+    pub peak_rss_mib: f64,
+    /// Training rays per second.
+    pub rays_per_s: f64,
+    /// Render seconds per held-out image.
+    pub render_s: f64,
+}
+
+impl BenchRow {
+    /// The row of the run folder `run` after `nerf train` and `nerf eval`: steps and the
+    /// held-out numbers from `eval/metrics.json`, rays per second from `train.json`, samples
+    /// per ray averaged over `log.csv`.
+    ///
+    /// # Errors
+    /// [`TrainError::Data`] naming a summary that is missing or does not read.
+    pub fn read(
+        label: &str,
+        minutes: f64,
+        run: &Path,
+        peak_rss_mib: f64,
+    ) -> Result<Self, TrainError> {
+        let json = |name: &str| -> Result<serde_json::Value, TrainError> {
+            let path = run.join(name);
+            let bad =
+                |e: &dyn std::fmt::Display| TrainError::Data(format!("{}: {e}", path.display()));
+            let text = std::fs::read_to_string(&path).map_err(|e| bad(&e))?;
+            serde_json::from_str(&text).map_err(|e| bad(&e))
+        };
+        let (train, metrics) = (json("train.json")?, json("eval/metrics.json")?);
+        let number = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN);
+        let log = crate::read_log(&run.join("log.csv"));
+        let spr = log.iter().map(|r| r.samples_per_ray).sum::<f64>() / log.len() as f64;
+        Ok(Self {
+            label: label.to_owned(),
+            minutes,
+            steps: metrics["steps"].as_u64().unwrap_or(0),
+            samples_per_ray: spr,
+            psnr: number(&metrics["mean_psnr"]),
+            ssim: number(&metrics["mean_ssim"]),
+            peak_rss_mib,
+            rays_per_s: number(&train["rays_per_second"]),
+            render_s: number(&metrics["seconds_per_image"]),
+        })
+    }
+
+    /// The cells, formatted with `psnr_digits` and `ssim_digits` decimals.
+    fn cells(&self, psnr_digits: usize, ssim_digits: usize, render_digits: usize) -> [String; 9] {
+        [
+            self.label.clone(),
+            self.minutes.to_string(),
+            self.steps.to_string(),
+            format!("{:.1}", self.samples_per_ray),
+            format!("{:.psnr_digits$}", self.psnr),
+            format!("{:.ssim_digits$}", self.ssim),
+            format!("{:.0}", self.peak_rss_mib),
+            format!("{:.0}", self.rays_per_s),
+            format!("{:.render_digits$}", self.render_s),
+        ]
+    }
+}
+
+/// `bench.csv`: a header and one line per row.
+pub fn bench_csv(rows: &[BenchRow]) -> String {
+    let mut csv = String::from(
+        "preset,minutes,steps,samples_per_ray,heldout_psnr,ssim,peak_rss_mib,rays_per_s,render_s_per_image\n",
+    );
+    for r in rows {
+        csv.push_str(&r.cells(3, 4, 3).join(","));
+        csv.push('\n');
+    }
+    csv
+}
+
+/// `bench.md`: `caption`, then a Markdown table of the rows.
+pub fn bench_markdown(caption: &str, rows: &[BenchRow]) -> String {
+    let mut md = format!(
+        "{caption}\n\n\
+         | preset | minutes | steps | samples/ray | PSNR (dB) | SSIM | peak RSS (MiB) | train rays/s | render s/image |\n\
+         | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n"
+    );
+    for r in rows {
+        md.push_str(&format!("| {} |\n", r.cells(2, 3, 2).join(" | ")));
+    }
+    md
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_sweep_makes_one_variant_per_value() {
+        let set = vec!["lanes=2".to_string()];
+        let v = bench_variants(&[Preset::Fast, Preset::Tiny], Some("width=32,64"), &set).unwrap();
+        assert_eq!(v.len(), 2);
+        assert_eq!(v[1].label, "fast width=64");
+        assert_eq!(v[1].set, ["lanes=2", "width=64"]);
+        assert_eq!(
+            bench_variants(&[Preset::Tiny], None, &set).unwrap()[0].label,
+            "tiny"
+        );
+        assert!(bench_variants(&[Preset::Tiny], Some("width"), &set).is_err());
+        assert!(bench_variants(&[], Some("width=1"), &set).is_err());
+    }
+
+    #[test]
+    fn tables_have_a_line_per_row() {
+        let row = BenchRow {
+            label: "tiny".into(),
+            minutes: 1.0,
+            steps: 10,
+            samples_per_ray: 64.0,
+            psnr: 20.123_456,
+            ssim: 0.812_345,
+            peak_rss_mib: 100.4,
+            rays_per_s: 5000.0,
+            render_s: 0.25,
+        };
+        let csv = bench_csv(&[row.clone(), row.clone()]);
+        assert_eq!(csv.lines().count(), 3);
+        assert_eq!(
+            csv.lines().nth(1),
+            Some("tiny,1,10,64.0,20.123,0.8123,100,5000,0.250")
+        );
+        let md = bench_markdown("caption", &[row]);
+        assert!(
+            md.ends_with("| tiny | 1 | 10 | 64.0 | 20.12 | 0.812 | 100 | 5000 | 0.25 |\n"),
+            "{md}"
+        );
+    }
+}
