@@ -44,6 +44,9 @@ pub struct TrainArgs {
     /// Seed.
     #[arg(long)]
     pub seed: Option<u64>,
+    /// The kind of scene (default: detected from the cameras; the same as --set scene=...).
+    #[arg(long, value_enum)]
+    pub scene: Option<nerf_train::SceneChoice>,
     /// Continue the run in --out from its checkpoint (its config; --steps and --minutes may
     /// extend the budget).
     #[arg(long)]
@@ -66,6 +69,12 @@ pub fn prepare(args: &TrainArgs) -> Result<Trainer> {
         let (saved, mut state) = nerf_train::open_to_resume(&args.out)
             .with_context(|| format!("--resume: cannot read the run in {}", args.out.display()))?;
         flags(args).apply(&mut state.config, true)?;
+        if let Some(scene) = args.scene.filter(|s| *s != state.config.sampling.scene) {
+            anyhow::bail!(
+                "--resume: the run was trained with --scene {:?}, not {scene:?}",
+                state.config.sampling.scene
+            );
+        }
         let data =
             crate::progress::load(&args.data, state.config.schedule.downscale, [1.0; 3], false)?;
         state.data = args.data.clone();
@@ -203,6 +212,24 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             format!(" (world units x {scale} in the model)")
         },
         state.lanes,
+    );
+    let kind = t.model().config().scene;
+    let why = nerf_train::detect_scene(t.data(), &t.split().train, t.config().sampling.scene);
+    eprintln!(
+        "scene: {kind} ({}){}",
+        if why.kind == kind {
+            why.reason.as_str()
+        } else {
+            "recorded in the checkpoint"
+        },
+        if t.model()
+            .marcher()
+            .is_some_and(|m| m.contraction().is_some())
+        {
+            "; space beyond the foreground box contracted"
+        } else {
+            ""
+        }
     );
     eprintln!(
         "config ({}): {}",

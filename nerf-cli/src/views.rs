@@ -204,7 +204,7 @@ pub fn render(args: &RenderArgs) -> Result<()> {
     let data = crate::progress::load(&data_path, downscale, lr.model.config().background, true)?;
     let train = data.train_test_split().train;
     let base_k = data.views[*train.first().context("the dataset has no views")?].intrinsics;
-    let (near, far) = lr.model.world_bounds();
+    let (near, far) = lr.model.depth_range();
     let write_view = |dir: &Path, name: &str, c2w: &CameraToWorld, k: &Intrinsics| {
         let r = lr.model.render_view(c2w, k, downscale)?;
         write_png(&dir.join(format!("{name}.png")), &r.rgb)?;

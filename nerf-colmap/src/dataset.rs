@@ -51,6 +51,9 @@ pub struct Dataset {
     pub far: f64,
     /// The colour transparent pixels were composited on.
     pub background: [f32; 3],
+    /// Whether the images have an alpha channel (a rendered object on a background, as the
+    /// Blender scenes), judged from the first image's header.
+    pub transparent: bool,
 }
 
 /// How to load.
@@ -308,6 +311,7 @@ fn finish(
     } else {
         default_bounds
     };
+    let transparent = views.first().is_some_and(|v| has_alpha(&v.path));
     Dataset {
         views,
         images,
@@ -315,7 +319,18 @@ fn finish(
         near,
         far,
         background,
+        transparent,
     }
+}
+
+/// Whether the image file at `path` has an alpha channel (from its header; false when it
+/// cannot be read).
+pub fn has_alpha(path: &Path) -> bool {
+    image::ImageReader::open(path)
+        .and_then(image::ImageReader::with_guessed_format)
+        .ok()
+        .and_then(|r| r.into_decoder().ok())
+        .is_some_and(|d| image::ImageDecoder::color_type(&d).has_alpha())
 }
 
 /// Decodes the views' images and holds every 8th view out as `test`.

@@ -330,20 +330,12 @@ pub struct PoseFile {
 }
 
 impl PoseFile {
-    /// The file of the camera `c2w` with pinhole intrinsics `k`.
+    /// The file of the camera `c2w` with intrinsics `k`.
     pub fn new(c2w: &CameraToWorld, k: &Intrinsics) -> Self {
         let m = c2w.to_matrix();
         Self {
             transform_matrix: std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)])),
-            camera: CameraFields {
-                fl_x: Some(k.fx),
-                fl_y: Some(k.fy),
-                cx: Some(k.cx),
-                cy: Some(k.cy),
-                w: Some(k.width),
-                h: Some(k.height),
-                ..CameraFields::default()
-            },
+            camera: CameraFields::from_intrinsics(k),
         }
     }
 
@@ -390,12 +382,12 @@ impl PoseFile {
         })
     }
 
-    /// The camera's pinhole intrinsics: the file's, the rest from `base` (its focal length
-    /// scaled to the width when only the size is given, the principal point centred).
+    /// The camera's intrinsics: the file's, the rest from `base` (its focal length scaled to
+    /// the width when only the size is given, the principal point centred, no distortion).
     ///
     /// # Errors
-    /// [`ColmapError::Model`] naming `source`: an empty size, or a focal length or principal
-    /// point that is not finite (and positive, for the focal length).
+    /// [`ColmapError::Model`] naming `source`: an empty size, or a focal length, principal
+    /// point or distortion coefficient that is not finite (or a focal length not positive).
     pub fn intrinsics(&self, base: &Intrinsics, source: &Path) -> Result<Intrinsics, ColmapError> {
         let bad = |message: String| ColmapError::Model {
             path: source.to_path_buf(),
@@ -421,9 +413,99 @@ impl PoseFile {
                 return Err(bad(format!("{name} is {v}, not a positive number")));
             }
         }
-        if !(cx.is_finite() && cy.is_finite()) {
-            return Err(bad(format!("principal point ({cx}, {cy}) is not finite")));
+        let k = Intrinsics {
+            k1: c.k1.unwrap_or(0.0),
+            k2: c.k2.unwrap_or(0.0),
+            p1: c.p1.unwrap_or(0.0),
+            p2: c.p2.unwrap_or(0.0),
+            ..Intrinsics::pinhole(fx, fy, cx, cy, w, h)
+        };
+        let named = [
+            ("cx", k.cx),
+            ("cy", k.cy),
+            ("k1", k.k1),
+            ("k2", k.k2),
+            ("p1", k.p1),
+            ("p2", k.p2),
+        ];
+        if let Some((name, v)) = named.iter().find(|(_, v)| !v.is_finite()) {
+            return Err(bad(format!("{name} is {v}, not a finite number")));
         }
-        Ok(Intrinsics::pinhole(fx, fy, cx, cy, w, h))
+        Ok(k)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_pose_file_round_trips_and_fills_what_it_lacks_from_the_base_camera() {
+        let dir = tempfile::tempdir().unwrap();
+        let c2w = nerf_pose::pose_spherical(30.0, -20.0, 4.0);
+        let k = Intrinsics {
+            k1: 0.01,
+            ..Intrinsics::pinhole(50.0, 51.0, 31.0, 33.0, 64, 66)
+        };
+        let path = dir.path().join("pose.json");
+        PoseFile::new(&c2w, &k).write(&path).unwrap();
+        let back = PoseFile::read(&path).unwrap();
+        assert_eq!(
+            back.intrinsics(&Intrinsics::pinhole(1.0, 1.0, 0.5, 0.5, 1, 1), &path)
+                .unwrap(),
+            k
+        );
+        let m = (back.pose(&path).unwrap().to_matrix() - c2w.to_matrix())
+            .abs()
+            .max();
+        assert!(m < 1e-12, "{m}");
+
+        // Only a size: the base focal length scaled to the new width.
+        let mut only_size = back.clone();
+        only_size.camera = CameraFields {
+            w: Some(128),
+            h: Some(132),
+            ..CameraFields::default()
+        };
+        let base = Intrinsics::pinhole(50.0, 50.0, 32.0, 33.0, 64, 66);
+        let k2 = only_size.intrinsics(&base, &path).unwrap();
+        assert_eq!((k2.fx, k2.cx, k2.cy, k2.width), (100.0, 64.0, 66.0, 128));
+
+        for (camera, needle) in [
+            (
+                CameraFields {
+                    w: Some(0),
+                    ..CameraFields::default()
+                },
+                "empty",
+            ),
+            (
+                CameraFields {
+                    fl_x: Some(-1.0),
+                    ..CameraFields::default()
+                },
+                "focal length x",
+            ),
+            (
+                CameraFields {
+                    k1: Some(f64::NAN),
+                    ..CameraFields::default()
+                },
+                "k1",
+            ),
+        ] {
+            let bad = PoseFile {
+                camera,
+                ..back.clone()
+            };
+            let e = bad.intrinsics(&base, &path).unwrap_err().to_string();
+            assert!(e.contains(needle) && e.contains("pose.json"), "{e}");
+        }
+        std::fs::write(&path, "{\"transform_matrix\": 3}").unwrap();
+        let e = PoseFile::read(&path).unwrap_err().to_string();
+        assert!(
+            e.contains("pose.json line 1") && e.contains("transform_matrix"),
+            "{e}"
+        );
     }
 }

@@ -56,6 +56,58 @@ pub struct MarchConfig {
     pub step: f32,
     /// Samples per ray at most.
     pub max_samples: usize,
+    /// Unbounded space: the box above is the contracted cube `[-2, 2]^3`, the scene's
+    /// foreground and the cone of growing steps are here (absent in bounded models and in
+    /// files from before it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub contraction: Option<ContractionConfig>,
+}
+
+/// The contraction of an unbounded scene (see `nerf_render::Contraction`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ContractionConfig {
+    /// The foreground box's lower corner (model units): kept as is.
+    pub foreground_min: [f32; 3],
+    /// Its upper corner.
+    pub foreground_max: [f32; 3],
+    /// Steps grow as `cone x distance` (at least the march step).
+    pub cone: f32,
+}
+
+/// What kind of capture a scene is, from its cameras: it decides the space a model covers.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+pub enum SceneKind {
+    /// A bounded object (the Blender scenes): a box from the camera frusta, nothing outside.
+    #[default]
+    Object,
+    /// Cameras around a centre with the world behind it (a 360-degree capture): the box
+    /// around the centre, contracted space out to infinity.
+    Unbounded,
+    /// Cameras facing one way (LLFF): the box of what they see, contracted beyond.
+    Forward,
+    /// Cameras moving along or inside the scene (a walk-through, a room): the box of the
+    /// cameras, contracted beyond.
+    Walk,
+}
+
+impl SceneKind {
+    /// The lowercase name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Object => "object",
+            Self::Unbounded => "unbounded",
+            Self::Forward => "forward",
+            Self::Walk => "walk",
+        }
+    }
+}
+
+impl std::fmt::Display for SceneKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
 }
 
 /// How a model's networks are queried and rendered.
@@ -87,6 +139,9 @@ pub struct ModelConfig {
     /// step are in model units. Poses given to and depths returned by a `Model` are in world
     /// units.
     pub scene_scale: f64,
+    /// The kind of scene the model was made for (files from before it: an object).
+    #[serde(default)]
+    pub scene: SceneKind,
 }
 
 /// The factor that brings a scene's far bound to 6, the scale the presets are tuned at
@@ -121,6 +176,7 @@ impl ModelConfig {
             pixel_offset: nerf_render::PIXEL_CORNER,
             march: None,
             scene_scale: 1.0,
+            scene: SceneKind::Object,
         }
     }
 
@@ -220,6 +276,7 @@ impl From<LegacyRunConfig> for ModelConfig {
             pixel_offset: c.pixel_offset,
             march: c.march,
             scene_scale: c.scene_scale,
+            scene: SceneKind::Object,
         }
     }
 }

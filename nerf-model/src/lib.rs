@@ -33,8 +33,8 @@ mod file;
 mod model;
 
 pub use config::{
-    DirectionEncoding, MAX_SAMPLES_PER_RAY, MarchConfig, ModelConfig, PositionEncoding,
-    scene_scale_for,
+    ContractionConfig, DirectionEncoding, MAX_SAMPLES_PER_RAY, MarchConfig, ModelConfig,
+    PositionEncoding, SceneKind, scene_scale_for,
 };
 pub use error::ModelError;
 pub use file::{CHECKPOINT_FILE, Optimizers, Saved, checkpoint_path, remove_stale_temporaries};

@@ -8,7 +8,8 @@ use nerf_encoding::{Encoding, HashGrid, PositionalEncoding, SphericalHarmonics};
 use nerf_mlp::{Mlp, MlpConfig};
 use nerf_pose::{CameraToWorld, Intrinsics};
 use nerf_render::{
-    Aabb, Field, Marcher, OccupancyGrid, Ray, RenderConfig, Spacing, camera_rays, render_rays,
+    Aabb, Contraction, Field, Marcher, OccupancyGrid, Ray, RenderConfig, Spacing, camera_rays,
+    render_rays,
 };
 
 use crate::{DirectionEncoding, ModelConfig, ModelError, PositionEncoding};
@@ -117,7 +118,15 @@ fn marcher(config: &ModelConfig) -> Result<Option<Arc<Marcher>>, ModelError> {
     // instant-ngp's rule: occupied above the density whose opacity over one step is 0.01.
     let threshold = 0.01 / m.step;
     let grid = OccupancyGrid::new(aabb, m.resolution, threshold)?;
-    Ok(Some(Arc::new(Marcher::new(grid, m.step, m.max_samples)?)))
+    let marcher = match &m.contraction {
+        None => Marcher::new(grid, m.step, m.max_samples)?,
+        Some(c) => {
+            let foreground = Aabb::new(c.foreground_min, c.foreground_max)?;
+            let contraction = Contraction::new(foreground);
+            Marcher::contracted(grid, contraction, m.step, c.cone, m.max_samples)?
+        }
+    };
+    Ok(Some(Arc::new(marcher)))
 }
 
 impl Model {
@@ -311,6 +320,20 @@ impl Model {
         (self.config.near / s, self.config.far / s)
     }
 
+    /// The depths a depth map's colours span, world units: near to far, or for an unbounded
+    /// scene (whose far bound is nearly infinity) near to twice the foreground's diagonal.
+    pub fn depth_range(&self) -> (f32, f32) {
+        let (near, far) = self.world_bounds();
+        let foreground = self
+            .marcher()
+            .and_then(|m| m.contraction())
+            .map(|c| c.foreground().diagonal() / self.config.scene_scale as f32);
+        match foreground {
+            Some(d) => (near, far.min(near + 2.0 * d)),
+            None => (near, far),
+        }
+    }
+
     /// Renders one view of a camera at `downscale` times below the training resolution (`k`
     /// is the camera at the rendered size); pixels whose lens distortion cannot be inverted
     /// get the background.
@@ -379,6 +402,21 @@ impl Model {
     /// # Errors
     /// [`ModelError::Render`] when the network or an encoding fails.
     pub fn densities(&self, points: &[[f32; 3]]) -> Result<Vec<f32>, ModelError> {
+        match self.marcher() {
+            Some(m) if m.contraction().is_some() => {
+                let field: Vec<[f32; 3]> = points.iter().map(|&p| m.field_point(p)).collect();
+                self.field_densities(&field)
+            }
+            _ => self.field_densities(points),
+        }
+    }
+
+    /// [`Model::densities`] at points where the field sees them: contracted for an unbounded
+    /// scene (the occupancy grid's cells are there), else model units.
+    ///
+    /// # Errors
+    /// As [`Model::densities`].
+    pub fn field_densities(&self, points: &[[f32; 3]]) -> Result<Vec<f32>, ModelError> {
         use rayon::prelude::*;
         let field = self.field(&self.coarse);
         let activation = self.config.density;

@@ -62,10 +62,11 @@ pub struct RaySamples<'a> {
     pub rgb: &'a [[f32; 3]],
     /// `|direction|` of the ray (distances are `dt * |d|`).
     pub direction_norm: f32,
-    /// Ray marching: every sample stands for this interval of `t` (samples may skip empty
-    /// space, so neighbours' differences are not their intervals; nothing is infinitely far).
-    /// `None`: intervals are the differences of `t`, the last one [`LAST_DELTA`].
-    pub step: Option<f32>,
+    /// Ray marching: the interval of `t` each sample stands for, one per sample (samples may
+    /// skip empty space, so neighbours' differences are not their intervals; nothing is
+    /// infinitely far). `None`: intervals are the differences of `t`, the last one
+    /// [`LAST_DELTA`].
+    pub steps: Option<&'a [f32]>,
 }
 
 /// The composited result of one ray.
@@ -139,8 +140,8 @@ fn optics(
     let norm = f64::from(s.direction_norm);
     let delta: Vec<f64> = (0..n)
         .map(|i| {
-            if let Some(dt) = s.step {
-                f64::from(dt).max(0.0) * norm
+            if let Some(dt) = s.steps {
+                f64::from(dt.get(i).copied().unwrap_or(0.0)).max(0.0) * norm
             } else if i + 1 < n {
                 (f64::from(s.t[i + 1]) - f64::from(s.t[i])).max(0.0) * norm
             } else {

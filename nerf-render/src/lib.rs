@@ -17,7 +17,7 @@
 //! ```
 //! use nerf_render::{DensityActivation, RaySamples, composite};
 //! // An opaque sample at depth 3 in front of a white background.
-//! let s = RaySamples { t: &[2.0, 3.0, 4.0], raw_density: &[0.0, 1e30, 0.0], rgb: &[[0.0; 3], [1.0, 0.0, 0.0], [0.0; 3]], direction_norm: 1.0, step: None };
+//! let s = RaySamples { t: &[2.0, 3.0, 4.0], raw_density: &[0.0, 1e30, 0.0], rgb: &[[0.0; 3], [1.0, 0.0, 0.0], [0.0; 3]], direction_norm: 1.0, steps: None };
 //! let c = composite(&s, [1.0; 3], DensityActivation::Relu, 0).unwrap();
 //! assert_eq!(c.rgb, [1.0, 0.0, 0.0]);
 //! assert_eq!((c.opacity, c.depth), (1.0, 3.0));
@@ -40,8 +40,8 @@ pub use composite::{
 pub use error::RenderError;
 pub use images::{depth_colours, side_by_side};
 pub use occupancy::{
-    Aabb, MAX_MARCH_SAMPLES, MAX_OCCUPANCY_RESOLUTION, MAX_STEPS_PER_DIAGONAL, Marcher,
-    OccupancyGrid, scene_bounds,
+    Aabb, CONTRACTED_CUBE, Contraction, MAX_MARCH_SAMPLES, MAX_OCCUPANCY_RESOLUTION,
+    MAX_STEPS_PER_DIAGONAL, Marcher, OccupancyGrid, scene_bounds,
 };
 pub use rays::{PIXEL_CENTRE, PIXEL_CORNER, Ray, camera_rays, pixel_ray};
 pub use renderer::{EARLY_STOP_TRANSMITTANCE, Field, RenderConfig, RenderedRay, render_rays};

@@ -161,6 +161,72 @@ impl Aabb {
     }
 }
 
+/// Unbounded space in a bounded cube (mip-NeRF 360's contraction with the max norm, as
+/// instant-ngp and MERF use for large scenes): a point's coordinates relative to the
+/// foreground box, `x = (p - centre) / half`, are kept inside the box (`|x|_inf <= 1`) and
+/// mapped to `(2 - 1/|x|_inf) x / |x|_inf` outside it, so everything out to infinity lands in
+/// `[-2, 2]^3`. The hash grid and the occupancy grid of a contracted model live in that cube.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Contraction {
+    centre: [f32; 3],
+    half: [f32; 3],
+}
+
+/// The cube contracted points lie in.
+pub const CONTRACTED_CUBE: Aabb = Aabb {
+    min: [-2.0; 3],
+    max: [2.0; 3],
+};
+
+impl Contraction {
+    /// The contraction around the foreground box `foreground`.
+    pub fn new(foreground: Aabb) -> Self {
+        Self {
+            centre: std::array::from_fn(|i| 0.5 * (foreground.min[i] + foreground.max[i])),
+            half: std::array::from_fn(|i| 0.5 * (foreground.max[i] - foreground.min[i])),
+        }
+    }
+
+    /// The foreground box.
+    pub fn foreground(&self) -> Aabb {
+        Aabb {
+            min: std::array::from_fn(|i| self.centre[i] - self.half[i]),
+            max: std::array::from_fn(|i| self.centre[i] + self.half[i]),
+        }
+    }
+
+    /// `p` relative to the foreground box and its max norm (1 on the box's surface).
+    fn relative(&self, p: [f32; 3]) -> ([f32; 3], f32) {
+        let x: [f32; 3] = std::array::from_fn(|i| (p[i] - self.centre[i]) / self.half[i]);
+        let n = x.iter().fold(0.0_f32, |m, v| m.max(v.abs()));
+        (x, n)
+    }
+
+    /// The contracted point, in [`CONTRACTED_CUBE`] (non-finite input gives the cube's
+    /// surface or NaN, which no cell holds).
+    pub fn contract(&self, p: [f32; 3]) -> [f32; 3] {
+        let (x, n) = self.relative(p);
+        if n <= 1.0 {
+            return x;
+        }
+        let s = (2.0 - 1.0 / n) / n;
+        x.map(|v| v * s)
+    }
+
+    /// How much longer a step may be at `p` than in the foreground for the same contracted
+    /// length: `|x|_inf^2` outside the box (the contraction's radial derivative is
+    /// `1 / |x|^2`), 1 inside.
+    pub fn stretch(&self, p: [f32; 3]) -> f32 {
+        let (_, n) = self.relative(p);
+        n.max(1.0).powi(2)
+    }
+
+    /// The smallest half side of the foreground box.
+    fn min_half(&self) -> f32 {
+        self.half.iter().copied().fold(f32::INFINITY, f32::min)
+    }
+}
+
 /// A grid of `res^3` cells over a box: each cell's decayed maximum density, and whether it is
 /// occupied (worth sampling). Its fields are private: a grid is always consistent (as many
 /// cells as `resolution^3`, a bounded resolution, a finite box).
@@ -336,6 +402,8 @@ pub struct Marcher {
     step: f32,
     max_samples: usize,
     dense: bool,
+    contraction: Option<Contraction>,
+    cone: f32,
 }
 
 impl Marcher {
@@ -367,7 +435,67 @@ impl Marcher {
             step,
             max_samples,
             dense: false,
+            contraction: None,
+            cone: 0.0,
         })
+    }
+
+    /// Marching through unbounded space: `grid` over [`CONTRACTED_CUBE`] holds contracted
+    /// points, samples run from `near` to `far` with steps of `max(step, cone x distance)`
+    /// (instant-ngp's cone marching: a pixel's footprint grows with distance) but at most
+    /// one grid cell, both measured in the contracted cube (so steps outside the foreground
+    /// grow with the square of the distance, as samples even in disparity).
+    ///
+    /// # Errors
+    /// As [`Marcher::new`], and [`RenderError::Invalid`] for a grid not over the cube or a
+    /// cone that is not finite and in `(0, 1]`.
+    pub fn contracted(
+        grid: OccupancyGrid,
+        contraction: Contraction,
+        step: f32,
+        cone: f32,
+        max_samples: usize,
+    ) -> Result<Self, RenderError> {
+        if grid.aabb != CONTRACTED_CUBE {
+            return Err(RenderError::Invalid(format!(
+                "a contracted occupancy grid must cover {CONTRACTED_CUBE:?}, not {:?}",
+                grid.aabb
+            )));
+        }
+        if !(cone.is_finite() && cone > 0.0 && cone <= 1.0) {
+            return Err(RenderError::Invalid(format!(
+                "cone {cone}: must be finite and in (0, 1]"
+            )));
+        }
+        let f = contraction.foreground();
+        let f = Aabb::new(f.min, f.max)?;
+        if f.diagonal() / step > MAX_STEPS_PER_DIAGONAL || !(step.is_finite() && step > 0.0) {
+            return Err(RenderError::Invalid(format!(
+                "march step {step}: must be finite, > 0 and at least 1/{MAX_STEPS_PER_DIAGONAL} of the foreground's diagonal {}",
+                f.diagonal()
+            )));
+        }
+        let mut m = Self::new(grid, 1.0, max_samples)?;
+        m.step = step;
+        m.contraction = Some(contraction);
+        m.cone = cone;
+        Ok(m)
+    }
+
+    /// The contraction, for a marcher through unbounded space.
+    pub fn contraction(&self) -> Option<&Contraction> {
+        self.contraction.as_ref()
+    }
+
+    /// The cone factor of unbounded marching (0 for a bounded box).
+    pub fn cone(&self) -> f32 {
+        self.cone
+    }
+
+    /// Where the field and the grid see the world point `p`: contracted for unbounded
+    /// marching, else `p` itself.
+    pub fn field_point(&self, p: [f32; 3]) -> [f32; 3] {
+        self.contraction.map_or(p, |c| c.contract(p))
     }
 
     /// The grid.
@@ -400,26 +528,34 @@ impl Marcher {
         self.dense = dense;
     }
 
-    /// The depths `t` along `ray` of the samples in occupied cells, at centres of steps of
-    /// `step` world units inside the box and `[near, far]` (the first step jittered by `rng`
-    /// when given), and the interval in `t` each sample stands for.
+    /// The depths `t` along `ray` of the samples in occupied cells, and the interval in `t`
+    /// each stands for. Inside a box: at centres of steps of `step` world units inside the
+    /// box and `[near, far]`; unbounded: from `near` to `far` with growing steps. The first
+    /// step is jittered by `rng` when given.
     pub fn samples(
         &self,
         ray: &Ray,
         near: f32,
         far: f32,
         rng: Option<&mut ChaCha8Rng>,
-    ) -> (Vec<f32>, f32) {
+    ) -> (Vec<f32>, Vec<f32>) {
+        let jitter = rng.map_or(0.5, |r| r.random::<f32>());
+        match self.contraction {
+            Some(c) => self.samples_contracted(&c, ray, near, far, jitter),
+            None => self.samples_in_box(ray, near, far, jitter),
+        }
+    }
+
+    fn samples_in_box(&self, ray: &Ray, near: f32, far: f32, jitter: f32) -> (Vec<f32>, Vec<f32>) {
         let norm = ray.direction_norm();
         let dt = self.step / norm;
         let Some((t0, t1)) = self.grid.aabb.ray_interval(ray) else {
-            return (Vec::new(), dt);
+            return (Vec::new(), Vec::new());
         };
         let (start, end) = (t0.max(near), t1.min(far));
         if !(start < end && dt > 0.0 && dt.is_finite()) {
-            return (Vec::new(), dt);
+            return (Vec::new(), Vec::new());
         }
-        let jitter = rng.map_or(0.5, |r| r.random::<f32>());
         let mut out = Vec::new();
         let mut t = start + jitter * dt;
         // Bounded even where `t += dt` no longer moves `t` (a far camera in f32); the margin
@@ -436,7 +572,51 @@ impl Marcher {
             }
             t += dt;
         }
-        (out, dt)
+        let n = out.len();
+        (out, vec![dt; n])
+    }
+
+    fn samples_contracted(
+        &self,
+        c: &Contraction,
+        ray: &Ray,
+        near: f32,
+        far: f32,
+        jitter: f32,
+    ) -> (Vec<f32>, Vec<f32>) {
+        let norm = ray.direction_norm();
+        if !(near < far && norm > 0.0 && norm.is_finite()) {
+            return (Vec::new(), Vec::new());
+        }
+        // One cell of the contracted cube, as a world length at the foreground's scale. A
+        // step is `max(step, cone x distance)` but at most a cell, in the foreground's
+        // measure; outside the foreground it stretches as the contraction squeezes, so that
+        // every cell of the shell gets as many samples as one of the foreground.
+        let cell = (4.0 / self.grid.resolution as f32 * c.min_half()).max(self.step);
+        let length = |t: f32, p: [f32; 3]| {
+            (self.cone * t * norm).clamp(self.step, cell) * c.stretch(p) / norm
+        };
+        let (mut t, mut out, mut dts) = (near, Vec::new(), Vec::new());
+        let p0 = ray.at(t);
+        t += jitter * length(t, p0);
+        for _ in 0..4 * MAX_STEPS_PER_DIAGONAL as usize {
+            if t >= far || t.is_nan() || out.len() >= self.max_samples {
+                break;
+            }
+            let p = ray.at(t);
+            let dt = length(t, p);
+            let q = c.contract(p);
+            if self.dense || self.grid.cell_of(q).is_some_and(|i| self.grid.occupied[i]) {
+                out.push(t);
+                dts.push(dt);
+            }
+            let next = t + dt;
+            if next <= t {
+                break;
+            }
+            t = next;
+        }
+        (out, dts)
     }
 }
 
@@ -500,7 +680,8 @@ mod tests {
             direction: [2.0, 0.0, 0.0],
         };
         let (t, dt) = marcher.samples(&ray, 0.1, 10.0, None);
-        assert!((dt - 0.005).abs() < 1e-7);
+        assert!(dt.iter().all(|dt| (dt - 0.005).abs() < 1e-7));
+        assert_eq!(dt.len(), t.len());
         assert!(
             t.iter().all(|&t| ray.at(t)[0] >= 0.5 - 1e-5),
             "{:?}",
@@ -544,5 +725,63 @@ mod tests {
         };
         let (t, _) = m.samples(&far, 0.0, 2e7, None);
         assert!(t.len() <= 16);
+    }
+
+    #[test]
+    fn contraction_keeps_the_foreground_and_squeezes_infinity_into_the_cube() {
+        let fg = Aabb::new([-1.0, -2.0, 0.0], [1.0, 2.0, 4.0]).unwrap();
+        let c = Contraction::new(fg);
+        assert_eq!(c.foreground(), fg);
+        // Inside: the box's own coordinates in [-1, 1].
+        assert_eq!(c.contract([0.5, 1.0, 2.0]), [0.5, 0.5, 0.0]);
+        assert_eq!(c.contract([1.0, 2.0, 4.0]), [1.0, 1.0, 1.0]);
+        // Outside: continuous at the surface, monotone, below 2 even very far away.
+        let along = |s: f32| c.contract([s, 0.0, 2.0])[0];
+        assert!((along(1.0 + 1e-4) - 1.0).abs() < 1e-3);
+        let mut last = 1.0;
+        for s in [1.5, 3.0, 10.0, 1e3, 1e6, 1e30] {
+            let v = along(s);
+            assert!(v > last && v < 2.0 + 1e-6, "{s}: {v}");
+            last = v;
+        }
+        assert!((along(3.0) - (2.0 - 1.0 / 3.0)).abs() < 1e-6);
+        assert!((c.stretch([10.0, 0.0, 2.0]) - 100.0).abs() < 1e-3);
+        assert_eq!(c.stretch([0.0, 0.0, 2.0]), 1.0);
+    }
+
+    #[test]
+    fn contracted_marching_reaches_far_with_growing_bounded_steps() {
+        let fg = Aabb::new([-1.0; 3], [1.0; 3]).unwrap();
+        let grid = OccupancyGrid::new(CONTRACTED_CUBE, 16, 1.0).unwrap();
+        assert!(Marcher::contracted(grid.clone(), Contraction::new(fg), 0.01, 0.0, 64).is_err());
+        assert!(Marcher::contracted(grid.clone(), Contraction::new(fg), 0.0, 0.01, 64).is_err());
+        let boxed = OccupancyGrid::new(fg, 16, 1.0).unwrap();
+        assert!(Marcher::contracted(boxed, Contraction::new(fg), 0.01, 0.01, 64).is_err());
+        let m =
+            Marcher::contracted(grid, Contraction::new(fg), 0.01, 0.02, MAX_MARCH_SAMPLES).unwrap();
+        let ray = Ray {
+            origin: [0.0, 0.0, 3.0],
+            direction: [0.0, 0.0, -2.0],
+        };
+        let (t, dt) = m.samples(&ray, 0.05, 1e4, None);
+        assert_eq!(t.len(), dt.len());
+        assert!(t.len() > 50 && t.len() < 1_000, "{}", t.len());
+        assert!(t.windows(2).all(|w| w[1] > w[0]));
+        // Every interval at least the step and at least cone x distance (t units: / |d|).
+        for (&t, &dt) in t.iter().zip(&dt) {
+            assert!(dt * 2.0 >= 0.01 * 0.999, "{dt}");
+            assert!(
+                dt * 2.0 >= 0.02 * t * 2.0 * 0.999 || dt * 2.0 >= 0.01,
+                "{t} {dt}"
+            );
+        }
+        // The last samples lie near the cube's surface: far away in the world.
+        let last = ray.at(*t.last().unwrap());
+        let q = Contraction::new(fg).contract(last);
+        assert!(q[2].abs() > 1.9, "reaches far: {last:?} -> {q:?}");
+        // Consecutive samples are spaced by their intervals: no gap, no overlap.
+        for i in 1..t.len() {
+            assert!((t[i] - t[i - 1] - dt[i - 1]).abs() <= 1e-3 * t[i], "{i}");
+        }
     }
 }

@@ -120,12 +120,15 @@ pub(crate) fn fill_samples(
     t: &[Vec<f32>],
     points: &mut Array2<f32>,
     dirs: &mut Array2<f32>,
+    config: &RenderConfig,
 ) {
+    let contraction = config.march.as_ref().and_then(|m| m.contraction().copied());
     let mut row = 0;
     for (ray, ts) in rays.iter().zip(t) {
         let unit = ray.unit_direction();
         for &ti in ts {
             let p = ray.at(ti);
+            let p = contraction.map_or(p, |c| c.contract(p));
             for c in 0..3 {
                 points[[row, c]] = p[c];
                 dirs[[row, c]] = unit[c];
@@ -156,11 +159,12 @@ fn query(
     field: &Field<'_>,
     rays: &[Ray],
     t: &[Vec<f32>],
+    config: &RenderConfig,
 ) -> Result<(Vec<f32>, Vec<[f32; 3]>), RenderError> {
     let total: usize = t.iter().map(Vec::len).sum();
     let mut points = Array2::<f32>::zeros((total, 3));
     let mut dirs = Array2::<f32>::zeros((total, 3));
-    fill_samples(rays, t, &mut points, &mut dirs);
+    fill_samples(rays, t, &mut points, &mut dirs, config);
     let encoded = field.position_encoding.encode(&points.view())?;
     let out = match field.direction_encoding {
         Some(enc) => {
@@ -188,7 +192,7 @@ fn composite_all(
     rngs: &mut [ChaCha8Rng],
     config: &RenderConfig,
     first_ray: usize,
-    steps: Option<&[f32]>,
+    steps: Option<&[Vec<f32>]>,
     background: [f32; 3],
 ) -> Result<Vec<Composite>, RenderError> {
     let mut offset = 0;
@@ -202,7 +206,7 @@ fn composite_all(
             raw_density: raw,
             rgb: &rgb[offset..offset + n],
             direction_norm: ray.direction_norm(),
-            step: steps.map(|s| s[r]),
+            steps: steps.map(|s| s[r].as_slice()),
         };
         out.push(composite(
             &samples,
@@ -259,8 +263,12 @@ fn render_chunk_marched(
                 ts[next[r]..(next[r] + MARCH_ROUND).min(ts.len())].to_vec()
             })
             .collect();
-        let steps: Vec<f32> = alive.iter().map(|&r| planned_steps[r]).collect();
-        let (mut density, seg_rgb) = query(field, &seg_rays, &seg_t)?;
+        let steps: Vec<Vec<f32>> = alive
+            .iter()
+            .zip(&seg_t)
+            .map(|(&r, ts)| planned_steps[r][next[r]..next[r] + ts.len()].to_vec())
+            .collect();
+        let (mut density, seg_rgb) = query(field, &seg_rays, &seg_t, config)?;
         let mut seg_rngs: Vec<ChaCha8Rng> = alive.iter().map(|&r| rngs[r].clone()).collect();
         let parts = composite_all(
             &seg_rays,
@@ -312,7 +320,7 @@ fn render_chunk(
         .map(|i| ray_rng(seed, (first_ray + i) as u64))
         .collect();
     let t_coarse = plan_samples(config, rays, &mut rngs).t;
-    let (mut density, rgb) = query(coarse, rays, &t_coarse)?;
+    let (mut density, rgb) = query(coarse, rays, &t_coarse, config)?;
     let coarse_out = composite_all(
         rays,
         &t_coarse,
@@ -339,7 +347,7 @@ fn render_chunk(
                     )
                 })
                 .collect();
-            let (mut density, rgb) = query(field, rays, &t_fine)?;
+            let (mut density, rgb) = query(field, rays, &t_fine, config)?;
             Some(composite_all(
                 rays,
                 &t_fine,

@@ -154,8 +154,9 @@ pub fn add_raw_noise(raw: &mut [f32], std: f32, rng: &mut ChaCha8Rng) {
 pub struct PlannedSamples {
     /// Per ray, the depths.
     pub t: Vec<Vec<f32>>,
-    /// Per ray, the interval each marched sample stands for (`None` when not marching).
-    pub steps: Option<Vec<f32>>,
+    /// Per ray and sample, the interval each marched sample stands for (`None` when not
+    /// marching).
+    pub steps: Option<Vec<Vec<f32>>>,
 }
 
 /// The coarse (or only) pass's samples for `rays`, drawing from `rngs` (one per ray). The

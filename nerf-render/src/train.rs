@@ -133,7 +133,7 @@ impl PassBuffers {
         scale: f32,
         first_ray: usize,
         grads: &mut FieldGradients,
-        steps: Option<&[f32]>,
+        steps: Option<&[Vec<f32>]>,
     ) -> Result<(f64, Vec<Vec<f32>>), RenderError> {
         let n: usize = t.iter().map(Vec::len).sum();
         if n == 0 {
@@ -150,7 +150,7 @@ impl PassBuffers {
         }
         ensure(&mut self.points, (n, 3));
         ensure(&mut self.dirs, (n, 3));
-        fill_samples(rays, t, &mut self.points, &mut self.dirs);
+        fill_samples(rays, t, &mut self.points, &mut self.dirs, config);
         ensure(
             &mut self.position,
             (n, field.position_encoding.output_dim()),
@@ -200,7 +200,7 @@ impl PassBuffers {
                 raw_density: &self.raw[offset..offset + len],
                 rgb: &rgb[offset..offset + len],
                 direction_norm: ray.direction_norm(),
-                step: steps.map(|s| s[r]),
+                steps: steps.map(|s| s[r].as_slice()),
             };
             let ray_index = first_ray + r;
             let c = composite(

@@ -9,10 +9,13 @@ use nerf_render::{
 use proptest::prelude::*;
 use rand::Rng;
 
+#[derive(Clone)]
 struct Ray {
     t: Vec<f32>,
     raw: Vec<f32>,
     rgb: Vec<[f32; 3]>,
+    /// Per-sample intervals (marching with growing steps), or `None`.
+    steps: Option<Vec<f32>>,
 }
 
 fn random_ray(seed: u64, n: usize, low: f32, high: f32) -> Ray {
@@ -25,6 +28,7 @@ fn random_ray(seed: u64, n: usize, low: f32, high: f32) -> Ray {
             .map(|_| [rng.random(), rng.random(), rng.random()])
             .collect(),
         t,
+        steps: None,
     }
 }
 
@@ -35,7 +39,7 @@ fn loss(r: &Ray, act: DensityActivation, g: ([f32; 3], f32, f32)) -> f64 {
         raw_density: &r.raw,
         rgb: &r.rgb,
         direction_norm: 1.3,
-        step: None,
+        steps: r.steps.as_deref(),
     };
     let c = composite(&s, [0.2, 0.5, 0.9], act, 0).unwrap();
     (0..3)
@@ -50,12 +54,18 @@ fn loss(r: &Ray, act: DensityActivation, g: ([f32; 3], f32, f32)) -> f64 {
 #[test]
 fn backward_matches_finite_differences() {
     let g = ([0.7, -0.4, 0.25], 0.3, -0.8);
-    for (seed, act, low, high) in [
-        (1, DensityActivation::Softplus, -2.0, 2.0),
-        (2, DensityActivation::Relu, 0.05, 0.4),
-        (3, DensityActivation::Softplus, -1.0, 0.5),
+    for (seed, act, low, high, marched) in [
+        (1, DensityActivation::Softplus, -2.0, 2.0, false),
+        (2, DensityActivation::Relu, 0.05, 0.4, false),
+        (3, DensityActivation::Softplus, -1.0, 0.5, false),
+        (4, DensityActivation::Softplus, -1.0, 1.0, true),
+        (5, DensityActivation::Relu, 0.05, 0.6, true),
     ] {
         let mut r = random_ray(seed, 9, low, high);
+        if marched {
+            // Intervals growing with depth, as cone marching gives them.
+            r.steps = Some(r.t.iter().map(|t| 0.05 * t).collect());
+        }
         if seed == 2 {
             // Empty space at the end, so that the background (T_N > 0) enters the gradient.
             r.raw[8] = -1.0;
@@ -66,21 +76,13 @@ fn backward_matches_finite_differences() {
             raw_density: &r.raw,
             rgb: &r.rgb,
             direction_norm: 1.3,
-            step: None,
+            steps: r.steps.as_deref(),
         };
         let grads = composite_backward(&s, [0.2, 0.5, 0.9], act, 0, g.0, g.1, g.2).unwrap();
         let h = 1e-2;
         for i in 0..r.t.len() {
-            let mut p = Ray {
-                t: r.t.clone(),
-                raw: r.raw.clone(),
-                rgb: r.rgb.clone(),
-            };
-            let mut m = Ray {
-                t: r.t.clone(),
-                raw: r.raw.clone(),
-                rgb: r.rgb.clone(),
-            };
+            let mut p = r.clone();
+            let mut m = r.clone();
             p.raw[i] += h;
             m.raw[i] -= h;
             let numeric = (loss(&p, act, g) - loss(&m, act, g)) / (2.0 * f64::from(h));
@@ -90,16 +92,8 @@ fn backward_matches_finite_differences() {
                 "{act:?} density {i}: {numeric} vs {analytic}"
             );
             for c in 0..3 {
-                let mut p = Ray {
-                    t: r.t.clone(),
-                    raw: r.raw.clone(),
-                    rgb: r.rgb.clone(),
-                };
-                let mut m = Ray {
-                    t: r.t.clone(),
-                    raw: r.raw.clone(),
-                    rgb: r.rgb.clone(),
-                };
+                let mut p = r.clone();
+                let mut m = r.clone();
                 p.rgb[i][c] += h;
                 m.rgb[i][c] -= h;
                 let numeric = (loss(&p, act, g) - loss(&m, act, g)) / (2.0 * f64::from(h));
@@ -145,7 +139,7 @@ fn extremes_stay_finite() {
                 raw_density: &raw,
                 rgb: &colours,
                 direction_norm: 1.0,
-                step: None,
+                steps: None,
             };
             let c = composite(&s, bg, DensityActivation::Relu, 0).unwrap();
             let g =
@@ -160,7 +154,7 @@ fn extremes_stay_finite() {
         raw_density: &[0.0; 4],
         rgb: &colours,
         direction_norm: 1.0,
-        step: None,
+        steps: None,
     };
     let c = composite(&s, [0.25, 0.5, 0.75], DensityActivation::Relu, 0).unwrap();
     assert_eq!(
@@ -173,7 +167,7 @@ fn extremes_stay_finite() {
         raw_density: &[f32::INFINITY, 5.0, 5.0, 5.0],
         rgb: &colours,
         direction_norm: 1.0,
-        step: None,
+        steps: None,
     };
     let c = composite(&s, bg, DensityActivation::Relu, 0).unwrap();
     assert_eq!(c.weights, vec![1.0, 0.0, 0.0, 0.0]);
@@ -187,7 +181,7 @@ fn extremes_stay_finite() {
         raw_density: &[1e-30, 0.0],
         rgb: &colours[..2],
         direction_norm: 1.0,
-        step: None,
+        steps: None,
     };
     let c = composite(&s, bg, DensityActivation::Relu, 0).unwrap();
     assert!((c.weights[0] - 1e-30).abs() < 1e-36, "{}", c.weights[0]);
@@ -200,7 +194,7 @@ fn nan_from_the_network_is_reported() {
         raw_density: &[0.1, f32::NAN, 0.1],
         rgb: &[[0.5; 3]; 3],
         direction_norm: 1.0,
-        step: None,
+        steps: None,
     };
     let err = composite(&s, [1.0; 3], DensityActivation::Relu, 17).unwrap_err();
     assert!(
@@ -220,7 +214,7 @@ fn nan_from_the_network_is_reported() {
         raw_density: &[0.1, 0.1],
         rgb: &[[0.5; 3], [0.5, f32::NAN, 0.5]],
         direction_norm: 1.0,
-        step: None,
+        steps: None,
     };
     let err = composite(&s, [1.0; 3], DensityActivation::Relu, 3).unwrap_err();
     assert!(
@@ -240,7 +234,7 @@ fn nan_from_the_network_is_reported() {
         raw_density: &[0.1],
         rgb: &[[0.5; 3]; 2],
         direction_norm: 1.0,
-        step: None,
+        steps: None,
     };
     assert!(matches!(
         composite(&s, [1.0; 3], DensityActivation::Relu, 0),
@@ -260,7 +254,7 @@ proptest! {
         let mut t: Vec<f32> = (0..raw.len()).map(|_| rng.random_range(2.0..6.0)).collect();
         t.sort_by(f32::total_cmp);
         let rgb: Vec<[f32; 3]> = (0..raw.len()).map(|_| [rng.random(), rng.random(), rng.random()]).collect();
-        let s = RaySamples { t: &t, raw_density: &raw, rgb: &rgb, direction_norm: norm, step: None };
+        let s = RaySamples { t: &t, raw_density: &raw, rgb: &rgb, direction_norm: norm, steps: None };
         for act in [DensityActivation::Relu, DensityActivation::Softplus] {
             let c = composite(&s, [1.0; 3], act, 0).unwrap();
             prop_assert!(c.weights.iter().all(|&w| w >= 0.0));

@@ -370,6 +370,7 @@ pub fn dataset(config: &SceneConfig) -> Dataset {
         near: config.bounds().0,
         far: config.bounds().1,
         background: [1.0; 3],
+        transparent: true,
     }
 }
 

@@ -11,7 +11,7 @@ use std::path::Path;
 use nerf_render::DensityActivation;
 use serde::{Deserialize, Serialize};
 
-use crate::TrainError;
+use crate::{SceneChoice, TrainError};
 
 /// A complete starting configuration.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -154,6 +154,9 @@ pub struct SamplingSettings {
     pub far: f64,
     /// The scene box holds what at least this fraction of the training cameras see.
     pub bounds_fraction: f64,
+    /// The kind of scene (auto: from the cameras).
+    #[serde(default)]
+    pub scene: SceneChoice,
 }
 
 /// The occupancy grid and ray marching.
@@ -170,6 +173,12 @@ pub struct OccupancySettings {
     pub decay: f32,
     /// Steps across the box's diagonal; 0 = one pixel's footprint.
     pub march_steps: usize,
+    /// Unbounded scenes: steps grow as this times the distance.
+    #[serde(default = "default_cone")]
+    pub cone: f32,
+    /// Also update the grid at steps 1, 2, 4, ... before the first regular update.
+    #[serde(default)]
+    pub warmup: bool,
     /// Samples per ray at most.
     pub max_samples: usize,
 }
@@ -388,6 +397,11 @@ pub const FIELDS: &[Field] = &[
         "The scene box holds what at least this fraction of the training cameras see.",
     ),
     f(
+        "sampling.scene",
+        "scene",
+        "The kind of scene: auto (detected from the cameras and printed at start), object (a box, nothing outside), unbounded (360-degree capture), forward (forward-facing) or walk (walk-through); the last three contract everything outside a foreground box (with the occupancy grid and hash grid).",
+    ),
+    f(
         "occupancy.enabled",
         "occupancy_grid",
         "March rays through an occupancy grid over the scene box (skips empty space; no fine network) instead of stratified + hierarchical sampling.",
@@ -416,6 +430,16 @@ pub const FIELDS: &[Field] = &[
         "occupancy.max_samples",
         "max_samples",
         "At most this many samples per ray when marching.",
+    ),
+    f(
+        "occupancy.cone",
+        "cone",
+        "Unbounded, forward and walk scenes: marching steps grow as this times the distance (instant-ngp's cone marching), at least the march step.",
+    ),
+    f(
+        "occupancy.warmup",
+        "warmup",
+        "Also update the occupancy grid at steps 1, 2, 4, 8, ... before the first regular update (fewer samples per ray from the start).",
     ),
     f(
         "optimizer.rays_per_step",
@@ -524,6 +548,10 @@ pub const FIELDS: &[Field] = &[
     ),
 ];
 
+fn default_cone() -> f32 {
+    1.0 / 256.0
+}
+
 /// The field a key names: `section.key`, or a flat key (`width`, `occupancy_grid`).
 fn field_of(key: &str) -> Option<&'static Field> {
     FIELDS.iter().find(|f| f.path == key || f.flat == key)
@@ -619,6 +647,7 @@ impl TrainConfig {
                 near: 0.0,
                 far: 0.0,
                 bounds_fraction: 0.5,
+                scene: SceneChoice::Auto,
             },
             occupancy: OccupancySettings {
                 enabled: false,
@@ -627,6 +656,8 @@ impl TrainConfig {
                 decay: 0.95,
                 march_steps: 0,
                 max_samples: 512,
+                cone: default_cone(),
+                warmup: false,
             },
             optimizer: OptimizerSettings {
                 rays_per_step: 1024,
@@ -833,6 +864,9 @@ impl TrainConfig {
         let oc = &self.occupancy;
         if oc.enabled && (oc.resolution == 0 || oc.max_samples == 0) {
             return bad("occupancy_resolution and max_samples must be at least 1".into());
+        }
+        if !(oc.cone.is_finite() && oc.cone > 0.0 && oc.cone <= 1.0) {
+            return bad(format!("cone {}: need 0 < cone <= 1", oc.cone));
         }
         let e = &self.encoding;
         if e.position_frequencies == 0 && !e.include_input {

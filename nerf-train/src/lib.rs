@@ -37,6 +37,7 @@ mod bench;
 mod config;
 mod error;
 mod eval;
+mod kind;
 mod run;
 mod state;
 mod trainer;
@@ -49,6 +50,7 @@ pub use config::{
 };
 pub use error::{ObserverError, TrainError};
 pub use eval::{EvalReport, ViewScore, evaluate, evaluate_with, ground_truth};
+pub use kind::{SceneChoice, SceneDetection, detect_scene};
 pub use run::{
     ScheduleFlags, TrainRecord, TrainedRun, finite_or_string, log_up_to, open_to_resume,
 };

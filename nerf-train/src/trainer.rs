@@ -9,16 +9,17 @@ use nerf_colmap::{Dataset, TrainTestSplit};
 use nerf_encoding::HashGridConfig;
 use nerf_mlp::{Adam, AdamConfig, ExponentialDecay};
 use nerf_model::{
-    DirectionEncoding, MarchConfig, Model, ModelConfig, NetworkShape, Optimizers, PositionEncoding,
-    Saved, scaled_pose, scene_scale_for,
+    ContractionConfig, DirectionEncoding, MarchConfig, Model, ModelConfig, NetworkShape,
+    Optimizers, PositionEncoding, Saved, SceneKind, scaled_pose, scene_scale_for,
 };
 use nerf_render::{
-    Aabb, Ray, RenderConfig, StepStats, TrainWorkspace, pixel_ray, ray_rng, train_step,
+    Aabb, CONTRACTED_CUBE, Ray, RenderConfig, StepStats, TrainWorkspace, pixel_ray, ray_rng,
+    train_step,
 };
 use rand::Rng;
 
 use crate::config::{DirectionKind, PositionKind};
-use crate::{LogRow, LossWatch, ObserverError, TrainConfig, TrainError, TrainState};
+use crate::{LogRow, LossWatch, ObserverError, TrainConfig, TrainError, TrainState, detect_scene};
 
 /// Steps whose rays per second the progress reports average.
 const RATE_WINDOW: usize = 20;
@@ -198,24 +199,32 @@ pub fn model_config_for(
     let scale = scene_scale_for(far);
     let (near, far) = (near * scale, far * scale);
     let hash = c.encoding.position == PositionKind::Hash;
-    let aabb = if hash || c.occupancy.enabled {
-        let cameras: Vec<_> = train_views
-            .iter()
-            .map(|&i| {
-                let v = &data.views[i];
-                (scaled_pose(&v.c2w, scale), v.intrinsics)
-            })
-            .collect();
-        Some(nerf_render::scene_bounds(
-            &cameras,
-            near,
-            far,
-            s.bounds_fraction,
-        )?)
+    let o = &c.occupancy;
+    let detection = detect_scene(data, train_views, s.scene);
+    let cameras: Vec<_> = train_views
+        .iter()
+        .map(|&i| {
+            let v = &data.views[i];
+            (scaled_pose(&v.c2w, scale), v.intrinsics)
+        })
+        .collect();
+    // Unbounded space needs the marcher and the hash grid; other presets keep their box.
+    let contracted = detection.kind != SceneKind::Object && hash && o.enabled;
+    let (aabb, far) = if contracted {
+        let foreground = foreground_box(&cameras, near, far, s.bounds_fraction, detection.kind)?;
+        // Out to where the contraction leaves a hair of the cube: 256 foreground diagonals.
+        (
+            Some(foreground),
+            far.max(256.0 * f64::from(foreground.diagonal())),
+        )
+    } else if hash || o.enabled {
+        let b = nerf_render::scene_bounds(&cameras, near, far, s.bounds_fraction)?;
+        (Some(b), far)
     } else {
-        None
+        (None, far)
     };
     let e = &c.encoding;
+    let grid_box = |b: &Aabb| if contracted { CONTRACTED_CUBE } else { *b };
     let position_encoding = match (&aabb, hash) {
         (Some(b), true) => PositionEncoding::HashGrid(HashGridConfig {
             levels: e.hash_levels,
@@ -223,19 +232,18 @@ pub fn model_config_for(
             log2_table_size: e.hash_log2_table_size,
             base_resolution: e.hash_base_resolution,
             finest_resolution: e.hash_finest_resolution,
-            aabb_min: b.min.map(f64::from),
-            aabb_max: b.max.map(f64::from),
+            aabb_min: grid_box(b).min.map(f64::from),
+            aabb_max: grid_box(b).max.map(f64::from),
         }),
         _ => PositionEncoding::Frequency {
             frequencies: e.position_frequencies,
             include_input: e.include_input,
         },
     };
-    let o = &c.occupancy;
     let march = match &aabb {
         Some(b) if o.enabled => Some(MarchConfig {
-            aabb_min: b.min,
-            aabb_max: b.max,
+            aabb_min: grid_box(b).min,
+            aabb_max: grid_box(b).max,
             resolution: o.resolution,
             step: if o.march_steps > 0 {
                 b.diagonal() / o.march_steps as f32
@@ -243,6 +251,11 @@ pub fn model_config_for(
                 pixel_footprint(data, train_views, scale, b)
             },
             max_samples: o.max_samples,
+            contraction: contracted.then_some(ContractionConfig {
+                foreground_min: b.min,
+                foreground_max: b.max,
+                cone: o.cone,
+            }),
         }),
         _ => None,
     };
@@ -264,7 +277,42 @@ pub fn model_config_for(
         pixel_offset: nerf_render::PIXEL_CENTRE,
         march,
         scene_scale: scale,
+        scene: detection.kind,
     })
+}
+
+/// The foreground of a contracted scene (model units): what half the cameras see for an
+/// unbounded or forward-facing capture (as a bounded scene's box), the cameras' own box
+/// grown by half its size on every side for a walk-through (no region is seen by many of
+/// its cameras).
+fn foreground_box(
+    cameras: &[(nerf_pose::CameraToWorld, nerf_pose::Intrinsics)],
+    near: f64,
+    far: f64,
+    fraction: f64,
+    kind: SceneKind,
+) -> Result<Aabb, TrainError> {
+    if kind != SceneKind::Walk
+        && let Ok(b) = nerf_render::scene_bounds(cameras, near, far, fraction)
+    {
+        return Ok(b);
+    }
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for (c2w, _) in cameras {
+        let p = c2w.position();
+        for i in 0..3 {
+            lo[i] = lo[i].min(p[i]);
+            hi[i] = hi[i].max(p[i]);
+        }
+    }
+    // At least a tenth of the far bound across, for cameras on a line or a plane.
+    let size = (0..3).map(|i| hi[i] - lo[i]).fold(0.1 * far, f64::max);
+    let pad: [f64; 3] = std::array::from_fn(|i| 0.5 * (hi[i] - lo[i]).max(0.2 * size));
+    Ok(Aabb::new(
+        std::array::from_fn(|i| (lo[i] - pad[i]) as f32),
+        std::array::from_fn(|i| (hi[i] + pad[i]) as f32),
+    )?)
 }
 
 /// The networks' shape of a configuration.
@@ -624,8 +672,11 @@ impl Trainer {
             return Err(self.diverged(&e.to_string()));
         }
         self.state.step += 1;
-        let every = self.state.config.occupancy.every.max(1);
-        if self.model.marcher().is_some() && self.state.step.is_multiple_of(every) {
+        let oc = &self.state.config.occupancy;
+        let every = oc.every.max(1);
+        let step = self.state.step;
+        let warming = oc.warmup && step < every && step.is_power_of_two();
+        if self.model.marcher().is_some() && (step.is_multiple_of(every) || warming) {
             self.update_occupancy()?;
         }
         let seconds = start.elapsed().as_secs_f64();
@@ -672,7 +723,7 @@ impl Trainer {
         };
         let mut rng = ray_rng(self.state.seed() ^ 0x0cc0_9a4c, self.state.step);
         let points = marcher.grid().sample_points(&mut rng);
-        let sigma = self.model.densities(&points)?;
+        let sigma = self.model.field_densities(&points)?;
         let decay = self.state.config.occupancy.decay;
         let updated = match self.model.marcher_mut() {
             Some(m) => m.grid_mut().update(&sigma, decay),

@@ -1,0 +1,83 @@
+//! Real captures: every shared capture's kind is detected from its cameras, and the statue
+//! (a 360-degree photo capture) trains a few steps in contracted space and renders a view.
+#![allow(clippy::unwrap_used)]
+
+mod common;
+
+use common::{nerf, ok, s};
+use nerf_model::SceneKind;
+use nerf_tests::data_dir;
+
+fn kind_of(dir: &std::path::Path) -> (SceneKind, String) {
+    let options = nerf_colmap::LoadOptions {
+        cameras_only: true,
+        ..Default::default()
+    };
+    let data = nerf_colmap::load(dir, &options).unwrap();
+    let train = data.train_test_split().train;
+    let d = nerf_train::detect_scene(&data, &train, nerf_train::SceneChoice::Auto);
+    (d.kind, d.reason)
+}
+
+#[test]
+fn each_capture_kind_is_detected_from_its_cameras() {
+    for (name, kind) in [
+        ("lego", SceneKind::Object),
+        ("lego_colmap", SceneKind::Object),
+        ("colmap_statue", SceneKind::Unbounded),
+        ("colmap_lab360", SceneKind::Unbounded),
+        ("llff_fern", SceneKind::Forward),
+        ("colmap_clubroom", SceneKind::Walk),
+    ] {
+        let Some(dir) = data_dir(name) else { continue };
+        let (found, reason) = kind_of(&dir);
+        assert_eq!(found, kind, "{name}: {reason}");
+    }
+}
+
+#[test]
+fn the_statue_trains_in_contracted_space_and_renders() {
+    let Some(dir) = data_dir("colmap_statue") else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("run");
+    let out = nerf(&[
+        "train",
+        "--data",
+        &s(&dir),
+        "--out",
+        &s(&run),
+        "--downscale",
+        "16",
+        "--steps",
+        "4",
+        "--set",
+        "rays_per_step=128",
+        "--set",
+        "lanes=2",
+        "--set",
+        "log_every=1",
+        "--set",
+        "max_samples=64",
+    ]);
+    ok(&out);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("scene: unbounded") && stderr.contains("contracted"),
+        "{stderr}"
+    );
+    let log = nerf_train::read_log(&run.join("log.csv"));
+    assert_eq!(log.len(), 4);
+    assert!(
+        log.iter().all(|r| r.loss.is_finite() && r.loss > 0.0),
+        "{log:?}"
+    );
+    let saved = nerf_model::Model::load(&run.join("checkpoint.npz")).unwrap();
+    assert_eq!(saved.config().scene, SceneKind::Unbounded);
+    assert!(saved.marcher().is_some_and(|m| m.contraction().is_some()));
+    let views = tmp.path().join("views");
+    ok(&nerf(&["render", "--run", &s(&run), "--out", &s(&views)]));
+    let png = std::fs::read_dir(&views).unwrap().count();
+    assert_eq!(png, 1);
+}

@@ -1,0 +1,205 @@
+//! What kind of capture a dataset is, from its training cameras (and whether its images have
+//! alpha): it decides the space a model covers.
+
+use nerf_colmap::Dataset;
+use nerf_model::SceneKind;
+use nerf_pose::CameraToWorld;
+use serde::{Deserialize, Serialize};
+
+/// The scene kind a run asks for: detected, or given.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+pub enum SceneChoice {
+    /// From the cameras ([`detect_scene`]).
+    #[default]
+    Auto,
+    /// A bounded object.
+    Object,
+    /// A 360-degree capture with the world behind the centre.
+    Unbounded,
+    /// Forward-facing.
+    Forward,
+    /// A walk-through or inside-out capture.
+    Walk,
+}
+
+impl SceneChoice {
+    /// The kind given, if any.
+    pub fn kind(self) -> Option<SceneKind> {
+        match self {
+            Self::Auto => None,
+            Self::Object => Some(SceneKind::Object),
+            Self::Unbounded => Some(SceneKind::Unbounded),
+            Self::Forward => Some(SceneKind::Forward),
+            Self::Walk => Some(SceneKind::Walk),
+        }
+    }
+}
+
+/// A detected scene kind and why.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SceneDetection {
+    /// The kind.
+    pub kind: SceneKind,
+    /// The evidence, for people.
+    pub reason: String,
+}
+
+/// Forward-facing: every camera within this angle of the mean view direction.
+const FORWARD_CONE_DEG: f64 = 40.0;
+/// Around a centre: a camera looks at it when its view is within this angle of it...
+const LOOKS_AT_DEG: f64 = 30.0;
+/// ... and this fraction of the cameras do.
+const AROUND_FRACTION: f64 = 0.75;
+
+fn angle_deg(a: &nerf_pose::nalgebra::Vector3<f64>, b: &nerf_pose::nalgebra::Vector3<f64>) -> f64 {
+    let c = a.dot(b) / (a.norm() * b.norm()).max(f64::MIN_POSITIVE);
+    c.clamp(-1.0, 1.0).acos().to_degrees()
+}
+
+/// The kind of the scene seen by `data`'s views `views`, the choice `choice` when it names
+/// one. Images with alpha make an object; otherwise the cameras decide: all looking one way
+/// (within 40 degrees of their mean direction) is forward-facing, three quarters looking
+/// within 30 degrees of a common centre in front of them is an unbounded 360-degree capture,
+/// anything else a walk-through.
+pub fn detect_scene(data: &Dataset, views: &[usize], choice: SceneChoice) -> SceneDetection {
+    if let Some(kind) = choice.kind() {
+        return SceneDetection {
+            kind,
+            reason: "given".into(),
+        };
+    }
+    let poses: Vec<CameraToWorld> = views
+        .iter()
+        .filter_map(|&i| data.views.get(i).map(|v| v.c2w))
+        .collect();
+    if data.transparent {
+        return SceneDetection {
+            kind: SceneKind::Object,
+            reason: "the images have alpha: an object on its background".into(),
+        };
+    }
+    let n = poses.len();
+    if n < 2 {
+        return SceneDetection {
+            kind: SceneKind::Object,
+            reason: format!("{n} camera(s): too few to tell"),
+        };
+    }
+    let mean = poses
+        .iter()
+        .map(|p| p.forward().into_inner())
+        .sum::<nerf_pose::nalgebra::Vector3<f64>>();
+    let spread = poses
+        .iter()
+        .map(|p| angle_deg(&p.forward().into_inner(), &mean))
+        .fold(0.0, f64::max);
+    if spread <= FORWARD_CONE_DEG {
+        return SceneDetection {
+            kind: SceneKind::Forward,
+            reason: format!(
+                "all {n} cameras look within {spread:.0} degrees of one direction (forward-facing)"
+            ),
+        };
+    }
+    if let Ok(centre) = nerf_pose::centre_of_attention(&poses) {
+        let looking = poses
+            .iter()
+            .filter(|p| {
+                let to = centre - p.position();
+                angle_deg(&p.forward().into_inner(), &to) <= LOOKS_AT_DEG
+            })
+            .count();
+        let fraction = looking as f64 / n as f64;
+        if fraction >= AROUND_FRACTION {
+            return SceneDetection {
+                kind: SceneKind::Unbounded,
+                reason: format!(
+                    "{looking} of {n} cameras look within {LOOKS_AT_DEG} degrees of a common centre, views spread over {spread:.0} degrees, photos without alpha (a 360-degree capture with the world behind)"
+                ),
+            };
+        }
+        return SceneDetection {
+            kind: SceneKind::Walk,
+            reason: format!(
+                "only {looking} of {n} cameras look at their common centre and views spread over {spread:.0} degrees (a walk-through or inside-out capture)"
+            ),
+        };
+    }
+    SceneDetection {
+        kind: SceneKind::Walk,
+        reason: format!("the {n} cameras share no centre of attention (a walk-through)"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nerf_pose::nalgebra::{Point3, Vector3};
+    use nerf_pose::{Intrinsics, look_at, pose_spherical};
+
+    fn dataset(poses: Vec<CameraToWorld>, transparent: bool) -> Dataset {
+        let k = Intrinsics::pinhole(50.0, 50.0, 25.0, 25.0, 50, 50);
+        Dataset {
+            views: poses
+                .into_iter()
+                .map(|c2w| nerf_colmap::View {
+                    path: "x.png".into(),
+                    c2w,
+                    intrinsics: k,
+                    near: None,
+                    far: None,
+                })
+                .collect(),
+            images: Vec::new(),
+            splits: Default::default(),
+            near: 1.0,
+            far: 10.0,
+            background: [1.0; 3],
+            transparent,
+        }
+    }
+
+    fn kind(poses: Vec<CameraToWorld>, transparent: bool) -> SceneKind {
+        let data = dataset(poses, transparent);
+        let views: Vec<usize> = (0..data.views.len()).collect();
+        detect_scene(&data, &views, SceneChoice::Auto).kind
+    }
+
+    #[test]
+    fn camera_layouts_are_told_apart() {
+        let around: Vec<_> = (0..24)
+            .map(|i| pose_spherical(15.0 * f64::from(i), -30.0, 4.0))
+            .collect();
+        assert_eq!(kind(around.clone(), true), SceneKind::Object);
+        assert_eq!(kind(around.clone(), false), SceneKind::Unbounded);
+        let forward: Vec<_> = (0..12)
+            .map(|i| {
+                let eye = Point3::new(0.1 * f64::from(i % 4), 0.1 * f64::from(i / 4), 0.0);
+                look_at(&eye, &(eye + Vector3::new(0.05, 0.0, -1.0)), &Vector3::y()).unwrap()
+            })
+            .collect();
+        assert_eq!(kind(forward, false), SceneKind::Forward);
+        // Inside-out: cameras on a circle looking outwards at the walls.
+        let outward: Vec<_> = (0..24)
+            .map(|i| {
+                let a = f64::from(i) * std::f64::consts::TAU / 24.0;
+                let eye = Point3::new(a.cos(), a.sin(), 0.0);
+                look_at(
+                    &eye,
+                    &Point3::new(3.0 * a.cos(), 3.0 * a.sin(), 0.0),
+                    &Vector3::z(),
+                )
+                .unwrap()
+            })
+            .collect();
+        assert_eq!(kind(outward.clone(), false), SceneKind::Walk);
+        let data = dataset(outward, false);
+        let given = detect_scene(&data, &[0, 1], SceneChoice::Object);
+        assert_eq!(
+            (given.kind, given.reason.as_str()),
+            (SceneKind::Object, "given")
+        );
+    }
+}
