@@ -306,6 +306,7 @@ impl Model {
             background: self.config.background,
             chunk_rays: 256,
             march: self.marcher.clone(),
+            distortion: 0.0,
         }
     }
 

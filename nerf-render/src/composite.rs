@@ -224,12 +224,44 @@ pub fn composite_backward(
     d_depth: f32,
     d_opacity: f32,
 ) -> Result<CompositeGradients, RenderError> {
+    composite_backward_weights(
+        s, background, activation, ray, d_rgb, d_depth, d_opacity, None,
+    )
+}
+
+/// [`composite_backward`] for a loss that also depends on the weights directly (as
+/// [`distortion_loss`] does): `d_weights[i]` is its gradient with respect to weight `i`.
+///
+/// # Errors
+/// As [`composite`], and [`RenderError::Invalid`] when `d_weights` is not one per sample.
+#[allow(clippy::too_many_arguments)]
+pub fn composite_backward_weights(
+    s: &RaySamples<'_>,
+    background: [f32; 3],
+    activation: DensityActivation,
+    ray: usize,
+    d_rgb: [f32; 3],
+    d_depth: f32,
+    d_opacity: f32,
+    d_weights: Option<&[f64]>,
+) -> Result<CompositeGradients, RenderError> {
     let o = optics(s, activation, ray)?;
     let n = s.t.len();
+    if d_weights.is_some_and(|d| d.len() != n) {
+        return Err(RenderError::Invalid(format!(
+            "ray {ray}: {} weight gradients for {n} samples",
+            d_weights.map_or(0, <[f64]>::len)
+        )));
+    }
     let g_c = d_rgb.map(f64::from);
     let dot = |c: &[f32; 3]| (0..3).map(|k| g_c[k] * f64::from(c[k])).sum::<f64>();
     let g: Vec<f64> = (0..n)
-        .map(|i| dot(&s.rgb[i]) + f64::from(d_depth) * f64::from(s.t[i]) + f64::from(d_opacity))
+        .map(|i| {
+            dot(&s.rgb[i])
+                + f64::from(d_depth) * f64::from(s.t[i])
+                + f64::from(d_opacity)
+                + d_weights.map_or(0.0, |d| d[i])
+        })
         .collect();
     let bg_term = o.transmittance[n] * dot(&background);
     let mut raw_density = vec![0.0_f32; n];
@@ -250,4 +282,28 @@ pub fn composite_backward(
         .map(|&w| g_c.map(|gc| (w * gc) as f32))
         .collect();
     Ok(CompositeGradients { raw_density, rgb })
+}
+
+/// mip-NeRF 360's distortion loss of one ray and its gradient with respect to the weights:
+/// `sum_ij w_i w_j |m_i - m_j| + 1/3 sum_i w_i^2 d_i` for samples with midpoints `m`
+/// (increasing) and widths `d` in a normalised distance. It is small when the weight is
+/// concentrated in a short stretch of the ray (one surface) and large when it is spread out
+/// (floaters, haze). O(n) by prefix sums.
+pub fn distortion_loss(m: &[f64], d: &[f64], w: &[f64]) -> (f64, Vec<f64>) {
+    let n = m.len().min(d.len()).min(w.len());
+    let total_w: f64 = w[..n].iter().sum();
+    let total_wm: f64 = (0..n).map(|i| w[i] * m[i]).sum();
+    let (mut below_w, mut below_wm) = (0.0, 0.0);
+    let mut loss = 0.0;
+    let mut grad = vec![0.0; n];
+    for i in 0..n {
+        let (above_w, above_wm) = (total_w - below_w - w[i], total_wm - below_wm - w[i] * m[i]);
+        // sum_j w_j |m_i - m_j|
+        let spread = m[i] * below_w - below_wm + above_wm - m[i] * above_w;
+        loss += w[i] * spread + w[i] * w[i] * d[i] / 3.0;
+        grad[i] = 2.0 * spread + 2.0 * w[i] * d[i] / 3.0;
+        below_w += w[i];
+        below_wm += w[i] * m[i];
+    }
+    (loss, grad)
 }

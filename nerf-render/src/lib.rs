@@ -35,7 +35,7 @@ mod train;
 
 pub use composite::{
     Composite, CompositeGradients, DensityActivation, LAST_DELTA, RaySamples, composite,
-    composite_backward,
+    composite_backward, composite_backward_weights, distortion_loss,
 };
 pub use error::RenderError;
 pub use images::{depth_colours, side_by_side};

@@ -62,6 +62,9 @@ pub struct RenderConfig {
     /// (no fine pass; inference stops a ray once its transmittance is below
     /// [`EARLY_STOP_TRANSMITTANCE`]).
     pub march: Option<Arc<Marcher>>,
+    /// Training: the weight of mip-NeRF 360's distortion loss (in disparity between near and
+    /// far) added to the colour loss; 0 leaves it out.
+    pub distortion: f32,
 }
 
 /// Inference stops marching a ray once this little light is left.
@@ -93,6 +96,7 @@ impl Default for RenderConfig {
             background: [1.0; 3],
             chunk_rays: 256,
             march: None,
+            distortion: 0.0,
         }
     }
 }

@@ -16,7 +16,7 @@ use nerf_mlp::ForwardCache;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
-use crate::composite::{RaySamples, composite, composite_backward};
+use crate::composite::{RaySamples, composite, composite_backward_weights, distortion_loss};
 use crate::renderer::{Field, RenderConfig, fill_samples, validate};
 use crate::sampling::{add_raw_noise, hierarchical, plan_samples, ray_rng};
 use crate::{Ray, RenderError};
@@ -214,7 +214,15 @@ impl PassBuffers {
                 .iter()
                 .map(|e| f64::from(*e) * f64::from(*e))
                 .sum::<f64>();
-            let g = composite_backward(
+            let d_weights = (config.distortion > 0.0 && len > 1).then(|| {
+                let (m, d) = disparity_intervals(ts, samples.steps, config.near, config.far);
+                let w: Vec<f64> = c.weights.iter().map(|&w| f64::from(w)).collect();
+                let (_, grad) = distortion_loss(&m, &d, &w);
+                // The colour loss is a mean over 3 x rays values; this one over rays.
+                let k = f64::from(config.distortion) * 3.0 * f64::from(scale);
+                grad.into_iter().map(|g| g * k).collect::<Vec<f64>>()
+            });
+            let g = composite_backward_weights(
                 &samples,
                 config.background,
                 config.density_activation,
@@ -222,6 +230,7 @@ impl PassBuffers {
                 err.map(|e| 2.0 * e * scale),
                 0.0,
                 0.0,
+                d_weights.as_deref(),
             )?;
             for i in 0..len {
                 for k in 0..3 {
@@ -263,6 +272,34 @@ struct Lane {
     grad_fine: FieldGradients,
     squared_error: [f64; 2],
     samples: usize,
+}
+
+/// The samples of one ray in normalised disparity, `(1/near - 1/t) / (1/near - 1/far)`:
+/// midpoints and widths (from the marched intervals, else the differences of `t`).
+fn disparity_intervals(
+    t: &[f32],
+    steps: Option<&[f32]>,
+    near: f32,
+    far: f32,
+) -> (Vec<f64>, Vec<f64>) {
+    let (near, far) = (f64::from(near), f64::from(far));
+    let span = (1.0 / near - 1.0 / far).max(f64::MIN_POSITIVE);
+    let m = t
+        .iter()
+        .map(|&t| (1.0 / near - 1.0 / f64::from(t).max(near)) / span)
+        .collect();
+    let d = (0..t.len())
+        .map(|i| {
+            let dt = match steps {
+                Some(s) => f64::from(s[i]),
+                None if i + 1 < t.len() => f64::from(t[i + 1] - t[i]),
+                None => f64::from(t[i] - t[i.saturating_sub(1)]),
+            };
+            let ti = f64::from(t[i]).max(near);
+            dt.max(0.0) / (ti * ti * span)
+        })
+        .collect();
+    (m, d)
 }
 
 /// Buffers reused across training steps, and the step's summed gradients.

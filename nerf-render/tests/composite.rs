@@ -303,3 +303,94 @@ fn hierarchical_samples_follow_the_weights() {
         assert!((t - i as f32).abs() < 1e-4, "{uniform:?}");
     }
 }
+
+/// The distortion loss's gradient with respect to the weights, and through
+/// `composite_backward_weights` with respect to raw densities, match central differences.
+#[test]
+fn distortion_loss_backward_matches_finite_differences() {
+    use nerf_render::{composite_backward_weights, distortion_loss};
+    let m = [0.1, 0.25, 0.3, 0.6, 0.62, 0.9];
+    let d = [0.05, 0.1, 0.02, 0.2, 0.01, 0.08];
+    let w = [0.05, 0.3, 0.1, 0.2, 0.25, 0.02];
+    // Brute force against the prefix-sum form.
+    let brute: f64 = (0..6)
+        .flat_map(|i| (0..6).map(move |j| (i, j)))
+        .map(|(i, j)| w[i] * w[j] * f64::abs(m[i] - m[j]))
+        .sum::<f64>()
+        + (0..6).map(|i| w[i] * w[i] * d[i] / 3.0).sum::<f64>();
+    let (loss, grad) = distortion_loss(&m, &d, &w);
+    assert!((loss - brute).abs() < 1e-12, "{loss} vs {brute}");
+    for k in 0..6 {
+        let h = 1e-6;
+        let (mut p, mut q) = (w, w);
+        p[k] += h;
+        q[k] -= h;
+        let numeric = (distortion_loss(&m, &d, &p).0 - distortion_loss(&m, &d, &q).0) / (2.0 * h);
+        assert!(
+            (numeric - grad[k]).abs() < 1e-7,
+            "weight {k}: {numeric} vs {}",
+            grad[k]
+        );
+    }
+    // Through the weights to raw densities: L = distortion(weights(raw)).
+    let r = random_ray(7, 8, -1.0, 1.5);
+    let steps: Vec<f32> = r.t.iter().map(|t| 0.05 * t).collect();
+    let mids: Vec<f64> = r.t.iter().map(|&t| f64::from(t) / 6.0).collect();
+    let widths: Vec<f64> = steps.iter().map(|&s| f64::from(s) / 6.0).collect();
+    let dist = |raw: &[f32]| {
+        let s = RaySamples {
+            t: &r.t,
+            raw_density: raw,
+            rgb: &r.rgb,
+            direction_norm: 1.3,
+            steps: Some(&steps),
+        };
+        let c = composite(&s, [0.2; 3], DensityActivation::Softplus, 0).unwrap();
+        let w: Vec<f64> = c.weights.iter().map(|&w| f64::from(w)).collect();
+        distortion_loss(&mids, &widths, &w)
+    };
+    let (_, d_w) = dist(&r.raw);
+    let s = RaySamples {
+        t: &r.t,
+        raw_density: &r.raw,
+        rgb: &r.rgb,
+        direction_norm: 1.3,
+        steps: Some(&steps),
+    };
+    let g = composite_backward_weights(
+        &s,
+        [0.2; 3],
+        DensityActivation::Softplus,
+        0,
+        [0.0; 3],
+        0.0,
+        0.0,
+        Some(&d_w),
+    )
+    .unwrap();
+    assert!(
+        composite_backward_weights(
+            &s,
+            [0.2; 3],
+            DensityActivation::Softplus,
+            0,
+            [0.0; 3],
+            0.0,
+            0.0,
+            Some(&d_w[1..])
+        )
+        .is_err()
+    );
+    let h = 1e-2;
+    for i in 0..r.raw.len() {
+        let (mut p, mut q) = (r.raw.clone(), r.raw.clone());
+        p[i] += h;
+        q[i] -= h;
+        let numeric = (dist(&p).0 - dist(&q).0) / (2.0 * f64::from(h));
+        let analytic = f64::from(g.raw_density[i]);
+        assert!(
+            (numeric - analytic).abs() <= 2e-4 + 1e-3 * numeric.abs(),
+            "density {i}: {numeric} vs {analytic}"
+        );
+    }
+}

@@ -289,6 +289,7 @@ fn marched_hash_grid_gradients() {
         density_activation: DensityActivation::Softplus,
         chunk_rays: 4,
         march: Some(Arc::new(Marcher::new(occupancy, 0.05, 512).unwrap())),
+        distortion: 0.0,
         ..RenderConfig::default()
     };
     let mut ws1 = TrainWorkspace::new(1);

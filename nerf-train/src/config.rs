@@ -157,6 +157,9 @@ pub struct SamplingSettings {
     /// The kind of scene (auto: from the cameras).
     #[serde(default)]
     pub scene: SceneChoice,
+    /// Weight of the distortion loss (0: off).
+    #[serde(default)]
+    pub distortion: f32,
 }
 
 /// The occupancy grid and ray marching.
@@ -400,6 +403,11 @@ pub const FIELDS: &[Field] = &[
         "sampling.scene",
         "scene",
         "The kind of scene: auto (detected from the cameras and printed at start), object (a box, nothing outside), unbounded (360-degree capture), forward (forward-facing) or walk (walk-through); the last three contract everything outside a foreground box (with the occupancy grid and hash grid).",
+    ),
+    f(
+        "sampling.distortion",
+        "distortion",
+        "Weight of mip-NeRF 360's distortion loss (weights along a ray concentrated in one stretch of disparity: fewer floaters), added to the colour loss; 0 leaves it out.",
     ),
     f(
         "occupancy.enabled",
@@ -648,6 +656,7 @@ impl TrainConfig {
                 far: 0.0,
                 bounds_fraction: 0.5,
                 scene: SceneChoice::Auto,
+                distortion: 0.0,
             },
             occupancy: OccupancySettings {
                 enabled: false,
@@ -864,6 +873,12 @@ impl TrainConfig {
         let oc = &self.occupancy;
         if oc.enabled && (oc.resolution == 0 || oc.max_samples == 0) {
             return bad("occupancy_resolution and max_samples must be at least 1".into());
+        }
+        if !(p.distortion.is_finite() && p.distortion >= 0.0) {
+            return bad(format!(
+                "distortion {}: need a finite number >= 0",
+                p.distortion
+            ));
         }
         if !(oc.cone.is_finite() && oc.cone > 0.0 && oc.cone <= 1.0) {
             return bad(format!("cone {}: need 0 < cone <= 1", oc.cone));

@@ -281,10 +281,12 @@ pub fn model_config_for(
     })
 }
 
-/// The foreground of a contracted scene (model units): what half the cameras see for an
-/// unbounded or forward-facing capture (as a bounded scene's box), the cameras' own box
-/// grown by half its size on every side for a walk-through (no region is seen by many of
-/// its cameras).
+/// The foreground of a contracted scene (model units): for a forward-facing capture, what
+/// half the cameras see between near and 2.5 x near (farther depths are contracted, so that
+/// samples thin out in disparity, as NDC spaces them); otherwise the cameras' own box grown by
+/// half its largest extent on every side: the object of a 360-degree capture stands inside the ring
+/// of cameras, and a walk-through's cameras move inside the scene (mip-NeRF 360 likewise puts
+/// the cameras inside the uncontracted region).
 fn foreground_box(
     cameras: &[(nerf_pose::CameraToWorld, nerf_pose::Intrinsics)],
     near: f64,
@@ -292,8 +294,8 @@ fn foreground_box(
     fraction: f64,
     kind: SceneKind,
 ) -> Result<Aabb, TrainError> {
-    if kind != SceneKind::Walk
-        && let Ok(b) = nerf_render::scene_bounds(cameras, near, far, fraction)
+    if kind == SceneKind::Forward
+        && let Ok(b) = nerf_render::scene_bounds(cameras, near, far.min(2.5 * near), fraction)
     {
         return Ok(b);
     }
@@ -306,12 +308,12 @@ fn foreground_box(
             hi[i] = hi[i].max(p[i]);
         }
     }
-    // At least a tenth of the far bound across, for cameras on a line or a plane.
-    let size = (0..3).map(|i| hi[i] - lo[i]).fold(0.1 * far, f64::max);
-    let pad: [f64; 3] = std::array::from_fn(|i| 0.5 * (hi[i] - lo[i]).max(0.2 * size));
+    // Grown by half the largest extent on every axis (cameras on a ring or in a plane look
+    // above and below it), at least a tenth of the far bound.
+    let pad = 0.5 * (0..3).map(|i| hi[i] - lo[i]).fold(0.1 * far, f64::max);
     Ok(Aabb::new(
-        std::array::from_fn(|i| (lo[i] - pad[i]) as f32),
-        std::array::from_fn(|i| (hi[i] + pad[i]) as f32),
+        std::array::from_fn(|i| (lo[i] - pad) as f32),
+        std::array::from_fn(|i| (hi[i] + pad) as f32),
     )?)
 }
 
@@ -518,6 +520,7 @@ impl Trainer {
             perturb: c.sampling.perturb,
             raw_noise_std: c.sampling.raw_noise_std,
             chunk_rays: c.compute.chunk_rays,
+            distortion: c.sampling.distortion,
             ..self.model.render_config()
         }
     }
