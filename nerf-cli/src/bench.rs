@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
+use crate::plot::err;
 use anyhow::{Context, Result, bail};
 use nerf_train::BenchRow;
 use plotters::prelude::*;
@@ -154,7 +155,6 @@ fn write_outputs(dir: &Path, rows: &[BenchRow], args: &BenchArgs) -> Result<()> 
 }
 
 fn plot(path: &Path, rows: &[BenchRow]) -> Result<()> {
-    let err = |e: &dyn std::fmt::Display| anyhow::anyhow!("plot: {e}");
     let mut labels: Vec<&str> = Vec::new();
     for r in rows {
         if !labels.contains(&r.label.as_str()) {
@@ -194,13 +194,13 @@ fn plot(path: &Path, rows: &[BenchRow]) -> Result<()> {
             .x_label_area_size(40)
             .y_label_area_size(55)
             .build_cartesian_2d((xmin..xmax).log_scale(), lo..hi)
-            .map_err(|e| err(&e))?;
+            .map_err(err)?;
         chart
             .configure_mesh()
             .x_desc("training minutes (log)")
             .y_desc("PSNR (dB)")
             .draw()
-            .map_err(|e| err(&e))?;
+            .map_err(err)?;
         for (i, label) in labels.iter().enumerate() {
             let colour = Palette99::pick(i).to_rgba();
             let pts: Vec<(f64, f64)> = rows
@@ -210,12 +210,12 @@ fn plot(path: &Path, rows: &[BenchRow]) -> Result<()> {
                 .collect();
             chart
                 .draw_series(LineSeries::new(pts.clone(), colour.stroke_width(2)))
-                .map_err(|e| err(&e))?
+                .map_err(err)?
                 .label(label.to_string())
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour));
             chart
                 .draw_series(pts.iter().map(|&p| Circle::new(p, 4, colour.filled())))
-                .map_err(|e| err(&e))?;
+                .map_err(err)?;
         }
         chart
             .configure_series_labels()
@@ -223,7 +223,7 @@ fn plot(path: &Path, rows: &[BenchRow]) -> Result<()> {
             .background_style(WHITE.mix(0.8))
             .border_style(BLACK)
             .draw()
-            .map_err(|e| err(&e))?;
+            .map_err(err)?;
         Ok(())
     })
 }

@@ -27,9 +27,7 @@ pub struct Scene {
     pub title: String,
 }
 
-fn err<E: std::fmt::Display>(e: E) -> anyhow::Error {
-    anyhow::anyhow!("plot: {e}")
-}
+use crate::plot::err;
 
 /// Draws `scene` into `root`: three panels (perspective, top, side).
 fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, scene: &Scene) -> Result<()>

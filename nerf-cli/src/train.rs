@@ -59,6 +59,7 @@ fn flags(args: &TrainArgs) -> nerf_train::ScheduleFlags {
         steps: args.steps,
         minutes: args.minutes,
         seed: args.seed,
+        scene: args.scene,
     }
 }
 
@@ -69,12 +70,6 @@ pub fn prepare(args: &TrainArgs) -> Result<Trainer> {
         let (saved, mut state) = nerf_train::open_to_resume(&args.out)
             .with_context(|| format!("--resume: cannot read the run in {}", args.out.display()))?;
         flags(args).apply(&mut state.config, true)?;
-        if let Some(scene) = args.scene.filter(|s| *s != state.config.sampling.scene) {
-            anyhow::bail!(
-                "--resume: the run was trained with --scene {:?}, not {scene:?}",
-                state.config.sampling.scene
-            );
-        }
         let data =
             crate::progress::load(&args.data, state.config.schedule.downscale, [1.0; 3], false)?;
         state.data = args.data.clone();
@@ -103,17 +98,7 @@ struct Cli {
 
 impl Observer for Cli {
     fn on_step(&mut self, p: &Progress) -> Result<(), ObserverError> {
-        self.bar.set_message(format!(
-            "step {} loss {:.5} psnr {:.2} dB held-out {} {:.0} rays/s {:.0} samples/ray{}",
-            p.step,
-            p.loss,
-            p.train_psnr,
-            p.heldout_psnr.map_or("-".into(), |p| format!("{p:.2} dB")),
-            p.rays_per_second,
-            p.samples_per_ray,
-            p.occupancy
-                .map_or(String::new(), |o| format!(" occupancy {:.1}%", 100.0 * o))
-        ));
+        self.bar.set_message(p.to_string());
         self.bar.set_position(if self.by_steps {
             p.step
         } else {
@@ -213,24 +198,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         },
         state.lanes,
     );
-    let kind = t.model().config().scene;
-    let why = nerf_train::detect_scene(t.data(), &t.split().train, t.config().sampling.scene);
-    eprintln!(
-        "scene: {kind} ({}){}",
-        if why.kind == kind {
-            why.reason.as_str()
-        } else {
-            "recorded in the checkpoint"
-        },
-        if t.model()
-            .marcher()
-            .is_some_and(|m| m.contraction().is_some())
-        {
-            "; space beyond the foreground box contracted"
-        } else {
-            ""
-        }
-    );
+    eprintln!("scene: {}", t.scene_summary());
     eprintln!(
         "config ({}): {}",
         dir.join("config.toml").display(),

@@ -157,7 +157,7 @@ pub struct SamplingSettings {
     /// The kind of scene (auto: from the cameras).
     #[serde(default)]
     pub scene: SceneChoice,
-    /// Weight of the distortion loss (0: off).
+    /// Weight of the distortion loss in contracted scenes (0: off).
     #[serde(default)]
     pub distortion: f32,
 }
@@ -407,7 +407,7 @@ pub const FIELDS: &[Field] = &[
     f(
         "sampling.distortion",
         "distortion",
-        "Weight of mip-NeRF 360's distortion loss (weights along a ray concentrated in one stretch of disparity: fewer floaters), added to the colour loss; 0 leaves it out.",
+        "Weight of mip-NeRF 360's distortion loss (weights along a ray concentrated in one stretch of disparity: fewer floaters), added to the colour loss in unbounded, forward and walk scenes (objects train without it); 0 leaves it out.",
     ),
     f(
         "occupancy.enabled",
@@ -656,7 +656,7 @@ impl TrainConfig {
                 far: 0.0,
                 bounds_fraction: 0.5,
                 scene: SceneChoice::Auto,
-                distortion: 0.0,
+                distortion: 0.01,
             },
             occupancy: OccupancySettings {
                 enabled: false,

@@ -24,6 +24,15 @@ pub enum SceneChoice {
     Walk,
 }
 
+impl std::fmt::Display for SceneChoice {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.kind() {
+            Some(k) => k.fmt(f),
+            None => f.write_str("auto"),
+        }
+    }
+}
+
 impl SceneChoice {
     /// The kind given, if any.
     pub fn kind(self) -> Option<SceneKind> {

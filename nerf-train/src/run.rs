@@ -112,11 +112,13 @@ pub struct ScheduleFlags {
     pub minutes: Option<f64>,
     /// Seed.
     pub seed: Option<u64>,
+    /// The kind of scene.
+    pub scene: Option<crate::SceneChoice>,
 }
 
 impl ScheduleFlags {
-    /// Lays the flags over `config` and validates it. A `resumed` run keeps its downscale
-    /// and seed: a different one is an error, not a silent change.
+    /// Lays the flags over `config` and validates it. A `resumed` run keeps its downscale,
+    /// seed and scene kind: a different one is an error, not a silent change.
     ///
     /// # Errors
     /// [`TrainError::Config`]: a resumed run's downscale or seed changed, an invalid
@@ -135,6 +137,16 @@ impl ScheduleFlags {
             self.downscale.map(u64::from),
         )?;
         keep("seed", s.seed, self.seed)?;
+        if let Some(scene) = self.scene {
+            if resumed && scene != config.sampling.scene {
+                return Err(TrainError::Config(format!(
+                    "--resume: the run was trained with --scene {}, not {scene}",
+                    config.sampling.scene
+                )));
+            }
+            config.sampling.scene = scene;
+        }
+        let s = &mut config.schedule;
         s.downscale = self.downscale.unwrap_or(s.downscale);
         s.seed = self.seed.unwrap_or(s.seed);
         match (self.steps, self.minutes) {

@@ -58,6 +58,24 @@ pub struct Progress {
     pub occupancy: Option<f32>,
 }
 
+impl std::fmt::Display for Progress {
+    /// One status line: `step 40 loss 0.01234 psnr 19.10 dB held-out - 5000 rays/s ...`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let held = self
+            .heldout_psnr
+            .map_or("-".into(), |p| format!("{p:.2} dB"));
+        write!(
+            f,
+            "step {} loss {:.5} psnr {:.2} dB held-out {held} {:.0} rays/s {:.0} samples/ray",
+            self.step, self.loss, self.train_psnr, self.rays_per_second, self.samples_per_ray
+        )?;
+        match self.occupancy {
+            Some(o) => write!(f, " occupancy {:.1}%", 100.0 * o),
+            None => Ok(()),
+        }
+    }
+}
+
 /// A restart: held-out PSNR below the configured floor at the check step.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Restart {
@@ -472,6 +490,32 @@ impl Trainer {
         })
     }
 
+    /// The model's scene kind and why: the detection's evidence for a fresh run, and for a
+    /// contracted model that space beyond the foreground is contracted.
+    pub fn scene_summary(&self) -> String {
+        let kind = self.model.config().scene;
+        let found = detect_scene(
+            &self.data,
+            &self.split.train,
+            self.state.config.sampling.scene,
+        );
+        let why = if found.kind == kind {
+            found.reason
+        } else {
+            "recorded in the checkpoint".into()
+        };
+        let contracted = self
+            .model
+            .marcher()
+            .is_some_and(|m| m.contraction().is_some());
+        let space = if contracted {
+            "; space beyond the foreground box contracted"
+        } else {
+            ""
+        };
+        format!("{kind} ({why}){space}")
+    }
+
     /// Writes checkpoints to `path` during [`Trainer::run`] (every `checkpoint_every` steps
     /// while the loss is healthy, at the end, and when stopped).
     pub fn with_checkpoint(mut self, path: impl Into<PathBuf>) -> Self {
@@ -520,7 +564,12 @@ impl Trainer {
             perturb: c.sampling.perturb,
             raw_noise_std: c.sampling.raw_noise_std,
             chunk_rays: c.compute.chunk_rays,
-            distortion: c.sampling.distortion,
+            // Measured on the statue capture only: objects train without it.
+            distortion: if self.model.marcher().is_some_and(|m| m.contraction().is_some()) {
+                c.sampling.distortion
+            } else {
+                0.0
+            },
             ..self.model.render_config()
         }
     }
