@@ -560,12 +560,16 @@ impl Trainer {
 
     fn render_config(&self) -> RenderConfig {
         let c = &self.state.config;
+        // The distortion loss was measured on a real capture only: objects train without it.
+        let contracted = self
+            .model
+            .marcher()
+            .is_some_and(|m| m.contraction().is_some());
         RenderConfig {
             perturb: c.sampling.perturb,
             raw_noise_std: c.sampling.raw_noise_std,
             chunk_rays: c.compute.chunk_rays,
-            // Measured on the statue capture only: objects train without it.
-            distortion: if self.model.marcher().is_some_and(|m| m.contraction().is_some()) {
+            distortion: if contracted {
                 c.sampling.distortion
             } else {
                 0.0
