@@ -62,13 +62,54 @@ const LOOKS_AT_DEG: f64 = 30.0;
 /// ... and this fraction of the cameras do.
 const AROUND_FRACTION: f64 = 0.75;
 
+/// Whether the first (up to) three views' images have borders of one flat colour, as a
+/// rendered object on a plain background has (a photo's borders never are): 95% of the border
+/// pixels within 0.02 of the border's mean colour. Images that cannot be read count as not.
+fn uniform_background(data: &Dataset, views: &[usize]) -> bool {
+    let checked: Vec<bool> = views
+        .iter()
+        .take(3)
+        .map(|&i| {
+            let image = match data.images.get(i) {
+                Some(img) => Some(img.clone()),
+                None => data
+                    .views
+                    .get(i)
+                    .and_then(|v| nerf_colmap::read_image(&v.path, data.background).ok()),
+            };
+            image.is_some_and(|img| flat_border(&img))
+        })
+        .collect();
+    !checked.is_empty() && checked.iter().all(|&b| b)
+}
+
+fn flat_border(img: &ndarray::Array3<f32>) -> bool {
+    let (h, w, _) = img.dim();
+    if h < 3 || w < 3 {
+        return false;
+    }
+    let border: Vec<[f32; 3]> = (0..w)
+        .flat_map(|x| [(0, x), (h - 1, x)])
+        .chain((0..h).flat_map(|y| [(y, 0), (y, w - 1)]))
+        .map(|(y, x)| [img[[y, x, 0]], img[[y, x, 1]], img[[y, x, 2]]])
+        .collect();
+    let n = border.len() as f32;
+    let mean: [f32; 3] = std::array::from_fn(|c| border.iter().map(|p| p[c]).sum::<f32>() / n);
+    let flat = border
+        .iter()
+        .filter(|p| (0..3).all(|c| (p[c] - mean[c]).abs() < 0.02))
+        .count();
+    flat as f32 >= 0.95 * n
+}
+
 fn angle_deg(a: &nerf_pose::nalgebra::Vector3<f64>, b: &nerf_pose::nalgebra::Vector3<f64>) -> f64 {
     let c = a.dot(b) / (a.norm() * b.norm()).max(f64::MIN_POSITIVE);
     c.clamp(-1.0, 1.0).acos().to_degrees()
 }
 
 /// The kind of the scene seen by `data`'s views `views`, the choice `choice` when it names
-/// one. Images with alpha make an object; otherwise the cameras decide: all looking one way
+/// one. Images with alpha, or whose borders are one flat colour, make an object; otherwise
+/// the cameras decide: all looking one way
 /// (within 40 degrees of their mean direction) is forward-facing, three quarters looking
 /// within 30 degrees of a common centre in front of them is an unbounded 360-degree capture,
 /// anything else a walk-through.
@@ -87,6 +128,13 @@ pub fn detect_scene(data: &Dataset, views: &[usize], choice: SceneChoice) -> Sce
         return SceneDetection {
             kind: SceneKind::Object,
             reason: "the images have alpha: an object on its background".into(),
+        };
+    }
+    if uniform_background(data, views) {
+        return SceneDetection {
+            kind: SceneKind::Object,
+            reason: "the images' borders are one flat colour: an object on a plain background"
+                .into(),
         };
     }
     let n = poses.len();
@@ -209,6 +257,32 @@ mod tests {
         assert_eq!(
             (given.kind, given.reason.as_str()),
             (SceneKind::Object, "given")
+        );
+    }
+
+    #[test]
+    fn a_plain_background_makes_an_object_and_a_photo_does_not() {
+        let around: Vec<_> = (0..24)
+            .map(|i| pose_spherical(15.0 * f64::from(i), -30.0, 4.0))
+            .collect();
+        let mut data = dataset(around, false);
+        let views: Vec<usize> = (0..data.views.len()).collect();
+        // White borders, something in the middle.
+        let mut img = ndarray::Array3::<f32>::ones((20, 20, 3));
+        img.slice_mut(ndarray::s![5..15, 5..15, ..]).fill(0.3);
+        data.images = vec![img; 24];
+        assert_eq!(
+            detect_scene(&data, &views, SceneChoice::Auto).kind,
+            SceneKind::Object
+        );
+        // A photo: the borders vary.
+        let photo = ndarray::Array3::from_shape_fn((20, 20, 3), |(y, x, c)| {
+            ((y * 7 + x * 13 + c * 5) % 17) as f32 / 17.0
+        });
+        data.images = vec![photo; 24];
+        assert_eq!(
+            detect_scene(&data, &views, SceneChoice::Auto).kind,
+            SceneKind::Unbounded
         );
     }
 }
