@@ -205,12 +205,17 @@ impl Contraction {
     /// The contracted point, in [`CONTRACTED_CUBE`] (non-finite input gives the cube's
     /// surface or NaN, which no cell holds).
     pub fn contract(&self, p: [f32; 3]) -> [f32; 3] {
+        self.contract_and_stretch(p).0
+    }
+
+    /// [`Contraction::contract`] and [`Contraction::stretch`] of `p` in one pass.
+    pub fn contract_and_stretch(&self, p: [f32; 3]) -> ([f32; 3], f32) {
         let (x, n) = self.relative(p);
         if n <= 1.0 {
-            return x;
+            return (x, 1.0);
         }
         let s = (2.0 - 1.0 / n) / n;
-        x.map(|v| v * s)
+        (x.map(|v| v * s), n * n)
     }
 
     /// How much longer a step may be at `p` than in the foreground for the same contracted
@@ -593,19 +598,16 @@ impl Marcher {
         // measure; outside the foreground it stretches as the contraction squeezes, so that
         // every cell of the shell gets as many samples as one of the foreground.
         let cell = (4.0 / self.grid.resolution as f32 * c.min_half()).max(self.step);
-        let length = |t: f32, p: [f32; 3]| {
-            (self.cone * t * norm).clamp(self.step, cell) * c.stretch(p) / norm
-        };
+        let length =
+            |t: f32, stretch: f32| (self.cone * t * norm).clamp(self.step, cell) * stretch / norm;
         let (mut t, mut out, mut dts) = (near, Vec::new(), Vec::new());
-        let p0 = ray.at(t);
-        t += jitter * length(t, p0);
+        t += jitter * length(t, c.stretch(ray.at(t)));
         for _ in 0..4 * MAX_STEPS_PER_DIAGONAL as usize {
             if t >= far || t.is_nan() || out.len() >= self.max_samples {
                 break;
             }
-            let p = ray.at(t);
-            let dt = length(t, p);
-            let q = c.contract(p);
+            let (q, stretch) = c.contract_and_stretch(ray.at(t));
+            let dt = length(t, stretch);
             if self.dense || self.grid.cell_of(q).is_some_and(|i| self.grid.occupied[i]) {
                 out.push(t);
                 dts.push(dt);
