@@ -6,9 +6,9 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use nerf_colmap::{Dataset, PoseFile};
 use nerf_pose::nalgebra::{Point3, Vector3};
-use nerf_pose::{CameraToWorld, FrameRange, Intrinsics, OrbitConfig};
+use nerf_pose::{CameraToWorld, FrameRange, Intrinsics};
 use nerf_render::{depth_colours, side_by_side};
-use nerf_train::{TrainedRun, finite_or_string};
+use nerf_train::{Motion, PathRequest, TrainedRun, finite_or_string, video_path};
 
 use crate::files::{write_atomically, write_png};
 use nerf_model::{Model, Rendered, checkpoint_path};
@@ -149,9 +149,13 @@ pub struct RenderArgs {
     /// How many views of the split.
     #[arg(long, default_value_t = 1)]
     pub(crate) views: usize,
-    /// Render a 360-degree orbit instead (the original's video path).
+    /// Render a video path instead: by default the one the scene's kind suits (see --motion).
     #[arg(long)]
     pub(crate) orbit: bool,
+    /// The path's motion: auto (orbit for objects and 360-degree captures, spiral for
+    /// forward-facing ones, the smoothed training trajectory for walk-throughs), or one of them.
+    #[arg(long, value_enum, default_value_t = Motion::Auto)]
+    pub(crate) motion: Motion,
     /// Orbit frames: N, or a slice A..B of --total frames (split a long video across machines:
     /// each writes its PNG frames; whoever completes the set also writes the GIF).
     #[arg(long, default_value = "40")]
@@ -159,18 +163,19 @@ pub struct RenderArgs {
     /// Frames of the whole path when --frames is a slice.
     #[arg(long, default_value_t = 40)]
     pub(crate) total: usize,
-    /// Orbit elevation as the original's phi: -30 looks down from 30 degrees above.
-    #[arg(long, default_value_t = -30.0, allow_hyphen_values = true)]
-    pub(crate) elevation: f64,
+    /// Orbit elevation as the original's phi: -30 looks down from 30 degrees above (default:
+    /// -30 for objects, the cameras' median for 360-degree captures).
+    #[arg(long, allow_hyphen_values = true)]
+    pub(crate) elevation: Option<f64>,
     /// Orbit radius (default: the training cameras' mean distance from the target).
     #[arg(long)]
     pub(crate) radius: Option<f64>,
-    /// The point the orbit looks at.
-    #[arg(long, default_value = "0,0,0", value_parser = parse_vec3, allow_hyphen_values = true)]
-    pub(crate) target: Vector3<f64>,
-    /// World up of the orbit (Blender scenes and colmap2nerf output: +z).
-    #[arg(long, default_value = "0,0,1", value_parser = parse_vec3, allow_hyphen_values = true)]
-    pub(crate) up: Vector3<f64>,
+    /// The point the orbit looks at (default: the origin for objects, else the cameras' centre).
+    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
+    pub(crate) target: Option<Vector3<f64>>,
+    /// World up of the orbit (default: +z for objects, as Blender scenes; else the cameras' up).
+    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
+    pub(crate) up: Option<Vector3<f64>>,
     /// Render one novel view from a pose JSON ({"transform_matrix": ..., optional intrinsics}).
     #[arg(long)]
     pub(crate) pose: Option<PathBuf>,
@@ -235,7 +240,8 @@ pub fn render(args: &RenderArgs) -> Result<()> {
         return Ok(());
     }
     if args.orbit {
-        return render_orbit(args, &data, &train, &base_k, &write_view);
+        let bounds = (data.near, data.far);
+        return render_path(args, &lr, &data, &train, &base_k, bounds, &write_view);
     }
     crate::files::create_dir(&args.out)?;
     let views = data.split(&args.split, &data_path)?;
@@ -257,33 +263,32 @@ pub fn render(args: &RenderArgs) -> Result<()> {
 
 type ViewWriter<'a> = dyn Fn(&Path, &str, &CameraToWorld, &Intrinsics) -> Result<Rendered> + 'a;
 
-fn render_orbit(
+#[allow(clippy::too_many_arguments)]
+fn render_path(
     args: &RenderArgs,
+    lr: &TrainedRun,
     data: &Dataset,
     train: &[usize],
     k: &Intrinsics,
+    (near, far): (f64, f64),
     write_view: &ViewWriter<'_>,
 ) -> Result<()> {
     let total = args
         .frames
         .check(args.total)
         .context("--frames and --total")?;
-    let target = Point3::from(args.target);
-    let radius = match args.radius {
-        Some(r) => r,
-        None => {
-            let poses: Vec<CameraToWorld> = train.iter().map(|&i| data.views[i].c2w).collect();
-            nerf_pose::mean_distance_to(&poses, &target)?
-        }
-    };
-    let poses = nerf_pose::orbit(&OrbitConfig {
+    let request = PathRequest {
+        motion: args.motion,
         frames: total,
-        elevation_deg: -args.elevation,
-        radius,
-        target,
+        elevation_deg: args.elevation.map(|phi| -phi),
+        radius: args.radius,
+        target: args.target.map(Point3::from),
         up: args.up,
-        start_azimuth_deg: 0.0,
-    })?;
+    };
+    let cameras: Vec<CameraToWorld> = train.iter().map(|&i| data.views[i].c2w).collect();
+    let path = video_path(lr.model.config().scene, &request, &cameras, near, far)
+        .context("the video path")?;
+    let poses = path.poses;
     let is_gif = args
         .out
         .extension()
@@ -298,7 +303,7 @@ fn render_orbit(
         args.out.clone()
     };
     crate::files::create_dir(&frames_dir)?;
-    let bar = crate::progress::bar(args.frames.len() as u64, "rendering orbit");
+    let bar = crate::progress::bar(args.frames.len() as u64, "rendering the path");
     let mut seconds = 0.0;
     for (i, pose) in poses
         .iter()
@@ -318,12 +323,12 @@ fn render_orbit(
         .collect();
     let rendered = args.frames.len();
     println!(
-        "rendered frames {}..{} of {total} ({}x{}, radius {radius:.3}, phi {}) in {seconds:.1} s into {}",
+        "rendered frames {}..{} of {total} ({}x{}, {}) in {seconds:.1} s into {}",
         args.frames.start,
         args.frames.end,
         k.width,
         k.height,
-        args.elevation,
+        path.description,
         frames_dir.display()
     );
     if is_gif {

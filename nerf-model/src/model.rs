@@ -307,6 +307,7 @@ impl Model {
             chunk_rays: 256,
             march: self.marcher.clone(),
             distortion: 0.0,
+            random_background: false,
         }
     }
 

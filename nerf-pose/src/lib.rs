@@ -43,6 +43,7 @@ mod similarity;
 mod stats;
 #[cfg(feature = "proptest")]
 pub mod strategies;
+mod trajectory;
 mod vector;
 
 pub use axes::CameraAxes;
@@ -62,6 +63,7 @@ pub use stats::{
     average_pose, centre_of_attention, mean_camera_centre, mean_distance_to, mean_up,
     rotation_aligning, scale_to_mean_radius,
 };
+pub use trajectory::{resample_path, smooth_poses, trajectory};
 
 /// Re-exported so that users name the same nalgebra version as this crate.
 pub use nalgebra;

@@ -65,6 +65,9 @@ pub struct RenderConfig {
     /// Training: the weight of mip-NeRF 360's distortion loss (in disparity between near and
     /// far) added to the colour loss; 0 leaves it out.
     pub distortion: f32,
+    /// Training: each ray composites on a random colour drawn from its own stream instead of
+    /// `background` (for photos: leftover light cannot match a pixel, so content is opaque).
+    pub random_background: bool,
 }
 
 /// Inference stops marching a ray once this little light is left.
@@ -97,6 +100,7 @@ impl Default for RenderConfig {
             chunk_rays: 256,
             march: None,
             distortion: 0.0,
+            random_background: false,
         }
     }
 }

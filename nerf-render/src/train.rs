@@ -13,6 +13,7 @@
 
 use ndarray::{Array1, Array2};
 use nerf_mlp::ForwardCache;
+use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
@@ -195,6 +196,12 @@ impl PassBuffers {
         let mut offset = 0;
         for (r, ((ray, ts), target)) in rays.iter().zip(t).zip(targets).enumerate() {
             let len = ts.len();
+            let background = if config.random_background {
+                // Drawn after the ray's samples, so they stay what they were.
+                std::array::from_fn(|_| rngs[r].random::<f32>())
+            } else {
+                config.background
+            };
             let samples = RaySamples {
                 t: ts,
                 raw_density: &self.raw[offset..offset + len],
@@ -203,12 +210,7 @@ impl PassBuffers {
                 steps: steps.map(|s| s[r].as_slice()),
             };
             let ray_index = first_ray + r;
-            let c = composite(
-                &samples,
-                config.background,
-                config.density_activation,
-                ray_index,
-            )?;
+            let c = composite(&samples, background, config.density_activation, ray_index)?;
             let err: [f32; 3] = std::array::from_fn(|k| c.rgb[k] - target[k]);
             squared_error += err
                 .iter()
@@ -224,7 +226,7 @@ impl PassBuffers {
             });
             let g = composite_backward_weights(
                 &samples,
-                config.background,
+                background,
                 config.density_activation,
                 ray_index,
                 err.map(|e| 2.0 * e * scale),

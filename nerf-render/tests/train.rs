@@ -290,6 +290,7 @@ fn marched_hash_grid_gradients() {
         chunk_rays: 4,
         march: Some(Arc::new(Marcher::new(occupancy, 0.05, 512).unwrap())),
         distortion: 0.0,
+        random_background: false,
         ..RenderConfig::default()
     };
     let mut ws1 = TrainWorkspace::new(1);

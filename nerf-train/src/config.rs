@@ -160,6 +160,9 @@ pub struct SamplingSettings {
     /// Weight of the distortion loss in contracted scenes (0: off).
     #[serde(default)]
     pub distortion: f32,
+    /// Photos (no alpha): each training ray composites on a random colour.
+    #[serde(default)]
+    pub random_background: bool,
 }
 
 /// The occupancy grid and ray marching.
@@ -410,6 +413,11 @@ pub const FIELDS: &[Field] = &[
         "Weight of mip-NeRF 360's distortion loss (weights along a ray concentrated in one stretch of disparity: fewer floaters), added to the colour loss in unbounded, forward and walk scenes (objects train without it); 0 leaves it out.",
     ),
     f(
+        "sampling.random_background",
+        "random_background",
+        "Photos without alpha: each training ray composites its leftover light on a random colour instead of the fixed background, so a pixel can only be matched by opaque content (no see-through sky or walls); images with alpha keep their background.",
+    ),
+    f(
         "occupancy.enabled",
         "occupancy_grid",
         "March rays through an occupancy grid over the scene box (skips empty space; no fine network) instead of stratified + hierarchical sampling.",
@@ -657,6 +665,7 @@ impl TrainConfig {
                 bounds_fraction: 0.5,
                 scene: SceneChoice::Auto,
                 distortion: 0.01,
+                random_background: false,
             },
             occupancy: OccupancySettings {
                 enabled: false,

@@ -44,6 +44,9 @@ pub enum TrainError {
     /// Reading an image.
     #[error(transparent)]
     Dataset(#[from] nerf_colmap::ColmapError),
+    /// Poses or a camera path.
+    #[error(transparent)]
+    Pose(#[from] nerf_pose::PoseError),
     /// An observer failed.
     #[error("{0}")]
     Observer(ObserverError),

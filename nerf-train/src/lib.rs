@@ -41,6 +41,7 @@ mod kind;
 mod run;
 mod state;
 mod trainer;
+mod video;
 
 pub use bench::{BenchRow, BenchVariant, bench_csv, bench_markdown, bench_variants};
 pub use config::{
@@ -59,3 +60,4 @@ pub use trainer::{
     Budget, CheckpointEvent, Observer, Progress, Restart, RunSummary, StepReport, Trainer,
     model_config_for, network_shape,
 };
+pub use video::{Motion, PathRequest, VideoPath, video_path};

@@ -574,6 +574,7 @@ impl Trainer {
             } else {
                 0.0
             },
+            random_background: c.sampling.random_background && !self.data.transparent,
             ..self.model.render_config()
         }
     }
