@@ -142,7 +142,26 @@ pub struct ModelConfig {
     /// The kind of scene the model was made for (files from before it: an object).
     #[serde(default)]
     pub scene: SceneKind,
+    /// Per-image appearance codes into the colour branch (NeRF-W), if any.
+    #[serde(default)]
+    pub appearance: Option<AppearanceConfig>,
 }
+
+/// Per-training-image appearance codes: learned vectors appended to the colour branch's
+/// direction input, for exposure and white-balance changes between photos. Views that were
+/// not trained on (held-out views, novel paths) render with the mean code.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct AppearanceConfig {
+    /// Length of a code.
+    pub dim: usize,
+    /// Training images (one code each).
+    pub images: usize,
+}
+
+/// Appearance codes at most this long.
+pub const MAX_APPEARANCE_DIM: usize = 256;
+/// At most this many appearance codes.
+pub const MAX_APPEARANCE_IMAGES: usize = 1 << 20;
 
 /// The factor that brings a scene's far bound to 6, the scale the presets are tuned at
 /// (Blender scenes have far 6: scale exactly 1, nothing changes). The same scene measured in
@@ -177,6 +196,7 @@ impl ModelConfig {
             march: None,
             scene_scale: 1.0,
             scene: SceneKind::Object,
+            appearance: None,
         }
     }
 
@@ -206,6 +226,15 @@ impl ModelConfig {
         }
         if !(0.0..=1.0).contains(&self.pixel_offset) {
             return bad(format!("pixel offset {}: need 0..=1", self.pixel_offset));
+        }
+        if let Some(a) = self.appearance
+            && !((1..=MAX_APPEARANCE_DIM).contains(&a.dim)
+                && (1..=MAX_APPEARANCE_IMAGES).contains(&a.images))
+        {
+            return bad(format!(
+                "appearance codes of {} values for {} images: need 1..={MAX_APPEARANCE_DIM} values and 1..={MAX_APPEARANCE_IMAGES} images",
+                a.dim, a.images
+            ));
         }
         if !(self.scene_scale.is_finite() && self.scene_scale > 0.0) {
             return bad(format!(
@@ -277,6 +306,7 @@ impl From<LegacyRunConfig> for ModelConfig {
             march: c.march,
             scene_scale: c.scene_scale,
             scene: SceneKind::Object,
+            appearance: None,
         }
     }
 }

@@ -33,6 +33,8 @@ pub struct Optimizers {
     pub fine: Option<Adam<f32>>,
     /// The position encoding's (a hash table).
     pub position_encoding: Option<Adam<f32>>,
+    /// The appearance codes'.
+    pub appearance: Option<Adam<f32>>,
 }
 
 /// What a checkpoint holds besides the model.
@@ -49,6 +51,7 @@ pub struct Saved {
 const DENSITY: &str = "occupancy_density";
 const OCCUPIED: &str = "occupancy_occupied";
 const TABLE: &str = "position_encoding";
+const APPEARANCE: &str = "appearance_codes";
 
 impl Model {
     /// Writes the model alone (no optimizer or training state) to `path`, atomically.
@@ -101,6 +104,13 @@ impl Model {
                 name: TABLE.into(),
                 values: self.position_encoding().params().to_vec(),
                 adam: optimizers.position_encoding.clone(),
+            });
+        }
+        if self.config().appearance.is_some() {
+            arrays.push(ArrayState {
+                name: APPEARANCE.into(),
+                values: self.appearance_codes().to_vec(),
+                adam: optimizers.appearance.clone(),
             });
         }
         if let Some(m) = self.marcher() {
@@ -196,7 +206,7 @@ impl Model {
         }
         let coarse = coarse.ok_or_else(|| file("no coarse network".into()))?;
         let mut model = Self::new(config, coarse, fine, 0).map_err(named)?;
-        let (mut density, mut occupied, mut table) = (None, None, false);
+        let (mut density, mut occupied, mut table, mut codes) = (None, None, false, false);
         for a in ckpt.arrays {
             match a.name.as_str() {
                 TABLE => {
@@ -213,10 +223,26 @@ impl Model {
                     optimizers.position_encoding = a.adam;
                     table = true;
                 }
+                APPEARANCE => {
+                    let want = model.appearance_codes().len();
+                    if a.values.len() != want || !a.values.iter().all(|v| v.is_finite()) {
+                        return Err(file(format!(
+                            "appearance codes: {} values (finite), the model's settings need {want}",
+                            a.values.len()
+                        )));
+                    }
+                    model.appearance_codes_mut().copy_from_slice(&a.values);
+                    model.set_render_appearance(None).map_err(named)?;
+                    optimizers.appearance = a.adam;
+                    codes = true;
+                }
                 DENSITY => density = Some(a.values),
                 OCCUPIED => occupied = Some(a.values),
                 _ => {}
             }
+        }
+        if model.config().appearance.is_some() && !codes {
+            return Err(file("no appearance codes in the checkpoint".into()));
         }
         if model.position_encoding().num_params() > 0 && !table {
             return Err(file("no position encoding table in the checkpoint".into()));

@@ -8,8 +8,8 @@ use nerf_encoding::{Encoding, HashGrid, PositionalEncoding, SphericalHarmonics};
 use nerf_mlp::{Mlp, MlpConfig};
 use nerf_pose::{CameraToWorld, Intrinsics};
 use nerf_render::{
-    Aabb, Contraction, Field, Marcher, OccupancyGrid, Ray, RenderConfig, Spacing, camera_rays,
-    render_rays,
+    Aabb, Appearance, AppearanceRows, Contraction, Field, Marcher, OccupancyGrid, Ray,
+    RenderConfig, Spacing, camera_rays, render_rays,
 };
 
 use crate::{DirectionEncoding, ModelConfig, ModelError, PositionEncoding};
@@ -45,6 +45,9 @@ pub struct Model {
     position_encoding: Box<dyn Encoding<f32>>,
     direction_encoding: Box<dyn Encoding<f32>>,
     marcher: Option<Arc<Marcher>>,
+    /// `(images + 1) x dim` appearance codes: one per training image, then the code views are
+    /// rendered with (the mean of the others unless set).
+    appearance: Vec<f32>,
 }
 
 impl std::fmt::Debug for Model {
@@ -167,7 +170,13 @@ impl Model {
         position_encoding: Box<dyn Encoding<f32>>,
     ) -> Result<Self, ModelError> {
         let direction_encoding = direction_encoding(&config.direction_encoding)?;
+        let app_dim = config.appearance.map_or(0, |a| a.dim);
         for mlp in std::iter::once(&coarse).chain(&fine) {
+            if app_dim > 0 && !mlp.config().uses_directions() {
+                return Err(ModelError::Invalid(
+                    "appearance codes need a network with view directions (their colour branch takes them)".into(),
+                ));
+            }
             if mlp.config().position_dim != position_encoding.output_dim() {
                 return Err(ModelError::Invalid(format!(
                     "the network takes {} position inputs but the encoding gives {}",
@@ -176,16 +185,17 @@ impl Model {
                 )));
             }
             if mlp.config().uses_directions()
-                && mlp.config().direction_dim != direction_encoding.output_dim()
+                && mlp.config().direction_dim != direction_encoding.output_dim() + app_dim
             {
                 return Err(ModelError::Invalid(format!(
-                    "the network takes {} direction inputs but the encoding gives {}",
+                    "the network takes {} direction inputs but the encoding and appearance codes give {}",
                     mlp.config().direction_dim,
-                    direction_encoding.output_dim()
+                    direction_encoding.output_dim() + app_dim
                 )));
             }
         }
         let marcher = marcher(&config)?;
+        let appearance = vec![0.0; config.appearance.map_or(0, |a| (a.images + 1) * a.dim)];
         Ok(Self {
             config,
             coarse,
@@ -193,6 +203,7 @@ impl Model {
             position_encoding,
             direction_encoding,
             marcher,
+            appearance,
         })
     }
 
@@ -210,6 +221,7 @@ impl Model {
         )?;
         let direction_dim = if shape.view_directions {
             direction_encoding(&config.direction_encoding)?.output_dim()
+                + config.appearance.map_or(0, |a| a.dim)
         } else {
             0
         };
@@ -276,8 +288,20 @@ impl Model {
         self.marcher.as_mut().map(Arc::make_mut)
     }
 
-    /// The field of `mlp` (the coarse or the fine network) with this model's encodings.
+    /// The field of `mlp` (the coarse or the fine network) with this model's encodings, and
+    /// the rendering appearance code ([`Model::set_render_appearance`]) if it has codes.
     pub fn field<'a>(&'a self, mlp: &'a Mlp<f32>) -> Field<'a> {
+        let images = self.config.appearance.map_or(0, |a| a.images);
+        self.field_with(mlp, AppearanceRows::All(images))
+    }
+
+    /// The field of `mlp` for a training batch whose ray `i` comes from training image
+    /// `images[i]` (its own appearance code).
+    pub fn training_field<'a>(&'a self, mlp: &'a Mlp<f32>, images: &'a [u32]) -> Field<'a> {
+        self.field_with(mlp, AppearanceRows::PerRay(images))
+    }
+
+    fn field_with<'a>(&'a self, mlp: &'a Mlp<f32>, rows: AppearanceRows<'a>) -> Field<'a> {
         Field {
             mlp,
             position_encoding: self.position_encoding.as_ref(),
@@ -285,7 +309,61 @@ impl Model {
                 .config()
                 .uses_directions()
                 .then_some(self.direction_encoding.as_ref()),
+            appearance: self.config.appearance.map(|a| Appearance {
+                codes: &self.appearance,
+                dim: a.dim,
+                rows,
+            }),
         }
+    }
+
+    /// The training images' appearance codes, `images x dim` (empty without codes).
+    pub fn appearance_codes(&self) -> &[f32] {
+        let n = self.config.appearance.map_or(0, |a| a.images * a.dim);
+        &self.appearance[..n]
+    }
+
+    /// The training images' appearance codes, to train them; call
+    /// [`Model::set_render_appearance`] after changing them.
+    pub fn appearance_codes_mut(&mut self) -> &mut [f32] {
+        let n = self.config.appearance.map_or(0, |a| a.images * a.dim);
+        &mut self.appearance[..n]
+    }
+
+    /// The code views are rendered with: the mean of the training images' codes (`None`), or
+    /// `code`, e.g. one fitted to part of a held-out image (NeRF-W's protocol). Without codes
+    /// it does nothing.
+    ///
+    /// # Errors
+    /// [`ModelError::Invalid`] for a code of the wrong length or with non-finite values.
+    pub fn set_render_appearance(&mut self, code: Option<&[f32]>) -> Result<(), ModelError> {
+        let Some(a) = self.config.appearance else {
+            return Ok(());
+        };
+        let mean: Vec<f32> = (0..a.dim)
+            .map(|k| {
+                let sum: f64 = (0..a.images)
+                    .map(|i| f64::from(self.appearance[i * a.dim + k]))
+                    .sum();
+                (sum / a.images as f64) as f32
+            })
+            .collect();
+        let code = code.unwrap_or(&mean);
+        if code.len() != a.dim || !code.iter().all(|c| c.is_finite()) {
+            return Err(ModelError::Invalid(format!(
+                "an appearance code of {} values (finite) is needed, got {} values",
+                a.dim,
+                code.len()
+            )));
+        }
+        self.appearance[a.images * a.dim..].copy_from_slice(code);
+        Ok(())
+    }
+
+    /// The code views are rendered with (empty without codes).
+    pub fn render_appearance(&self) -> &[f32] {
+        let n = self.config.appearance.map_or(0, |a| a.images * a.dim);
+        &self.appearance[n..]
     }
 
     /// The settings rays are rendered with at inference (no jitter, no noise).
@@ -433,7 +511,12 @@ impl Model {
                             let dirs = Array2::from_shape_fn((chunk.len(), 3), |(_, c)| {
                                 if c == 2 { 1.0 } else { 0.0 }
                             });
-                            let de = d.encode(&dirs.view())?;
+                            // Density does not depend on the colour branch's appearance columns.
+                            let mut de = Array2::zeros((chunk.len(), field.direction_dim()));
+                            d.encode_into(
+                                &dirs.view(),
+                                &mut de.slice_mut(ndarray::s![.., ..d.output_dim()]),
+                            )?;
                             field.mlp.forward(&enc.view(), Some(&de.view()))?
                         }
                         None => field.mlp.forward(&enc.view(), None)?,

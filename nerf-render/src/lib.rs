@@ -44,7 +44,10 @@ pub use occupancy::{
     MAX_STEPS_PER_DIAGONAL, Marcher, OccupancyGrid, scene_bounds,
 };
 pub use rays::{PIXEL_CENTRE, PIXEL_CORNER, Ray, camera_rays, pixel_ray};
-pub use renderer::{EARLY_STOP_TRANSMITTANCE, Field, RenderConfig, RenderedRay, render_rays};
+pub use renderer::{
+    Appearance, AppearanceRows, EARLY_STOP_TRANSMITTANCE, Field, RenderConfig, RenderedRay,
+    render_rays,
+};
 pub use sampling::{
     PlannedSamples, Spacing, add_raw_noise, hierarchical, merge_sorted, plan_samples, ray_rng,
     sample_pdf, stratified,

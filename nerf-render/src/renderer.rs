@@ -22,6 +22,99 @@ pub struct Field<'a> {
     pub position_encoding: &'a dyn Encoding<f32>,
     /// Encoding of unit view directions, for networks that take them.
     pub direction_encoding: Option<&'a dyn Encoding<f32>>,
+    /// Per-image appearance codes appended to the encoded direction (NeRF-W), for networks
+    /// whose colour branch takes them.
+    pub appearance: Option<Appearance<'a>>,
+}
+
+/// Appearance codes (NeRF-W's per-image embeddings): a table of one `dim`-vector per training
+/// image, and which one each ray gets.
+#[derive(Debug, Clone, Copy)]
+pub struct Appearance<'a> {
+    /// `images x dim`, row-major.
+    pub codes: &'a [f32],
+    /// Length of one code.
+    pub dim: usize,
+    /// Which code the rays use.
+    pub rows: AppearanceRows<'a>,
+}
+
+/// Which appearance code a ray uses.
+#[derive(Debug, Clone, Copy)]
+pub enum AppearanceRows<'a> {
+    /// The same row for every ray (rendering).
+    All(usize),
+    /// Row `rows[i]` for the batch's ray `i` (training).
+    PerRay(&'a [u32]),
+}
+
+impl Appearance<'_> {
+    /// The row ray `ray` of the batch uses.
+    pub fn row(&self, ray: usize) -> usize {
+        match self.rows {
+            AppearanceRows::All(r) => r,
+            AppearanceRows::PerRay(rows) => rows[ray] as usize,
+        }
+    }
+
+    /// The code of batch ray `ray`.
+    pub fn code(&self, ray: usize) -> &[f32] {
+        let r = self.row(ray);
+        &self.codes[r * self.dim..(r + 1) * self.dim]
+    }
+
+    pub(crate) fn check(&self, rays: usize) -> Result<(), RenderError> {
+        let images = self.codes.len() / self.dim.max(1);
+        let bad = match self.rows {
+            _ if self.dim == 0 || !self.codes.len().is_multiple_of(self.dim) => true,
+            AppearanceRows::All(r) => r >= images,
+            AppearanceRows::PerRay(rows) => {
+                rows.len() < rays || rows.iter().any(|&r| r as usize >= images)
+            }
+        };
+        if bad {
+            return Err(RenderError::Invalid(format!(
+                "appearance codes: {} values of dimension {} do not cover the rays' rows",
+                self.codes.len(),
+                self.dim
+            )));
+        }
+        Ok(())
+    }
+}
+
+impl Field<'_> {
+    /// Columns of the network's direction input: the encoded direction and any appearance code.
+    pub fn direction_dim(&self) -> usize {
+        self.direction_encoding.map_or(0, |e| e.output_dim()) + self.appearance.map_or(0, |a| a.dim)
+    }
+}
+
+/// Encodes the sample directions `dirs` (one row per sample of `t`) into `out`, followed by
+/// the appearance code of each sample's ray (`first_ray` is the chunk's first ray in the batch).
+pub(crate) fn encode_directions(
+    field: &Field<'_>,
+    enc: &dyn Encoding<f32>,
+    dirs: &Array2<f32>,
+    t: &[Vec<f32>],
+    first_ray: usize,
+    out: &mut Array2<f32>,
+) -> Result<(), RenderError> {
+    let d = enc.output_dim();
+    enc.encode_into(&dirs.view(), &mut out.slice_mut(ndarray::s![.., ..d]))?;
+    if let Some(app) = field.appearance {
+        let mut row = 0;
+        for (r, ts) in t.iter().enumerate() {
+            let code = app.code(first_ray + r);
+            for _ in ts {
+                for (o, c) in out.row_mut(row).iter_mut().skip(d).zip(code) {
+                    *o = *c;
+                }
+                row += 1;
+            }
+        }
+    }
+    Ok(())
 }
 
 impl std::fmt::Debug for Field<'_> {
@@ -176,7 +269,8 @@ fn query(
     let encoded = field.position_encoding.encode(&points.view())?;
     let out = match field.direction_encoding {
         Some(enc) => {
-            let d = enc.encode(&dirs.view())?;
+            let mut d = Array2::zeros((total, field.direction_dim()));
+            encode_directions(field, enc, &dirs, t, 0, &mut d)?;
             field.mlp.forward(&encoded.view(), Some(&d.view()))?
         }
         None => field.mlp.forward(&encoded.view(), None)?,
@@ -403,6 +497,18 @@ pub fn render_rays(
     seed: u64,
 ) -> Result<Vec<RenderedRay>, RenderError> {
     validate(config)?;
+    for app in coarse
+        .appearance
+        .iter()
+        .chain(fine.and_then(|f| f.appearance.as_ref()))
+    {
+        app.check(rays.len())?;
+        if matches!(app.rows, AppearanceRows::PerRay(_)) {
+            return Err(RenderError::Invalid(
+                "rendering takes one appearance code for every ray".into(),
+            ));
+        }
+    }
     let chunks: Vec<Vec<RenderedRay>> = rays
         .par_chunks(config.chunk_rays)
         .enumerate()

@@ -18,7 +18,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 use crate::composite::{RaySamples, composite, composite_backward_weights, distortion_loss};
-use crate::renderer::{Field, RenderConfig, fill_samples, validate};
+use crate::renderer::{Field, RenderConfig, encode_directions, fill_samples, validate};
 use crate::sampling::{add_raw_noise, hierarchical, plan_samples, ray_rng};
 use crate::{Ray, RenderError};
 
@@ -31,6 +31,8 @@ pub struct FieldGradients {
     pub position_encoding: Vec<f32>,
     /// The direction encoding's parameters (empty for a fixed or absent one).
     pub direction_encoding: Vec<f32>,
+    /// The appearance codes' (empty without them), laid out as `Appearance::codes`.
+    pub appearance: Vec<f32>,
 }
 
 impl FieldGradients {
@@ -39,6 +41,7 @@ impl FieldGradients {
             mlp: vec![0.0; field.mlp.num_params()],
             position_encoding: vec![0.0; field.position_encoding.num_params()],
             direction_encoding: vec![0.0; field.direction_encoding.map_or(0, |e| e.num_params())],
+            appearance: vec![0.0; field.appearance.map_or(0, |a| a.codes.len())],
         }
     }
 
@@ -56,6 +59,10 @@ impl FieldGradients {
             &mut self.direction_encoding,
             field.direction_encoding.map_or(0, |e| e.num_params()),
         );
+        fit(
+            &mut self.appearance,
+            field.appearance.map_or(0, |a| a.codes.len()),
+        );
     }
 
     fn add(&mut self, other: &Self) {
@@ -63,6 +70,7 @@ impl FieldGradients {
             (&mut self.mlp, &other.mlp),
             (&mut self.position_encoding, &other.position_encoding),
             (&mut self.direction_encoding, &other.direction_encoding),
+            (&mut self.appearance, &other.appearance),
         ] {
             for (x, y) in a.iter_mut().zip(b) {
                 *x += y;
@@ -76,6 +84,7 @@ impl FieldGradients {
             .iter()
             .chain(&self.position_encoding)
             .chain(&self.direction_encoding)
+            .chain(&self.appearance)
             .all(|g| g.is_finite())
     }
 }
@@ -160,8 +169,8 @@ impl PassBuffers {
             .position_encoding
             .encode_into(&self.points.view(), &mut self.position.view_mut())?;
         if let Some(enc) = field.direction_encoding {
-            ensure(&mut self.direction, (n, enc.output_dim()));
-            enc.encode_into(&self.dirs.view(), &mut self.direction.view_mut())?;
+            ensure(&mut self.direction, (n, field.direction_dim()));
+            encode_directions(field, enc, &self.dirs, t, first_ray, &mut self.direction)?;
         }
         let direction = field
             .direction_encoding
@@ -256,10 +265,25 @@ impl PassBuffers {
                 &mut grads.position_encoding,
             )?;
         }
+        if let (Some(app), Some(d)) = (field.appearance, inputs.direction.as_ref()) {
+            let first = d.ncols() - app.dim;
+            let mut row = 0;
+            for (r, ts) in t.iter().enumerate() {
+                let at = app.row(first_ray + r) * app.dim;
+                let g = &mut grads.appearance[at..at + app.dim];
+                for _ in ts {
+                    for (a, v) in g.iter_mut().zip(d.row(row).iter().skip(first)) {
+                        *a += v;
+                    }
+                    row += 1;
+                }
+            }
+        }
         if let (Some(enc), Some(d)) = (field.direction_encoding, inputs.direction.as_ref())
             && enc.num_params() > 0
         {
-            enc.backward(&self.dirs.view(), &d.view(), &mut grads.direction_encoding)?;
+            let d = d.slice(ndarray::s![.., ..enc.output_dim()]);
+            enc.backward(&self.dirs.view(), &d, &mut grads.direction_encoding)?;
         }
         Ok((squared_error, weights))
     }
@@ -427,6 +451,13 @@ pub fn train_step(
             rays.len(),
             targets.len()
         )));
+    }
+    for app in coarse
+        .appearance
+        .iter()
+        .chain(fine.and_then(|f| f.appearance.as_ref()))
+    {
+        app.check(rays.len())?;
     }
     let lanes = workspace.lanes.len();
     let per_lane = rays.len().div_ceil(lanes);

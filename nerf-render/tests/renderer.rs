@@ -146,11 +146,13 @@ fn parallel_renderer_equals_the_per_ray_reference() {
         mlp: &s.coarse,
         position_encoding: &s.pos,
         direction_encoding: Some(&s.dir),
+        appearance: None,
     };
     let fine = Field {
         mlp: &s.fine,
         position_encoding: &s.pos,
         direction_encoding: Some(&s.dir),
+        appearance: None,
     };
     let out = render_rays(&coarse, Some(&fine), &s.rays, &cfg, 42).unwrap();
     let expected = reference(&s, &cfg, 42);
@@ -181,11 +183,13 @@ fn results_do_not_depend_on_threads_or_chunks() {
         mlp: &s.coarse,
         position_encoding: &s.pos,
         direction_encoding: Some(&s.dir),
+        appearance: None,
     };
     let fine = Field {
         mlp: &s.fine,
         position_encoding: &s.pos,
         direction_encoding: Some(&s.dir),
+        appearance: None,
     };
     let run = |threads: usize, chunk: usize| {
         let pool = rayon::ThreadPoolBuilder::new()
@@ -271,6 +275,7 @@ fn raw_noise_is_seeded() {
         mlp: &s.coarse,
         position_encoding: &s.pos,
         direction_encoding: Some(&s.dir),
+        appearance: None,
     };
     let noisy = RenderConfig {
         raw_noise_std: 1.0,

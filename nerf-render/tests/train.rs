@@ -7,8 +7,8 @@ use nerf_mlp::{Adam, AdamConfig, Mlp, MlpConfig};
 use nerf_pose::nalgebra::{Point3, Vector3};
 use nerf_pose::{Intrinsics, look_at};
 use nerf_render::{
-    DensityActivation, Field, PIXEL_CENTRE, Ray, RenderConfig, TrainWorkspace, camera_rays, loss,
-    train_step,
+    Appearance, AppearanceRows, DensityActivation, Field, PIXEL_CENTRE, Ray, RenderConfig,
+    TrainWorkspace, camera_rays, loss, train_step,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -80,6 +80,7 @@ fn field<'a>(mlp: &'a Mlp<f32>, s: &'a Setup) -> Field<'a> {
         mlp,
         position_encoding: &s.pos,
         direction_encoding: Some(&s.dir as &dyn Encoding<f32>),
+        appearance: None,
     }
 }
 
@@ -300,6 +301,7 @@ fn marched_hash_grid_gradients() {
             mlp: &mlp,
             position_encoding: &grid,
             direction_encoding: Some(&sh as &dyn Encoding<f32>),
+            appearance: None,
         };
         (
             train_step(&f, None, &s.rays, &s.targets, &cfg, 3, &mut ws1).unwrap(),
@@ -354,6 +356,7 @@ fn marched_hash_grid_gradients() {
             mlp: &mlp,
             position_encoding: &grid,
             direction_encoding: Some(&sh as &dyn Encoding<f32>),
+            appearance: None,
         };
         let l = loss(&f, None, &s.rays, &s.targets, &cfg, 3)
             .unwrap()
@@ -364,4 +367,108 @@ fn marched_hash_grid_gradients() {
     let numeric = (eval(1.0) - eval(-1.0)) / (2.0 * f64::from(h));
     let rel = (numeric - analytic).abs() / analytic.abs();
     assert!(rel < 0.02, "analytic {analytic}, numeric {numeric}");
+}
+
+/// Appearance codes: the gradient of each code component against central differences of the
+/// loss, and per-ray rows give each image's code the gradient of its own rays.
+#[test]
+fn appearance_codes_get_their_rays_gradient() {
+    let s = setup();
+    let dim = 3;
+    let small = MlpConfig {
+        width: 32,
+        colour_width: 16,
+        ..MlpConfig::small(s.pos.output_dim(), s.dir.output_dim() + dim)
+    };
+    let mlp = Mlp::<f32>::new(small, 5).unwrap();
+    let mut codes: Vec<f32> = (0..2 * dim).map(|i| 0.3 * (i as f32 - 2.5)).collect();
+    let field = |codes: &[f32], rows: AppearanceRows<'_>| -> f64 {
+        let f = Field {
+            mlp: &mlp,
+            position_encoding: &s.pos,
+            direction_encoding: Some(&s.dir as &dyn Encoding<f32>),
+            appearance: Some(Appearance { codes, dim, rows }),
+        };
+        loss(&f, None, &s.rays, &s.targets, &cfg_plain(), 3)
+            .unwrap()
+            .loss
+    };
+    let grads = |codes: &[f32], rows: AppearanceRows<'_>, rays: &[Ray], targets: &[[f32; 3]]| {
+        let f = Field {
+            mlp: &mlp,
+            position_encoding: &s.pos,
+            direction_encoding: Some(&s.dir as &dyn Encoding<f32>),
+            appearance: Some(Appearance { codes, dim, rows }),
+        };
+        let mut ws = TrainWorkspace::new(2);
+        train_step(&f, None, rays, targets, &cfg_plain(), 3, &mut ws).unwrap();
+        ws.coarse.appearance
+    };
+    let g = grads(&codes, AppearanceRows::All(1), &s.rays, &s.targets);
+    assert!(g[..dim].iter().all(|&v| v == 0.0), "row 0 is not used");
+    let h = 3e-3_f32;
+    for i in dim..2 * dim {
+        let c0 = codes[i];
+        codes[i] = c0 + h;
+        let up = field(&codes, AppearanceRows::All(1));
+        codes[i] = c0 - h;
+        let down = field(&codes, AppearanceRows::All(1));
+        codes[i] = c0;
+        let numeric = (up - down) / (2.0 * f64::from(h));
+        let analytic = f64::from(g[i]);
+        assert!(
+            (numeric - analytic).abs() <= 5e-3 * numeric.abs().max(analytic.abs()) + 1e-6,
+            "code {i}: analytic {analytic}, numeric {numeric}"
+        );
+        assert!(analytic.abs() > 1e-5, "code {i}: no gradient");
+    }
+    // Rays of two images: each code's gradient is its own rays' (the loss is a mean, so a
+    // subset's gradient scales by its share of the batch).
+    let rows: Vec<u32> = (0..s.rays.len()).map(|i| (i % 2) as u32).collect();
+    let mixed = grads(&codes, AppearanceRows::PerRay(&rows), &s.rays, &s.targets);
+    for image in 0..2u32 {
+        let pick = |v: &[[f32; 3]]| -> Vec<[f32; 3]> {
+            v.iter()
+                .zip(&rows)
+                .filter(|(_, r)| **r == image)
+                .map(|(x, _)| *x)
+                .collect()
+        };
+        let rays: Vec<Ray> = s
+            .rays
+            .iter()
+            .zip(&rows)
+            .filter(|(_, r)| **r == image)
+            .map(|(x, _)| *x)
+            .collect();
+        let alone = grads(
+            &codes,
+            AppearanceRows::All(image as usize),
+            &rays,
+            &pick(&s.targets),
+        );
+        let share = rays.len() as f32 / s.rays.len() as f32;
+        let at = image as usize * dim;
+        for k in at..at + dim {
+            assert!(
+                (mixed[k] - alone[k] * share).abs() <= 1e-4 * alone[k].abs().max(1e-3),
+                "image {image}, component {k}: {} vs {}",
+                mixed[k],
+                alone[k] * share
+            );
+        }
+    }
+}
+
+/// Deterministic sampling (no jitter, no noise): a ray's samples do not depend on its index.
+fn cfg_plain() -> RenderConfig {
+    RenderConfig {
+        coarse_samples: 16,
+        fine_samples: 0,
+        perturb: false,
+        raw_noise_std: 0.0,
+        density_activation: DensityActivation::Softplus,
+        chunk_rays: 4,
+        ..RenderConfig::default()
+    }
 }

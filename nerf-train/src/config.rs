@@ -108,6 +108,9 @@ pub struct NetworkSettings {
     pub view_directions: bool,
     /// Raw density to sigma.
     pub density: DensityActivation,
+    /// Length of the per-image appearance codes (0: none).
+    #[serde(default)]
+    pub appearance: usize,
 }
 
 /// The encodings.
@@ -315,6 +318,11 @@ pub const FIELDS: &[Field] = &[
         "network.view_directions",
         "view_directions",
         "Whether colour depends on the view direction (a separate direction input and branch).",
+    ),
+    f(
+        "network.appearance",
+        "appearance",
+        "Length of a learned appearance code per training image (NeRF-W), appended to the colour branch's input, for exposure and white-balance changes between photos; held-out and novel views render with the mean code. 0: none. Needs view_directions.",
     ),
     f(
         "network.density",
@@ -642,6 +650,7 @@ impl TrainConfig {
                 colour_width: 64,
                 view_directions: true,
                 density: DensityActivation::Relu,
+                appearance: 0,
             },
             encoding: EncodingSettings {
                 position: PositionKind::Frequency,
@@ -857,6 +866,13 @@ impl TrainConfig {
         ];
         if let Some((name, _)) = positive.iter().find(|(_, v)| *v == 0) {
             return bad(format!("{name} must be at least 1"));
+        }
+        let app = self.network.appearance;
+        if app > nerf_model::MAX_APPEARANCE_DIM || (app > 0 && !self.network.view_directions) {
+            return bad(format!(
+                "appearance {app}: need at most {} and view_directions = true (the colour branch takes the codes)",
+                nerf_model::MAX_APPEARANCE_DIM
+            ));
         }
         let o = &self.optimizer;
         if !(o.learning_rate.is_finite() && o.learning_rate > 0.0) {

@@ -296,6 +296,10 @@ pub fn model_config_for(
         march,
         scene_scale: scale,
         scene: detection.kind,
+        appearance: (c.network.appearance > 0).then_some(nerf_model::AppearanceConfig {
+            dim: c.network.appearance,
+            images: train_views.len(),
+        }),
     })
 }
 
@@ -365,6 +369,10 @@ fn fresh_optimizers(c: &TrainConfig, model: &Model) -> Result<Optimizers, TrainE
             Some(Adam::new(adam, encoding)?)
         } else {
             None
+        },
+        appearance: match model.appearance_codes().len() {
+            0 => None,
+            n => Some(Adam::new(adam, n)?),
         },
     })
 }
@@ -590,9 +598,10 @@ impl Trainer {
         .learning_rate(self.state.step)
     }
 
-    /// The step's rays and target colours: pixels drawn uniformly over the training images
-    /// (inside the centre crop during the first steps), from the stream (seed, step).
-    fn batch(&self) -> (Vec<Ray>, Vec<[f32; 3]>) {
+    /// The step's rays, target colours and the training image (its place in the training
+    /// split) of each: pixels drawn uniformly over the training images (inside the centre
+    /// crop during the first steps), from the stream (seed, step).
+    fn batch(&self) -> (Vec<Ray>, Vec<[f32; 3]>, Vec<u32>) {
         let c = &self.state.config;
         let n = c.optimizer.rays_per_step;
         let mut rng = ray_rng(self.state.seed() ^ 0x00ba_7c4e_5eed, self.state.step);
@@ -600,11 +609,13 @@ impl Trainer {
         let fraction = c.schedule.centre_crop_fraction;
         let mut rays = Vec::with_capacity(n);
         let mut targets = Vec::with_capacity(n);
+        let mut images = Vec::with_capacity(n);
         let offset = self.model.config().pixel_offset;
         let train = &self.split.train;
         let mut misses = 0usize;
         while rays.len() < n {
-            let view = train[rng.random_range(0..train.len())];
+            let image = rng.random_range(0..train.len());
+            let view = train[image];
             let v = &self.data.views[view];
             let (w, h) = (v.intrinsics.width, v.intrinsics.height);
             let range = |n: u32| {
@@ -624,6 +635,7 @@ impl Trainer {
                     let (x, y) = (x as usize, y as usize);
                     rays.push(ray);
                     targets.push([img[[y, x, 0]], img[[y, x, 1]], img[[y, x, 2]]]);
+                    images.push(image as u32);
                 }
                 // A pixel whose distortion cannot be inverted; give up on pathological
                 // cameras rather than loop forever.
@@ -635,7 +647,7 @@ impl Trainer {
                 }
             }
         }
-        (rays, targets)
+        (rays, targets, images)
     }
 
     /// Mean PSNR of the first `eval_views` held-out views.
@@ -691,7 +703,7 @@ impl Trainer {
     /// parameters are left as they were), [`TrainError::Data`] when no pixel gives a ray.
     pub fn step(&mut self) -> Result<StepReport, TrainError> {
         let start = Instant::now();
-        let (rays, targets) = self.batch();
+        let (rays, targets, images) = self.batch();
         if rays.is_empty() {
             return Err(TrainError::Data(
                 "no pixel of the training images gives a valid ray (check the camera distortion)"
@@ -705,8 +717,11 @@ impl Trainer {
             .wrapping_mul(0x9e37_79b9_7f4a_7c15)
             .wrapping_add(self.state.step);
         let stats = {
-            let coarse = self.model.field(self.model.coarse());
-            let fine = self.model.fine().map(|f| self.model.field(f));
+            let coarse = self.model.training_field(self.model.coarse(), &images);
+            let fine = self
+                .model
+                .fine()
+                .map(|f| self.model.training_field(f, &images));
             train_step(
                 &coarse,
                 fine.as_ref(),
@@ -768,6 +783,17 @@ impl Trainer {
                 &ws.coarse.position_encoding,
                 lr,
             )?;
+        }
+        if let Some(a) = o.appearance.as_mut() {
+            // A code the fine network also read gets both gradients.
+            for (g, f) in ws.coarse.appearance.iter_mut().zip(&ws.fine.appearance) {
+                *g += f;
+            }
+            // The table's last row is the rendering code, never trained.
+            let codes = self.model.appearance_codes_mut();
+            let n = codes.len();
+            a.step_sparse(codes, &ws.coarse.appearance[..n], lr)?;
+            self.model.set_render_appearance(None)?;
         }
         Ok(())
     }
