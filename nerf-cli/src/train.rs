@@ -172,32 +172,12 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     crate::files::create_dir(&dir)?;
     let config_text = t.config().to_documented_toml()?;
     crate::files::write_atomically(&dir.join("config.toml"), config_text.as_bytes())?;
-    let state = t.state();
-    let k = &t.data().views[t.split().train[0]].intrinsics;
-    let (near, far) = t.model().world_bounds();
-    let scale = t.model().config().scene_scale;
-    eprintln!(
-        "{} {}: {} training and {} held-out views of {}x{}, near {near} far {far}{}, {} lanes",
-        if args.resume {
-            format!(
-                "resuming from step {} (restart {}) in",
-                state.step, state.restarts
-            )
-        } else {
-            "training".into()
-        },
-        dir.display(),
-        t.split().train.len(),
-        t.split().test.len(),
-        k.width,
-        k.height,
-        if scale == 1.0 {
-            String::new()
-        } else {
-            format!(" (world units x {scale} in the model)")
-        },
-        state.lanes,
-    );
+    let (step, restart) = (t.state().step, t.state().restarts);
+    let verb = match args.resume {
+        true => format!("resuming from step {step} (restart {restart}) in"),
+        false => "training".into(),
+    };
+    eprintln!("{verb} {}: {}", dir.display(), t.describe());
     eprintln!("scene: {}", t.scene_summary());
     eprintln!(
         "config ({}): {}",
@@ -225,12 +205,9 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     }
     let c = t.config().clone();
     let budget = Budget::of(&c);
-    let bar = if c.schedule.steps > 0 {
-        let b = crate::progress::bar(c.schedule.steps, "training");
-        b.set_position(t.state().step);
-        b
-    } else {
-        crate::progress::seconds_bar(budget.seconds as u64, "training")
+    let bar = match c.schedule.steps {
+        0 => crate::progress::seconds_bar(budget.seconds as u64, "training"),
+        steps => crate::progress::bar(steps, "training").with_position(t.state().step),
     };
     // The log of a resumed run keeps its rows up to the checkpoint.
     let log_path = dir.join("log.csv");
@@ -266,16 +243,16 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         return Ok(());
     }
     let record = nerf_train::TrainRecord::from(&summary);
+    let restarts = match summary.restarts {
+        0 => String::new(),
+        n => format!(", {n} restart(s)"),
+    };
     println!(
         "trained {} steps in {:.1} s ({:.0} rays/s{}); held-out PSNR {:.2} dB on {} view(s); wrote {}, {}, {}",
         summary.steps,
         summary.seconds,
         record.rays_per_second,
-        if summary.restarts > 0 {
-            format!(", {} restart(s)", summary.restarts)
-        } else {
-            String::new()
-        },
+        restarts,
         summary.heldout_psnr.unwrap_or(f64::NAN),
         summary.heldout_views,
         ckpt.display(),

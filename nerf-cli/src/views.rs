@@ -57,10 +57,19 @@ pub struct EvalArgs {
     /// (the dense reference the grid must agree with).
     #[arg(long)]
     pub(crate) dense: bool,
+    /// Runs with appearance codes: also score each view's right half with the mean code and
+    /// with a code fitted to its left half in STEPS steps (NeRF-W's protocol).
+    #[arg(long, value_name = "STEPS")]
+    pub(crate) fit_appearance: Option<usize>,
 }
 
 pub fn eval(args: &EvalArgs) -> Result<()> {
     let mut lr = TrainedRun::open(&args.run)?;
+    if args.fit_appearance.is_some() && lr.model.config().appearance.is_none() {
+        bail!(
+            "--fit-appearance: this run has no appearance codes (train with --set appearance=16)"
+        );
+    }
     if args.dense {
         match lr.model.marcher_mut() {
             Some(m) => m.set_dense(true),
@@ -88,8 +97,18 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
         Ok(())
     })?;
     bar.finish_and_clear();
+    let halves = match args.fit_appearance {
+        Some(s) => Some(nerf_train::evaluate_halves(
+            &mut lr.model,
+            &data,
+            &views,
+            downscale,
+            s,
+        )?),
+        None => None,
+    };
     let k = &data.views[views[0]].intrinsics;
-    let json = report.to_json(serde_json::json!({
+    let mut json = report.to_json(serde_json::json!({
         "run": args.run,
         "data": data_path,
         "split": args.split,
@@ -100,6 +119,17 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
         "width": k.width,
         "height": k.height,
     }));
+    if let Some(h) = &halves {
+        let (mean, fitted) = (h.mean_code.mean_psnr(), h.fitted_code.mean_psnr());
+        json["right_half"] = serde_json::json!({"mean_code_psnr": mean, "fitted_code_psnr": fitted,
+            "mean_code_ssim": h.mean_code.mean_ssim(), "fitted_code_ssim": h.fitted_code.mean_ssim()});
+        let f = |p: Option<f64>| p.unwrap_or(f64::NAN);
+        println!(
+            "right halves: {:.2} dB with the mean code, {:.2} dB fitted on the left half",
+            f(mean),
+            f(fitted)
+        );
+    }
     let path = out.join("metrics.json");
     write_atomically(&path, serde_json::to_string_pretty(&json)?.as_bytes())?;
     println!(

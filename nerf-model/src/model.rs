@@ -414,6 +414,12 @@ impl Model {
         }
     }
 
+    /// Where rays cross a pixel of an image `downscale` times below the training resolution
+    /// (see [`Model::render_view`]).
+    pub fn ray_offset(&self, downscale: u32) -> f64 {
+        0.5 - (0.5 - self.config.pixel_offset) / f64::from(downscale.max(1))
+    }
+
     /// Renders one view of a camera at `downscale` times below the training resolution (`k`
     /// is the camera at the rendered size); pixels whose lens distortion cannot be inverted
     /// get the background.
@@ -432,7 +438,7 @@ impl Model {
         downscale: u32,
     ) -> Result<Rendered, ModelError> {
         let start = Instant::now();
-        let offset = 0.5 - (0.5 - self.config.pixel_offset) / f64::from(downscale.max(1));
+        let offset = self.ray_offset(downscale);
         let rays = camera_rays(&self.to_model(c2w), k, offset);
         let to_world = (1.0 / self.config.scene_scale) as f32;
         let coarse = self.field(&self.coarse);

@@ -108,7 +108,7 @@ pub struct NetworkSettings {
     pub view_directions: bool,
     /// Raw density to sigma.
     pub density: DensityActivation,
-    /// Length of the per-image appearance codes (0: none).
+    /// Length of the per-image appearance codes for photos (0: none; objects never).
     #[serde(default)]
     pub appearance: usize,
 }
@@ -322,7 +322,7 @@ pub const FIELDS: &[Field] = &[
     f(
         "network.appearance",
         "appearance",
-        "Length of a learned appearance code per training image (NeRF-W), appended to the colour branch's input, for exposure and white-balance changes between photos; held-out and novel views render with the mean code. 0: none. Needs view_directions.",
+        "Length of a learned appearance code per training image (NeRF-W), appended to the colour branch's input, for exposure and white-balance changes between photos; held-out and novel views render with the mean code. Photos of unbounded, forward and walk scenes only: objects (alpha or a flat background) train without them. 0: none. Needs view_directions.",
     ),
     f(
         "network.density",
@@ -739,6 +739,7 @@ impl TrainConfig {
         c.encoding.position = PositionKind::Hash;
         c.encoding.direction = DirectionKind::Sh;
         c.occupancy.enabled = true;
+        c.network.appearance = 16;
         c
     }
 

@@ -129,3 +129,135 @@ pub fn evaluate_with(
     }
     Ok(report)
 }
+
+/// Held-out views scored on their right halves, NeRF-W's protocol for models with appearance
+/// codes: once rendered with the mean code, once with a code fitted to the view's left half
+/// (the rest of the model fixed). Both reports score the same pixels.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct HalfReport {
+    /// Right halves rendered with the mean code.
+    pub mean_code: EvalReport,
+    /// Right halves rendered with the code fitted on the left half.
+    pub fitted_code: EvalReport,
+}
+
+/// Rays per step of [`fit_appearance`].
+const FIT_RAYS: usize = 1024;
+/// Its learning rate.
+const FIT_LEARNING_RATE: f64 = 0.02;
+
+/// An appearance code for one image: the model's rendering code, refined by `steps` Adam steps
+/// on random pixels of `image` (at the size of camera `k`) in the columns `columns` with
+/// everything else fixed. Empty for a model without codes.
+///
+/// # Errors
+/// Rendering and optimizer errors; [`TrainError::Data`] when the columns hold no valid ray.
+pub fn fit_appearance(
+    model: &Model,
+    image: &Array3<f32>,
+    c2w: &nerf_pose::CameraToWorld,
+    k: &nerf_pose::Intrinsics,
+    downscale: u32,
+    columns: std::ops::Range<u32>,
+    steps: usize,
+) -> Result<Vec<f32>, TrainError> {
+    use rand::Rng;
+    let Some(a) = model.config().appearance else {
+        return Ok(Vec::new());
+    };
+    let offset = model.ray_offset(downscale);
+    let pose = model.to_model(c2w);
+    let (w, h) = (
+        k.width.min(image.dim().1 as u32),
+        k.height.min(image.dim().0 as u32),
+    );
+    let columns = columns.start.min(w)..columns.end.min(w);
+    let pixels: Vec<(nerf_render::Ray, [f32; 3])> = (0..h)
+        .flat_map(|y| columns.clone().map(move |x| (x, y)))
+        .filter_map(|(x, y)| {
+            let ray = nerf_render::pixel_ray(&pose, k, x, y, offset)?;
+            let (x, y) = (x as usize, y as usize);
+            Some((ray, std::array::from_fn(|c| image[[y, x, c]])))
+        })
+        .collect();
+    if pixels.is_empty() {
+        return Err(TrainError::Data(
+            "no valid ray in the pixels to fit an appearance code to".into(),
+        ));
+    }
+    let mut code = model.render_appearance().to_vec();
+    let mut adam = nerf_mlp::Adam::new(
+        nerf_mlp::AdamConfig {
+            learning_rate: FIT_LEARNING_RATE,
+            ..Default::default()
+        },
+        a.dim,
+    )?;
+    let config = model.render_config();
+    let mut workspace = nerf_render::TrainWorkspace::new(rayon::current_num_threads());
+    for step in 0..steps as u64 {
+        let mut rng = nerf_render::ray_rng(0xf17_a99e, step);
+        let (rays, targets): (Vec<_>, Vec<_>) = (0..FIT_RAYS.min(pixels.len()))
+            .map(|_| pixels[rng.random_range(0..pixels.len())])
+            .unzip();
+        let mut field = model.field(model.coarse());
+        field.appearance = Some(nerf_render::Appearance {
+            codes: &code,
+            dim: a.dim,
+            rows: nerf_render::AppearanceRows::All(0),
+        });
+        nerf_render::train_step(&field, None, &rays, &targets, &config, step, &mut workspace)?;
+        let grad = workspace.coarse.appearance.clone();
+        adam.step(&mut code, &grad, FIT_LEARNING_RATE)?;
+    }
+    Ok(code)
+}
+
+/// [`HalfReport`] for `views`: each view's code fitted on its left half in `steps` steps
+/// ([`fit_appearance`]), both renders scored on the right half. The model's rendering code is
+/// the mean again afterwards.
+///
+/// # Errors
+/// As [`evaluate`] and [`fit_appearance`].
+pub fn evaluate_halves(
+    model: &mut Model,
+    data: &Dataset,
+    views: &[usize],
+    downscale: u32,
+    steps: usize,
+) -> Result<HalfReport, TrainError> {
+    let mut report = HalfReport::default();
+    let result = (|| {
+        for &i in views {
+            let v = data
+                .views
+                .get(i)
+                .ok_or_else(|| TrainError::Data(format!("view {i} is not in the dataset")))?;
+            let gt = ground_truth(data, i, downscale, model.config().background)?;
+            let half = v.intrinsics.width / 2;
+            let right = gt.slice(ndarray::s![.., half as usize.., ..]);
+            model.set_render_appearance(None)?;
+            let code =
+                fit_appearance(model, &gt, &v.c2w, &v.intrinsics, downscale, 0..half, steps)?;
+            for (fitted, out) in [
+                (false, &mut report.mean_code),
+                (true, &mut report.fitted_code),
+            ] {
+                model.set_render_appearance(fitted.then_some(code.as_slice()))?;
+                let r = model.render_view(&v.c2w, &v.intrinsics, downscale)?;
+                let rgb = r.rgb.slice(ndarray::s![.., half as usize.., ..]);
+                out.views.push(ViewScore {
+                    view: i,
+                    image: v.path.clone(),
+                    psnr: nerf_metrics::psnr(&rgb, &right)?,
+                    ssim: nerf_metrics::ssim(&rgb, &right).ok(),
+                    seconds: r.seconds,
+                    rays: r.rays,
+                });
+            }
+        }
+        Ok(())
+    })();
+    model.set_render_appearance(None)?;
+    result.map(|()| report)
+}

@@ -50,7 +50,10 @@ pub use config::{
     TrainConfig,
 };
 pub use error::{ObserverError, TrainError};
-pub use eval::{EvalReport, ViewScore, evaluate, evaluate_with, ground_truth};
+pub use eval::{
+    EvalReport, HalfReport, ViewScore, evaluate, evaluate_halves, evaluate_with, fit_appearance,
+    ground_truth,
+};
 pub use kind::{SceneChoice, SceneDetection, detect_scene};
 pub use run::{
     ScheduleFlags, TrainRecord, TrainedRun, finite_or_string, log_up_to, open_to_resume,

@@ -296,10 +296,13 @@ pub fn model_config_for(
         march,
         scene_scale: scale,
         scene: detection.kind,
-        appearance: (c.network.appearance > 0).then_some(nerf_model::AppearanceConfig {
-            dim: c.network.appearance,
-            images: train_views.len(),
-        }),
+        // Measured on real photos only: objects (rendered, one exposure) train without codes.
+        appearance: (c.network.appearance > 0 && detection.kind != SceneKind::Object).then_some(
+            nerf_model::AppearanceConfig {
+                dim: c.network.appearance,
+                images: train_views.len(),
+            },
+        ),
     })
 }
 
@@ -496,6 +499,33 @@ impl Trainer {
             checkpoint: None,
             saved: Some(resumed),
         })
+    }
+
+    /// What is trained, for people: the views, their size, the bounds (world units, and the
+    /// scale into model units when it is not 1), the lanes, and appearance codes if any.
+    pub fn describe(&self) -> String {
+        let k = self
+            .split
+            .train
+            .first()
+            .map(|&i| self.data.views[i].intrinsics);
+        let (w, h) = k.map_or((0, 0), |k| (k.width, k.height));
+        let (near, far) = self.model.world_bounds();
+        let scale = self.model.config().scene_scale;
+        let scale = if scale == 1.0 {
+            String::new()
+        } else {
+            format!(" (world units x {scale} in the model)")
+        };
+        let codes = self.model.config().appearance.map_or(String::new(), |a| {
+            format!(", an appearance code of {} per training image", a.dim)
+        });
+        format!(
+            "{} training and {} held-out views of {w}x{h}, near {near} far {far}{scale}, {} lanes{codes}",
+            self.split.train.len(),
+            self.split.test.len(),
+            self.state.lanes,
+        )
     }
 
     /// The model's scene kind and why: the detection's evidence for a fresh run, and for a

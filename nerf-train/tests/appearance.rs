@@ -37,6 +37,9 @@ fn codes_separate_exposures_and_survive_a_checkpoint() {
         .set("lanes=1")
         .unwrap()
         .set("appearance=4")
+        .unwrap()
+        // Codes are for photos: objects (this scene has alpha) train without them.
+        .set("scene=unbounded")
         .unwrap();
     let mut trainer = Trainer::new(config, data, "procedural").unwrap();
     trainer
@@ -98,4 +101,22 @@ fn appearance_needs_view_directions() {
         .set("view_directions=false");
     let e = c.map(|_| ()).unwrap_err().to_string();
     assert!(e.contains("view_directions"), "{e}");
+}
+
+#[test]
+fn objects_train_without_codes() {
+    let scene = nerf_scene::SceneConfig {
+        width: 16,
+        height: 16,
+        train_views: 6,
+        test_views: 1,
+        supersample: 1,
+        ..Default::default()
+    };
+    // The fast preset has codes, but this scene has alpha: an object, one exposure.
+    let config = Preset::Fast.config();
+    assert!(config.network.appearance > 0);
+    let trainer = Trainer::new(config, nerf_scene::dataset(&scene), "procedural").unwrap();
+    assert!(trainer.model().config().appearance.is_none());
+    assert!(trainer.model().appearance_codes().is_empty());
 }
