@@ -120,15 +120,8 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
         "height": k.height,
     }));
     if let Some(h) = &halves {
-        let (mean, fitted) = (h.mean_code.mean_psnr(), h.fitted_code.mean_psnr());
-        json["right_half"] = serde_json::json!({"mean_code_psnr": mean, "fitted_code_psnr": fitted,
-            "mean_code_ssim": h.mean_code.mean_ssim(), "fitted_code_ssim": h.fitted_code.mean_ssim()});
-        let f = |p: Option<f64>| p.unwrap_or(f64::NAN);
-        println!(
-            "right halves: {:.2} dB with the mean code, {:.2} dB fitted on the left half",
-            f(mean),
-            f(fitted)
-        );
+        json["right_half"] = h.to_json();
+        println!("{h}");
     }
     let path = out.join("metrics.json");
     write_atomically(&path, serde_json::to_string_pretty(&json)?.as_bytes())?;

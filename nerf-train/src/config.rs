@@ -458,7 +458,7 @@ pub const FIELDS: &[Field] = &[
     f(
         "occupancy.cone",
         "cone",
-        "Unbounded, forward and walk scenes: marching steps grow as this times the distance (instant-ngp's cone marching), at least the march step.",
+        "Unbounded, forward and walk scenes: marching steps grow as this times the distance (instant-ngp's cone marching: 1/256), at least the march step and at most a grid cell. 1/64 by measurement: 4x fewer samples than 1/256 and no loss (more steps in the same minutes).",
     ),
     f(
         "occupancy.warmup",
@@ -572,6 +572,7 @@ pub const FIELDS: &[Field] = &[
     ),
 ];
 
+/// The cone of configuration files from before the setting (instant-ngp's 1/256).
 fn default_cone() -> f32 {
     1.0 / 256.0
 }
@@ -683,7 +684,9 @@ impl TrainConfig {
                 decay: 0.95,
                 march_steps: 0,
                 max_samples: 512,
-                cone: default_cone(),
+                // Measured on the statue (5 minutes): 1/256 19.67 dB, 2.9 s per view; 1/128
+                // 19.79 dB, 1.2 s; 1/64 19.95 dB, 0.7 s.
+                cone: 1.0 / 64.0,
                 warmup: false,
             },
             optimizer: OptimizerSettings {

@@ -141,6 +141,31 @@ pub struct HalfReport {
     pub fitted_code: EvalReport,
 }
 
+impl HalfReport {
+    /// The mean PSNR and SSIM of both, for `metrics.json`.
+    pub fn to_json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "mean_code_psnr": self.mean_code.mean_psnr(),
+            "mean_code_ssim": self.mean_code.mean_ssim(),
+            "fitted_code_psnr": self.fitted_code.mean_psnr(),
+            "fitted_code_ssim": self.fitted_code.mean_ssim(),
+        })
+    }
+}
+
+impl std::fmt::Display for HalfReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let db = |r: &EvalReport| r.mean_psnr().unwrap_or(f64::NAN);
+        write!(
+            f,
+            "right halves of {} views: {:.2} dB with the mean code, {:.2} dB with a code fitted on the left half",
+            self.mean_code.views.len(),
+            db(&self.mean_code),
+            db(&self.fitted_code)
+        )
+    }
+}
+
 /// Rays per step of [`fit_appearance`].
 const FIT_RAYS: usize = 1024;
 /// Its learning rate.

@@ -90,6 +90,19 @@ fn codes_separate_exposures_and_survive_a_checkpoint() {
     assert!(m.set_render_appearance(Some(&[0.0; 3])).is_err());
     m.set_render_appearance(Some(code(1))).unwrap();
     assert_eq!(m.render_appearance(), code(1));
+    // NeRF-W's protocol on a dark image: a code fitted on its left half renders its right
+    // half better than the mean code, and the model renders with the mean code afterwards.
+    let h = nerf_train::evaluate_halves(&mut m, trainer.data(), &[train[1]], 1, 40).unwrap();
+    let (mean_db, fitted_db) = (
+        h.mean_code.mean_psnr().unwrap(),
+        h.fitted_code.mean_psnr().unwrap(),
+    );
+    assert!(
+        fitted_db > mean_db + 1.0,
+        "fitted {fitted_db} dB, mean code {mean_db} dB"
+    );
+    assert!(distance(m.render_appearance(), &mean) < 1e-5);
+    assert!(h.to_string().contains("right halves of 1 views"), "{h}");
 }
 
 #[test]
