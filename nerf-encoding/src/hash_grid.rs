@@ -223,39 +223,41 @@ impl<T: Float> HashGrid<T> {
         (u, inside)
     }
 
-    /// The 8 corner entry indices of level `level` around `u`, the cell fractions.
+    /// The 8 corner entry indices of level `level` around `u` (corner `k` is `+1` on axis `i`
+    /// where bit `i` of `k` is set), the cell fractions.
+    #[inline(always)]
     fn corners(level: &Level, u: &[f64; 3]) -> ([usize; 8], [f64; 3]) {
         let n = level.resolution;
         let mut cell = [0u32; 3];
         let mut frac = [0.0; 3];
         for i in 0..3 {
             let pos = u[i] * f64::from(n);
-            let c = (pos.floor() as u32).min(n.saturating_sub(1));
+            // `u` lies in [0, 1] (clamped, NaN mapped to 0), so `pos` is non-negative and the
+            // truncating cast is its floor (without a libm call).
+            let c = (pos as u32).min(n.saturating_sub(1));
             cell[i] = c;
             frac[i] = pos - f64::from(c);
         }
-        let mut idx = [0usize; 8];
-        for (k, slot) in idx.iter_mut().enumerate() {
-            let c = [
-                cell[0] + (k & 1) as u32,
-                cell[1] + ((k >> 1) & 1) as u32,
-                cell[2] + ((k >> 2) & 1) as u32,
-            ];
-            *slot = if level.dense {
-                let side = n as usize + 1;
-                c[0] as usize + side * (c[1] as usize + side * c[2] as usize)
-            } else {
-                let h = c[0].wrapping_mul(HASH_PRIMES[0])
-                    ^ c[1].wrapping_mul(HASH_PRIMES[1])
-                    ^ c[2].wrapping_mul(HASH_PRIMES[2]);
-                h as usize & (level.size - 1)
+        let idx = if level.dense {
+            let side = n as usize + 1;
+            let base = cell[0] as usize + side * (cell[1] as usize + side * cell[2] as usize);
+            std::array::from_fn(|k| base + (k & 1) + ((k >> 1) & 1) * side + (k >> 2) * side * side)
+        } else {
+            let axis = |i: usize| {
+                [
+                    cell[i].wrapping_mul(HASH_PRIMES[i]),
+                    (cell[i] + 1).wrapping_mul(HASH_PRIMES[i]),
+                ]
             };
-        }
+            let (hx, hy, hz) = (axis(0), axis(1), axis(2));
+            let mask = level.size - 1;
+            std::array::from_fn(|k| (hx[k & 1] ^ hy[(k >> 1) & 1] ^ hz[k >> 2]) as usize & mask)
+        };
         (idx, frac)
     }
 
     /// The 8 corner indices and trilinear weights of level `level` around `u`, in `T`.
-    #[inline]
+    #[inline(always)]
     fn corner_weights(level: &Level, u: &[f64; 3]) -> ([usize; 8], [T; 8]) {
         let (idx, frac) = Self::corners(level, u);
         let fr = frac.map(|v| T::from(v).unwrap_or_else(T::zero));
@@ -289,18 +291,37 @@ impl<T: Float> HashGrid<T> {
                 .product()
         })
     }
-}
-
-impl<T: Float> Encoding<T> for HashGrid<T> {
-    fn input_dim(&self) -> usize {
-        3
+    /// Unit-cube coordinates of every row of `x` (see [`HashGrid::unit`]).
+    fn units(&self, x: &ArrayView2<'_, T>) -> Vec<[f64; 3]> {
+        x.rows()
+            .into_iter()
+            .map(|r| self.unit([r[0], r[1], r[2]]).0)
+            .collect()
     }
 
-    fn output_dim(&self) -> usize {
-        self.levels.len() * self.config.features
+    /// Encodes level by level, each level over every point: one level's table at a time
+    /// stays in cache (a hashed level of `fast` is 1 MiB, a core's L2 here 2 MiB), where
+    /// point by point all of them (12 MiB) are touched for every point.
+    fn encode_levels(&self, units: &[[f64; 3]], out: &mut [T], width: usize) {
+        for (l, level) in self.levels.iter().enumerate() {
+            let params =
+                &self.params[level.offset..level.offset + level.size * self.config.features];
+            match self.config.features {
+                2 => encode_level(2, level, l, units, params, out, width),
+                4 => encode_level(4, level, l, units, params, out, width),
+                f => encode_level(f, level, l, units, params, out, width),
+            }
+        }
     }
 
-    fn encode_into(
+    /// [`Encoding::encode_into`] one point at a time through every level: the plain
+    /// implementation the level-major one replaced, kept as its oracle in tests and its
+    /// baseline in the `hash_grid` benchmark.
+    ///
+    /// # Errors
+    /// As [`Encoding::encode_into`].
+    #[doc(hidden)]
+    pub fn encode_point_major(
         &self,
         x: &ArrayView2<'_, T>,
         out: &mut ArrayViewMut2<'_, T>,
@@ -330,6 +351,131 @@ impl<T: Float> Encoding<T> for HashGrid<T> {
                     write(&mut tmp);
                     o.iter_mut().zip(tmp).for_each(|(d, v)| *d = v);
                 }
+            }
+        }
+        Ok(())
+    }
+
+    /// [`Encoding::backward_params`] one point at a time (the oracle and baseline, as
+    /// [`HashGrid::encode_point_major`]).
+    ///
+    /// # Errors
+    /// As [`Encoding::backward_params`].
+    #[doc(hidden)]
+    pub fn backward_params_point_major(
+        &self,
+        x: &ArrayView2<'_, T>,
+        d_out: &ArrayView2<'_, T>,
+        d_params: &mut [T],
+    ) -> Result<(), EncodingError> {
+        self.check(x.dim(), d_out.dim(), "hash grid output gradient")?;
+        if d_params.len() != self.params.len() {
+            return Err(EncodingError::Shape {
+                what: "hash grid parameter gradients",
+                expected: (self.params.len(), 1),
+                got: (d_params.len(), 1),
+            });
+        }
+        let f = self.config.features;
+        let mut g_row = vec![T::zero(); self.levels.len() * f];
+        for (row, g) in x.rows().into_iter().zip(d_out.rows()) {
+            let (u, _) = self.unit([row[0], row[1], row[2]]);
+            g_row.iter_mut().zip(g.iter()).for_each(|(d, &v)| *d = v);
+            for (l, level) in self.levels.iter().enumerate() {
+                let gl = &g_row[l * f..(l + 1) * f];
+                if gl.iter().all(|&v| v == T::zero()) {
+                    continue;
+                }
+                let (idx, w) = Self::corner_weights(level, &u);
+                for k in 0..8 {
+                    let base = level.offset + idx[k] * f;
+                    for (slot, &gj) in d_params[base..base + f].iter_mut().zip(gl) {
+                        *slot = *slot + w[k] * gj;
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// One level's features for every point, written at `out[i * width + l * f..]`. Inlined
+/// into each call with a constant `f`, so the feature loops unroll.
+#[inline(always)]
+fn encode_level<T: Float>(
+    f: usize,
+    level: &Level,
+    l: usize,
+    units: &[[f64; 3]],
+    params: &[T],
+    out: &mut [T],
+    width: usize,
+) {
+    for (u, row) in units.iter().zip(out.chunks_exact_mut(width)) {
+        let (idx, w) = HashGrid::<T>::corner_weights(level, u);
+        let mut acc = [T::zero(); MAX_FEATURES];
+        for k in 0..8 {
+            let entry = &params[idx[k] * f..idx[k] * f + f];
+            for (a, &p) in acc[..f].iter_mut().zip(entry) {
+                *a = *a + w[k] * p;
+            }
+        }
+        row[l * f..(l + 1) * f].copy_from_slice(&acc[..f]);
+    }
+}
+
+/// Adds one level's share of the output gradient `g` (rows of `width`) into `d_params`.
+/// Each entry receives its contributions in the order of points, then corners, as the
+/// point-major pass gives them, so the two sum identically.
+#[inline(always)]
+fn scatter_level<T: Float>(
+    f: usize,
+    level: &Level,
+    l: usize,
+    units: &[[f64; 3]],
+    g: &[T],
+    width: usize,
+    d_params: &mut [T],
+) {
+    let table = &mut d_params[level.offset..level.offset + level.size * f];
+    for (u, row) in units.iter().zip(g.chunks_exact(width)) {
+        let gl = &row[l * f..(l + 1) * f];
+        if gl.iter().all(|&v| v == T::zero()) {
+            continue;
+        }
+        let (idx, w) = HashGrid::<T>::corner_weights(level, u);
+        for k in 0..8 {
+            let entry = &mut table[idx[k] * f..idx[k] * f + f];
+            for (slot, &gj) in entry.iter_mut().zip(gl) {
+                *slot = *slot + w[k] * gj;
+            }
+        }
+    }
+}
+
+impl<T: Float> Encoding<T> for HashGrid<T> {
+    fn input_dim(&self) -> usize {
+        3
+    }
+
+    fn output_dim(&self) -> usize {
+        self.levels.len() * self.config.features
+    }
+
+    fn encode_into(
+        &self,
+        x: &ArrayView2<'_, T>,
+        out: &mut ArrayViewMut2<'_, T>,
+    ) -> Result<(), EncodingError> {
+        self.check(x.dim(), out.dim(), "hash grid output")?;
+        let units = self.units(x);
+        let width = self.levels.len() * self.config.features;
+        match out.as_slice_mut() {
+            Some(slice) => self.encode_levels(&units, slice, width),
+            None => {
+                let mut tmp = vec![T::zero(); units.len() * width];
+                self.encode_levels(&units, &mut tmp, width);
+                out.iter_mut().zip(tmp).for_each(|(d, v)| *d = v);
             }
         }
         Ok(())
@@ -406,23 +552,15 @@ impl<T: Float> Encoding<T> for HashGrid<T> {
                 got: (d_params.len(), 1),
             });
         }
-        let f = self.config.features;
-        let mut g_row = vec![T::zero(); self.levels.len() * f];
-        for (row, g) in x.rows().into_iter().zip(d_out.rows()) {
-            let (u, _) = self.unit([row[0], row[1], row[2]]);
-            g_row.iter_mut().zip(g.iter()).for_each(|(d, &v)| *d = v);
-            for (l, level) in self.levels.iter().enumerate() {
-                let gl = &g_row[l * f..(l + 1) * f];
-                if gl.iter().all(|&v| v == T::zero()) {
-                    continue;
-                }
-                let (idx, w) = Self::corner_weights(level, &u);
-                for k in 0..8 {
-                    let base = level.offset + idx[k] * f;
-                    for (slot, &gj) in d_params[base..base + f].iter_mut().zip(gl) {
-                        *slot = *slot + w[k] * gj;
-                    }
-                }
+        let units = self.units(x);
+        let d_out = d_out.as_standard_layout();
+        let g = d_out.as_slice().unwrap_or(&[]);
+        let width = self.levels.len() * self.config.features;
+        for (l, level) in self.levels.iter().enumerate() {
+            match self.config.features {
+                2 => scatter_level(2, level, l, &units, g, width, d_params),
+                4 => scatter_level(4, level, l, &units, g, width, d_params),
+                f => scatter_level(f, level, l, &units, g, width, d_params),
             }
         }
         Ok(())
@@ -548,6 +686,54 @@ mod tests {
                     dx[[r, c]]
                 );
             }
+        }
+    }
+
+    /// The level-major passes give the point-major ones' outputs and gradients bit for bit,
+    /// in f32 (the training type), with inputs outside the box, a NaN, rows of zero gradient
+    /// and a transposed (non-contiguous) output gradient.
+    #[test]
+    fn level_major_is_bit_identical_to_point_major() {
+        for features in [1, 2, 4, 3] {
+            let mut g = HashGrid::<f32>::new(
+                HashGridConfig {
+                    levels: 6,
+                    features,
+                    log2_table_size: 8,
+                    base_resolution: 3,
+                    finest_resolution: 40,
+                    aabb_min: [-1.0, -2.0, 0.0],
+                    aabb_max: [1.0, 2.0, 3.0],
+                },
+                11,
+            )
+            .unwrap();
+            let mut rng = ChaCha8Rng::seed_from_u64(features as u64);
+            for p in g.params_mut() {
+                *p = rng.random_range(-1.0..1.0);
+            }
+            let n = 300;
+            let mut x = Array2::from_shape_fn((n, 3), |_| rng.random_range(-2.5f32..3.5));
+            x[[7, 1]] = f32::NAN;
+            let width = 6 * features;
+            let mut a = Array2::zeros((n, width));
+            let mut b = Array2::zeros((n, width));
+            g.encode_into(&x.view(), &mut a.view_mut()).unwrap();
+            g.encode_point_major(&x.view(), &mut b.view_mut()).unwrap();
+            assert_eq!(a, b, "{features} features: outputs");
+            let mut d = Array2::from_shape_fn((width, n), |_| rng.random_range(-1.0f32..1.0));
+            d.column_mut(3).fill(0.0);
+            let d = d.t();
+            let mut da = vec![0.0; g.num_params()];
+            let mut db = vec![0.0; g.num_params()];
+            g.backward_params(&x.view(), &d, &mut da).unwrap();
+            g.backward_params_point_major(&x.view(), &d, &mut db)
+                .unwrap();
+            assert!(da.iter().any(|&v| v != 0.0));
+            assert!(
+                da.iter().zip(&db).all(|(p, q)| p.to_bits() == q.to_bits()),
+                "{features} features: gradients"
+            );
         }
     }
 
