@@ -6,6 +6,10 @@
 //! The CI runs compare the first 20 steps of each log (the full 60 were compared when the
 //! fixtures were made; see the closing note of issue 14). The comparison is bit for bit
 //! where this machine runs the fixtures' matrix kernels (`info.txt`), else within 1e-4.
+//! The `fast` logs are compared within 1e-4 everywhere since issue 16: the hash grid's
+//! parameter gradient now sums every lane's samples in ray order in one pass, where the
+//! build before summed each lane's samples and then the lanes (the losses differ from the
+//! seventh significant digit).
 #![allow(clippy::unwrap_used)]
 
 use std::path::{Path, PathBuf};
@@ -59,7 +63,7 @@ fn compare(name: &str, data: &str, extra: &[&str], steps: usize) {
     let want = rows(&fixtures().join(format!("{name}.log.csv")), steps);
     let got = rows(&run.join("log.csv"), steps);
     assert_eq!(got.len(), steps, "{name}");
-    if same_kernels() {
+    if same_kernels() && !name.ends_with("fast") {
         assert_eq!(
             got, want,
             "{name}: the losses differ from the build before the move"

@@ -424,20 +424,19 @@ fn encode_level<T: Float>(
     }
 }
 
-/// Adds one level's share of the output gradient `g` (rows of `width`) into `d_params`.
-/// Each entry receives its contributions in the order of points, then corners, as the
-/// point-major pass gives them, so the two sum identically.
+/// Adds level `l`'s share of the output gradient `g` (rows of `width`) into `table`, the
+/// level's slice of the gradient. Each entry receives its contributions in the order of
+/// points, then corners, as the point-major pass gives them, so the two sum identically.
 #[inline(always)]
 fn scatter_level<T: Float>(
     f: usize,
-    level: &Level,
     l: usize,
+    level: &Level,
     units: &[[f64; 3]],
     g: &[T],
     width: usize,
-    d_params: &mut [T],
+    table: &mut [T],
 ) {
-    let table = &mut d_params[level.offset..level.offset + level.size * f];
     for (u, row) in units.iter().zip(g.chunks_exact(width)) {
         let gl = &row[l * f..(l + 1) * f];
         if gl.iter().all(|&v| v == T::zero()) {
@@ -544,23 +543,61 @@ impl<T: Float> Encoding<T> for HashGrid<T> {
         d_out: &ArrayView2<'_, T>,
         d_params: &mut [T],
     ) -> Result<(), EncodingError> {
+        self.backward_params_parts(x, d_out, 0..self.levels.len(), d_params)
+    }
+
+    /// One part per level.
+    fn param_parts(&self) -> Vec<std::ops::Range<usize>> {
+        let f = self.config.features;
+        self.levels
+            .iter()
+            .map(|l| l.offset..l.offset + l.size * f)
+            .collect()
+    }
+
+    fn backward_params_parts(
+        &self,
+        x: &ArrayView2<'_, T>,
+        d_out: &ArrayView2<'_, T>,
+        parts: std::ops::Range<usize>,
+        d_parts: &mut [T],
+    ) -> Result<(), EncodingError> {
         self.check(x.dim(), d_out.dim(), "hash grid output gradient")?;
-        if d_params.len() != self.params.len() {
+        let f = self.config.features;
+        let span = match (
+            self.levels.get(parts.start),
+            self.levels.get(parts.end.wrapping_sub(1)),
+        ) {
+            (Some(first), Some(last)) if parts.start < parts.end => {
+                first.offset..last.offset + last.size * f
+            }
+            _ => {
+                return Err(EncodingError::Shape {
+                    what: "hash grid levels",
+                    expected: (0, self.levels.len()),
+                    got: (parts.start, parts.end),
+                });
+            }
+        };
+        if d_parts.len() != span.len() {
             return Err(EncodingError::Shape {
                 what: "hash grid parameter gradients",
-                expected: (self.params.len(), 1),
-                got: (d_params.len(), 1),
+                expected: (span.len(), 1),
+                got: (d_parts.len(), 1),
             });
         }
         let units = self.units(x);
         let d_out = d_out.as_standard_layout();
         let g = d_out.as_slice().unwrap_or(&[]);
-        let width = self.levels.len() * self.config.features;
-        for (l, level) in self.levels.iter().enumerate() {
-            match self.config.features {
-                2 => scatter_level(2, level, l, &units, g, width, d_params),
-                4 => scatter_level(4, level, l, &units, g, width, d_params),
-                f => scatter_level(f, level, l, &units, g, width, d_params),
+        let width = self.levels.len() * f;
+        for l in parts {
+            let level = &self.levels[l];
+            let start = level.offset - span.start;
+            let table = &mut d_parts[start..start + level.size * f];
+            match f {
+                2 => scatter_level(2, l, level, &units, g, width, table),
+                4 => scatter_level(4, l, level, &units, g, width, table),
+                f => scatter_level(f, l, level, &units, g, width, table),
             }
         }
         Ok(())
@@ -734,6 +771,16 @@ mod tests {
                 da.iter().zip(&db).all(|(p, q)| p.to_bits() == q.to_bits()),
                 "{features} features: gradients"
             );
+            // Levels 0..2 and 2..6 as two parts give the same gradient; bad parts are errors.
+            let parts = g.param_parts();
+            assert_eq!(parts.last().unwrap().end, g.num_params());
+            let mut dc = vec![0.0; g.num_params()];
+            let (lo, hi) = dc.split_at_mut(parts[2].start);
+            g.backward_params_parts(&x.view(), &d, 0..2, lo).unwrap();
+            g.backward_params_parts(&x.view(), &d, 2..6, hi).unwrap();
+            assert!(g.backward_params_parts(&x.view(), &d, 2..7, hi).is_err());
+            assert!(g.backward_params_parts(&x.view(), &d, 0..2, hi).is_err());
+            assert!(da.iter().zip(&dc).all(|(p, q)| p.to_bits() == q.to_bits()));
         }
     }
 

@@ -99,6 +99,38 @@ pub trait Encoding<T: Float>: Send + Sync {
         self.backward(x, d_out, d_params).map(|_| ())
     }
 
+    /// The parameters split into parts whose gradients
+    /// [`Encoding::backward_params_parts`] computes independently: contiguous ranges, in
+    /// order, covering `0..num_params()` (a hash grid's levels). The default is one part.
+    fn param_parts(&self) -> Vec<std::ops::Range<usize>> {
+        std::iter::once(0..self.num_params()).collect()
+    }
+
+    /// [`Encoding::backward_params`] for the parts `parts` only (indices into
+    /// [`Encoding::param_parts`]), adding into `d_parts`, the gradient's slice from the first
+    /// part's start to the last part's end. Disjoint part ranges write disjoint slices, so
+    /// they can run on different threads; each entry's sum is the same as in one pass.
+    ///
+    /// # Errors
+    /// As [`Encoding::backward`], and [`EncodingError::Shape`] for parts out of range or a
+    /// slice of the wrong length.
+    fn backward_params_parts(
+        &self,
+        x: &ArrayView2<'_, T>,
+        d_out: &ArrayView2<'_, T>,
+        parts: std::ops::Range<usize>,
+        d_parts: &mut [T],
+    ) -> Result<(), EncodingError> {
+        if parts != (0..1) {
+            return Err(EncodingError::Shape {
+                what: "encoding parameter parts",
+                expected: (0, 1),
+                got: (parts.start, parts.end),
+            });
+        }
+        self.backward_params(x, d_out, d_parts)
+    }
+
     /// The number of trainable parameters (0 for a fixed encoding).
     fn num_params(&self) -> usize {
         0

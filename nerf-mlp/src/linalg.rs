@@ -130,6 +130,27 @@ pub fn gemm_kernel() -> &'static str {
     "baseline"
 }
 
+/// Gives `slot` the shape `shape`, keeping its allocation: a reused buffer's elements are
+/// left as they were (only new ones are zero), so it is for buffers written before they are
+/// read. Batches of varying size (samples per chunk differ) then allocate and zero nothing
+/// once the largest has been seen.
+pub fn reshape_buffer<T: Clone + num_traits::Zero>(
+    slot: &mut Array2<T>,
+    shape: (usize, usize),
+) -> &mut Array2<T> {
+    if slot.dim() != shape {
+        let (mut v, _) = std::mem::replace(slot, Array2::zeros((0, 0))).into_raw_vec_and_offset();
+        let len = shape.0 * shape.1;
+        if v.len() > len {
+            v.truncate(len);
+        } else {
+            v.resize(len, T::zero());
+        }
+        *slot = Array2::from_shape_vec(shape, v).unwrap_or_else(|_| Array2::zeros(shape));
+    }
+    slot
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -241,5 +262,20 @@ mod tests {
         let b = Array2::<f32>::zeros((5, 3));
         let mut c = Array2::<f32>::zeros((4, 4));
         assert!(matmul_into(1.0, &a.view(), &b.view(), 0.0, &mut c.view_mut()).is_err());
+    }
+
+    #[test]
+    fn reshaped_buffers_keep_their_allocation() {
+        let mut a = Array2::<f32>::from_elem((100, 4), 7.0);
+        let p = a.as_ptr();
+        reshape_buffer(&mut a, (50, 6));
+        assert_eq!((a.dim(), a.as_ptr()), ((50, 6), p));
+        // Growing past the old length: the new elements are zero, the old ones kept.
+        reshape_buffer(&mut a, (30, 20));
+        assert_eq!(a.dim(), (30, 20));
+        assert!(a.iter().take(300).all(|&v| v == 7.0));
+        assert!(a.iter().skip(400).all(|&v| v == 0.0));
+        reshape_buffer(&mut a, (0, 3));
+        assert_eq!(a.dim(), (0, 3));
     }
 }

@@ -115,10 +115,7 @@ impl<T> ForwardCache<T> {
 
 /// `slot`, reallocated (zeroed) only when its shape differs from `shape`.
 fn ensure<T: Scalar>(slot: &mut Array2<T>, shape: (usize, usize)) -> &mut Array2<T> {
-    if slot.dim() != shape {
-        *slot = Array2::zeros(shape);
-    }
-    slot
+    crate::linalg::reshape_buffer(slot, shape)
 }
 
 /// Disjoint references to two different elements of `v`.

@@ -11,7 +11,7 @@
 //! gradient and the lanes are summed in order. Ray `i` draws its samples from
 //! `ray_rng(seed, i)`, so a step is a deterministic function of its inputs and the lane count.
 
-use ndarray::{Array1, Array2};
+use ndarray::{Array1, Array2, ArrayView2};
 use nerf_mlp::ForwardCache;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -36,16 +36,9 @@ pub struct FieldGradients {
 }
 
 impl FieldGradients {
-    fn zeros_for(field: &Field<'_>) -> Self {
-        Self {
-            mlp: vec![0.0; field.mlp.num_params()],
-            position_encoding: vec![0.0; field.position_encoding.num_params()],
-            direction_encoding: vec![0.0; field.direction_encoding.map_or(0, |e| e.num_params())],
-            appearance: vec![0.0; field.appearance.map_or(0, |a| a.codes.len())],
-        }
-    }
-
-    fn fit(&mut self, field: &Field<'_>) {
+    /// Zeros of `field`'s shapes, reusing the allocations; the position encoding's empty
+    /// unless `position` (lanes defer it, see [`Deferred`]).
+    fn fit(&mut self, field: &Field<'_>, position: bool) {
         let fit = |v: &mut Vec<f32>, n: usize| {
             v.clear();
             v.resize(n, 0.0);
@@ -53,7 +46,11 @@ impl FieldGradients {
         fit(&mut self.mlp, field.mlp.num_params());
         fit(
             &mut self.position_encoding,
-            field.position_encoding.num_params(),
+            if position {
+                field.position_encoding.num_params()
+            } else {
+                0
+            },
         );
         fit(
             &mut self.direction_encoding,
@@ -123,9 +120,7 @@ struct PassBuffers {
 }
 
 fn ensure(a: &mut Array2<f32>, shape: (usize, usize)) {
-    if a.dim() != shape {
-        *a = Array2::zeros(shape);
-    }
+    nerf_mlp::reshape_buffer(a, shape);
 }
 
 impl PassBuffers {
@@ -143,6 +138,7 @@ impl PassBuffers {
         scale: f32,
         first_ray: usize,
         grads: &mut FieldGradients,
+        deferred: &mut Deferred,
         steps: Option<&[Vec<f32>]>,
     ) -> Result<(f64, Vec<Vec<f32>>), RenderError> {
         let n: usize = t.iter().map(Vec::len).sum();
@@ -192,7 +188,11 @@ impl PassBuffers {
         }
         ensure(&mut self.d_rgb, (n, 3));
         if self.d_density.len() != n {
-            self.d_density = Array1::zeros(n);
+            let mut v = std::mem::take(&mut self.d_density)
+                .into_raw_vec_and_offset()
+                .0;
+            v.resize(n, 0.0);
+            self.d_density = Array1::from_vec(v);
         }
         let rgb_out = self.cache.rgb();
         let rgb: Vec<[f32; 3]> = rgb_out
@@ -259,11 +259,15 @@ impl PassBuffers {
             &mut grads.mlp,
         )?;
         if field.position_encoding.num_params() > 0 {
-            field.position_encoding.backward_params(
-                &self.points.view(),
-                &inputs.position.view(),
-                &mut grads.position_encoding,
-            )?;
+            for (to, from) in [
+                (&mut deferred.points, self.points.view()),
+                (&mut deferred.grads, inputs.position.view()),
+            ] {
+                match from.as_slice() {
+                    Some(v) => to.extend_from_slice(v),
+                    None => to.extend(from.iter()),
+                }
+            }
         }
         if let (Some(app), Some(d)) = (field.appearance, inputs.direction.as_ref()) {
             let first = d.ncols() - app.dim;
@@ -294,10 +298,75 @@ impl PassBuffers {
 struct Lane {
     coarse: PassBuffers,
     fine: PassBuffers,
+    /// Without the position encoding's parameters (see [`Deferred`]).
     grad_coarse: FieldGradients,
     grad_fine: FieldGradients,
+    /// The coarse and the fine pass's.
+    deferred: [Deferred; 2],
     squared_error: [f64; 2],
     samples: usize,
+}
+
+/// A lane's sample positions and the gradients of the position encoding's outputs, rows in
+/// ray order, kept for the encoding's parameter backward until every lane has run. That
+/// pass then runs once over all lanes' samples, in parallel over the encoding's parameter
+/// parts (a hash grid's levels), into the step's gradient: no lane keeps (zeroes, sums) a
+/// copy of a table of millions of entries, and each entry sums its contributions in ray
+/// order whatever the lane count.
+#[derive(Debug, Default)]
+struct Deferred {
+    points: Vec<f32>,
+    grads: Vec<f32>,
+}
+
+impl Deferred {
+    fn clear(&mut self) {
+        self.points.clear();
+        self.grads.clear();
+    }
+}
+
+/// The deferred parameter backward of `encoding` over `deferred` (in order) into `d`, in
+/// parallel over contiguous groups of its parameter parts, one group per thread.
+fn scatter_deferred<'a>(
+    encoding: &dyn nerf_encoding::Encoding<f32>,
+    deferred: impl Iterator<Item = &'a Deferred>,
+    d: &mut [f32],
+) -> Result<(), RenderError> {
+    if encoding.num_params() == 0 {
+        return Ok(());
+    }
+    let width = encoding.output_dim();
+    let views = deferred
+        .filter(|b| !b.points.is_empty())
+        .map(|b| {
+            let n = b.points.len() / 3;
+            Ok((
+                ArrayView2::from_shape((n, 3), &b.points[..])?,
+                ArrayView2::from_shape((n, width), &b.grads[..])?,
+            ))
+        })
+        .collect::<Result<Vec<_>, ndarray::ShapeError>>()
+        .map_err(|e| RenderError::Invalid(format!("deferred encoding gradients: {e}")))?;
+    let parts = encoding.param_parts();
+    let per_group = parts.len().div_ceil(rayon::current_num_threads().max(1));
+    let mut groups = Vec::new();
+    let mut rest = d;
+    let mut at = 0;
+    for first in (0..parts.len()).step_by(per_group.max(1)) {
+        let range = first..(first + per_group).min(parts.len());
+        let end = parts[range.end - 1].end;
+        let (head, tail) = rest.split_at_mut(end - at);
+        groups.push((range, head));
+        rest = tail;
+        at = end;
+    }
+    groups.into_par_iter().try_for_each(|(range, slice)| {
+        views
+            .iter()
+            .try_for_each(|(x, g)| encoding.backward_params_parts(x, g, range.clone(), slice))
+    })?;
+    Ok(())
 }
 
 /// The samples of one ray in normalised disparity, `(1/near - 1/t) / (1/near - 1/far)`:
@@ -368,11 +437,12 @@ fn lane_step(
     first_ray: usize,
     scale: f32,
 ) -> Result<(), RenderError> {
-    lane.grad_coarse.fit(coarse);
+    lane.grad_coarse.fit(coarse, false);
     match fine {
-        Some(f) => lane.grad_fine.fit(f),
+        Some(f) => lane.grad_fine.fit(f, false),
         None => lane.grad_fine = FieldGradients::default(),
     }
+    lane.deferred.iter_mut().for_each(Deferred::clear);
     lane.squared_error = [0.0; 2];
     lane.samples = 0;
     for (c, (rays, targets)) in rays
@@ -397,6 +467,7 @@ fn lane_step(
             scale,
             first,
             &mut lane.grad_coarse,
+            &mut lane.deferred[0],
             steps.as_deref(),
         )?;
         lane.squared_error[0] += se;
@@ -420,6 +491,7 @@ fn lane_step(
                 scale,
                 first,
                 &mut lane.grad_fine,
+                &mut lane.deferred[1],
                 None,
             )?;
             lane.squared_error[1] += se;
@@ -483,8 +555,11 @@ pub fn train_step(
                 scale,
             )
         })?;
-    workspace.coarse = FieldGradients::zeros_for(coarse);
-    workspace.fine = fine.map(FieldGradients::zeros_for).unwrap_or_default();
+    workspace.coarse.fit(coarse, true);
+    match fine {
+        Some(f) => workspace.fine.fit(f, true),
+        None => workspace.fine = FieldGradients::default(),
+    }
     let mut squared_error = [0.0_f64; 2];
     let mut samples = 0;
     for lane in workspace
@@ -501,6 +576,19 @@ pub fn train_step(
         squared_error[0] += lane.squared_error[0];
         squared_error[1] += lane.squared_error[1];
         samples += lane.samples;
+    }
+    let used = &workspace.lanes[..rays.len().div_ceil(per_lane)];
+    scatter_deferred(
+        coarse.position_encoding,
+        used.iter().map(|l| &l.deferred[0]),
+        &mut workspace.coarse.position_encoding,
+    )?;
+    if let Some(f) = fine {
+        scatter_deferred(
+            f.position_encoding,
+            used.iter().map(|l| &l.deferred[1]),
+            &mut workspace.fine.position_encoding,
+        )?;
     }
     let denom = 3.0 * rays.len() as f64;
     let coarse_mse = squared_error[0] / denom;
