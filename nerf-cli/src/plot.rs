@@ -83,10 +83,12 @@ pub fn training_curves(path: &Path, rows: &[LogRow]) -> Result<()> {
         let (lo, hi) = losses
             .iter()
             .fold((f64::INFINITY, 0.0_f64), |(a, b), &l| (a.min(l), b.max(l)));
+        // Log10 of the loss on a linear axis, labelled with the loss: ticks between the
+        // powers of ten too (plotters' log axis labels only the powers, one or two here).
         let (lo, hi) = if lo.is_finite() && hi > lo {
-            (lo * 0.9, hi * 1.1)
+            ((lo * 0.9).log10(), (hi * 1.1).log10())
         } else {
-            (1e-4, 1.0)
+            (-4.0, 0.0)
         };
         let psnrs = rows
             .iter()
@@ -111,18 +113,22 @@ pub fn training_curves(path: &Path, rows: &[LogRow]) -> Result<()> {
                     .margin(10)
                     .x_label_area_size(35)
                     .y_label_area_size(60)
-                    .build_cartesian_2d(0.0..x_max, (lo..hi).log_scale())
+                    .build_cartesian_2d(0.0..x_max, lo..hi)
                     .map_err(err)?;
                 chart
                     .configure_mesh()
                     .x_desc(x_label)
+                    .x_label_formatter(&|v| format!("{v:.0}"))
                     .y_desc("loss (MSE)")
-                    .y_label_formatter(&|v| format!("{v:.1e}"))
+                    .y_labels(14)
+                    .y_label_formatter(&|v| format!("{:.1e}", 10f64.powf(*v)))
                     .draw()
                     .map_err(err)?;
                 chart
                     .draw_series(LineSeries::new(
-                        rows.iter().filter(|r| r.loss > 0.0).map(|r| (x(r), r.loss)),
+                        rows.iter()
+                            .filter(|r| r.loss > 0.0)
+                            .map(|r| (x(r), r.loss.log10())),
                         &BLUE,
                     ))
                     .map_err(err)?;
@@ -137,7 +143,9 @@ pub fn training_curves(path: &Path, rows: &[LogRow]) -> Result<()> {
                 chart
                     .configure_mesh()
                     .x_desc(x_label)
+                    .x_label_formatter(&|v| format!("{v:.0}"))
                     .y_desc("PSNR (dB)")
+                    .y_label_formatter(&|v| format!("{v:.0}"))
                     .draw()
                     .map_err(err)?;
                 chart

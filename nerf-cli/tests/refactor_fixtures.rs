@@ -52,7 +52,9 @@ fn compare(name: &str, data: &str, extra: &[&str], steps: usize) {
     } else {
         "fast"
     };
-    let n = steps.to_string();
+    // One step more than compared: the last step of a run is evaluated (held out), which
+    // the fixtures' 60-step runs did not do at these steps.
+    let n = (steps + 1).to_string();
     let mut args = vec!["train", "--data", data, "--out"];
     let run_s = s(&run);
     args.push(&run_s);

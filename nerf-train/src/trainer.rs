@@ -922,11 +922,15 @@ impl Trainer {
         let obs = |r: Result<(), ObserverError>| r.map_err(TrainError::Observer);
         let mut window: Vec<f64> = Vec::new();
         let mut last_heldout: Option<f64> = None;
+        // The step of the last evaluation and its PSNR.
+        let mut evaluated: Option<(u64, f64)> = None;
         let mut interrupted = false;
+        let spent = |step: u64, seconds: f64| {
+            (budget.steps > 0 && step >= budget.steps)
+                || (budget.seconds > 0.0 && seconds >= budget.seconds)
+        };
         loop {
-            let done_steps = budget.steps > 0 && self.state.step >= budget.steps;
-            let done_time = budget.seconds > 0.0 && self.state.seconds >= budget.seconds;
-            if done_steps || done_time {
+            if spent(self.state.step, self.state.seconds) {
                 break;
             }
             if observer.should_stop() {
@@ -941,11 +945,14 @@ impl Trainer {
             let stats = report.stats;
             let step = self.state.step;
             let s = &c.schedule;
+            // The last step is evaluated too, so that the held-out curve ends at the end.
             let eval_now = (s.eval_every > 0 && step.is_multiple_of(s.eval_every))
-                || (s.restart_check_step > 0 && step == s.restart_check_step);
+                || (s.restart_check_step > 0 && step == s.restart_check_step)
+                || spent(step, self.state.seconds);
             let heldout = if eval_now {
                 let p = self.heldout_psnr()?;
                 last_heldout = Some(p);
+                evaluated = Some((step, p));
                 Some(p)
             } else {
                 None
@@ -989,6 +996,7 @@ impl Trainer {
                     }))?;
                     self.restart()?;
                     last_heldout = None;
+                    evaluated = None;
                     continue;
                 }
             }
@@ -1001,10 +1009,10 @@ impl Trainer {
             }
         }
         self.save_own(observer)?;
-        let heldout_psnr = if interrupted {
-            None
-        } else {
-            Some(self.heldout_psnr()?)
+        let heldout_psnr = match evaluated {
+            _ if interrupted => None,
+            Some((step, p)) if step == self.state.step => Some(p),
+            _ => Some(self.heldout_psnr()?),
         };
         Ok(RunSummary {
             steps: self.state.step,
