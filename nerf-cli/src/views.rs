@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use nerf_colmap::{Dataset, PoseFile};
+use nerf_colmap::{CameraPathFile, Dataset, PoseFile};
 use nerf_pose::nalgebra::{Point3, Vector3};
 use nerf_pose::{CameraToWorld, FrameRange, Intrinsics};
 use nerf_render::{depth_colours, side_by_side};
@@ -202,6 +202,10 @@ pub struct RenderArgs {
     /// Render one novel view from a pose JSON ({"transform_matrix": ..., optional intrinsics}).
     #[arg(long)]
     pub(crate) pose: Option<PathBuf>,
+    /// Render a nerfstudio camera_path.json (every frame, keyframes interpolated to fps x
+    /// seconds; its size, over --downscale if given); --orbit writes one beside its frames.
+    #[arg(long)]
+    pub(crate) path: Option<PathBuf>,
     /// Also write colour-mapped depth maps.
     #[arg(long)]
     pub(crate) depth: bool,
@@ -262,6 +266,13 @@ pub fn render(args: &RenderArgs) -> Result<()> {
         );
         return Ok(());
     }
+    if let Some(file) = &args.path {
+        let cp = CameraPathFile::read(file)?;
+        let poses = cp.frames(file)?;
+        let k = cp.intrinsics(args.downscale.unwrap_or(1));
+        let what = format!("{}, {} frames", file.display(), poses.len());
+        return write_frames(args, &poses, &k, 0..poses.len(), &what, &write_view);
+    }
     if args.orbit {
         let bounds = (data.near, data.far);
         return render_path(args, &lr, &data, &train, &base_k, bounds, &write_view);
@@ -311,7 +322,22 @@ fn render_path(
     let cameras: Vec<CameraToWorld> = train.iter().map(|&i| data.views[i].c2w).collect();
     let path = video_path(lr.model.config().scene, &request, &cameras, near, far)
         .context("the video path")?;
-    let poses = path.poses;
+    let range = args.frames.start..args.frames.end;
+    write_frames(args, &path.poses, k, range, &path.description, write_view)
+}
+
+/// Renders frames `range` of `poses` into --out (a folder, or a GIF's `_frames` folder and,
+/// once every frame exists, the GIF), each frame with its pose file; the whole path also as
+/// a nerfstudio `camera_path.json` beside the frames.
+fn write_frames(
+    args: &RenderArgs,
+    poses: &[CameraToWorld],
+    k: &Intrinsics,
+    range: std::ops::Range<usize>,
+    description: &str,
+    write_view: &ViewWriter<'_>,
+) -> Result<()> {
+    let total = poses.len();
     let is_gif = args
         .out
         .extension()
@@ -326,14 +352,10 @@ fn render_path(
         args.out.clone()
     };
     crate::files::create_dir(&frames_dir)?;
-    let bar = crate::progress::bar(args.frames.len() as u64, "rendering the path");
+    CameraPathFile::new(poses, k, 10.0).write(&frames_dir.join("camera_path.json"))?;
+    let bar = crate::progress::bar(range.len() as u64, "rendering the path");
     let mut seconds = 0.0;
-    for (i, pose) in poses
-        .iter()
-        .enumerate()
-        .take(args.frames.end)
-        .skip(args.frames.start)
-    {
+    for (i, pose) in poses.iter().enumerate().take(range.end).skip(range.start) {
         let name = format!("frame_{i:04}");
         let r = write_view(&frames_dir, &name, pose, k)?;
         PoseFile::new(pose, k).write(&frames_dir.join(format!("{name}.json")))?;
@@ -344,14 +366,13 @@ fn render_path(
     let names: Vec<PathBuf> = (0..total)
         .map(|i| frames_dir.join(format!("frame_{i:04}.png")))
         .collect();
-    let rendered = args.frames.len();
+    let rendered = range.len();
     println!(
-        "rendered frames {}..{} of {total} ({}x{}, {}) in {seconds:.1} s into {}",
-        args.frames.start,
-        args.frames.end,
+        "rendered frames {}..{} of {total} ({}x{}, {description}) in {seconds:.1} s into {}",
+        range.start,
+        range.end,
         k.width,
         k.height,
-        path.description,
         frames_dir.display()
     );
     if is_gif {

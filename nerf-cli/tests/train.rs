@@ -172,6 +172,48 @@ fn training_learns_and_eval_render_metrics_write_their_outputs() {
     let m: serde_json::Value = serde_json::from_str(&ok(&nerf(&["metrics", &a, &b]))).unwrap();
     assert_eq!(m["psnr"], "inf", "{m}");
     assert_eq!(m["ssim"], 1.0);
+    // The orbit's camera_path.json (nerfstudio's format) renders the same frames again; a
+    // broken one is a clear error naming the file and the camera.
+    let cp = run.join("orbit_frames/camera_path.json");
+    let again = tmp.path().join("again");
+    ok(&nerf(&[
+        "render",
+        "--run",
+        &s(&run),
+        "--path",
+        &s(&cp),
+        "--out",
+        &s(&again),
+    ]));
+    for i in 0..4 {
+        let name = format!("frame_{i:04}.png");
+        let a = s(&again.join(&name));
+        let b = s(&run.join("orbit_frames").join(&name));
+        let m: serde_json::Value = serde_json::from_str(&ok(&nerf(&["metrics", &a, &b]))).unwrap();
+        assert!(
+            m["psnr"] == "inf" || m["psnr"].as_f64().unwrap() > 50.0,
+            "{name}: {m}"
+        );
+    }
+    let mut broken: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&cp).unwrap()).unwrap();
+    broken["camera_path"][2]["camera_to_world"][5] = serde_json::json!(9.0);
+    let bad = tmp.path().join("bad_path.json");
+    std::fs::write(&bad, broken.to_string()).unwrap();
+    let out = nerf(&[
+        "render",
+        "--run",
+        &s(&run),
+        "--path",
+        &s(&bad),
+        "--out",
+        &s(&again),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("bad_path.json") && err.contains("camera 2"),
+        "{err}"
+    );
     let truth = s(&Path::new(&scene).join("test/r_000.png"));
     let m: serde_json::Value = serde_json::from_str(&ok(&nerf(&["metrics", &a, &truth]))).unwrap();
     assert!(m["psnr"].as_f64().unwrap() < 60.0 && m["ssim"].as_f64().unwrap() < 1.0);

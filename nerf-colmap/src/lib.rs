@@ -33,6 +33,7 @@
 #![deny(missing_docs)]
 
 mod alignment;
+mod camera_path;
 mod convert;
 mod dataset;
 mod error;
@@ -41,6 +42,7 @@ mod model;
 mod transforms;
 
 pub use alignment::{AlignmentReport, ImageError, compare_to_ground_truth};
+pub use camera_path::{CameraPathEntry, CameraPathFile};
 pub use convert::{
     ConvertOptions, NerfFrame, NerfScene, Recentre, colmap_to_nerf, intrinsics_from_colmap,
 };

@@ -9,7 +9,7 @@ use nerf_pose::nalgebra::Matrix4;
 use nerf_pose::{CameraToWorld, DEFAULT_RIGID_TOLERANCE};
 use serde::{Deserialize, Serialize};
 
-use crate::io::write_atomically;
+use crate::io::write_json;
 use crate::{ColmapError, Intrinsics, NerfScene};
 
 /// Intrinsics fields, at the top level or in a frame (all optional when reading).
@@ -263,9 +263,7 @@ impl TransformsJson {
     /// # Errors
     /// [`ColmapError::Io`] naming the file.
     pub fn write(&self, path: &Path) -> Result<(), ColmapError> {
-        let text = serde_json::to_string_pretty(self)
-            .map_err(|e| ColmapError::io(path, std::io::Error::other(e)))?;
-        write_atomically(path, text.as_bytes())
+        write_json(path, self)
     }
 
     /// The file for a converted COLMAP scene; `image_dir` is prefixed to each image name
@@ -359,13 +357,7 @@ impl PoseFile {
     /// # Errors
     /// [`ColmapError::Io`].
     pub fn write(&self, path: &Path) -> Result<(), ColmapError> {
-        let text = serde_json::to_string_pretty(self).map_err(|e| {
-            ColmapError::io(
-                path,
-                std::io::Error::new(std::io::ErrorKind::InvalidData, e),
-            )
-        })?;
-        write_atomically(path, text.as_bytes())
+        write_json(path, self)
     }
 
     /// The pose, checked (finite, rigid) and re-orthonormalised.
