@@ -208,6 +208,24 @@ impl<T: Float> HashGrid<T> {
         Ok(())
     }
 
+    /// The shapes of a backward pass over all parameters.
+    fn check_backward(
+        &self,
+        x: &ArrayView2<'_, T>,
+        d_out: &ArrayView2<'_, T>,
+        d_params: usize,
+    ) -> Result<(), EncodingError> {
+        self.check(x.dim(), d_out.dim(), "hash grid output gradient")?;
+        if d_params != self.params.len() {
+            return Err(EncodingError::Shape {
+                what: "hash grid parameter gradients",
+                expected: (self.params.len(), 1),
+                got: (d_params, 1),
+            });
+        }
+        Ok(())
+    }
+
     /// Unit-cube coordinates of a point and whether each axis was inside the box.
     fn unit(&self, p: [T; 3]) -> ([f64; 3], [bool; 3]) {
         let mut u = [0.0; 3];
@@ -368,14 +386,7 @@ impl<T: Float> HashGrid<T> {
         d_out: &ArrayView2<'_, T>,
         d_params: &mut [T],
     ) -> Result<(), EncodingError> {
-        self.check(x.dim(), d_out.dim(), "hash grid output gradient")?;
-        if d_params.len() != self.params.len() {
-            return Err(EncodingError::Shape {
-                what: "hash grid parameter gradients",
-                expected: (self.params.len(), 1),
-                got: (d_params.len(), 1),
-            });
-        }
+        self.check_backward(x, d_out, d_params.len())?;
         let f = self.config.features;
         let mut g_row = vec![T::zero(); self.levels.len() * f];
         for (row, g) in x.rows().into_iter().zip(d_out.rows()) {
@@ -486,14 +497,7 @@ impl<T: Float> Encoding<T> for HashGrid<T> {
         d_out: &ArrayView2<'_, T>,
         d_params: &mut [T],
     ) -> Result<Array2<T>, EncodingError> {
-        self.check(x.dim(), d_out.dim(), "hash grid output gradient")?;
-        if d_params.len() != self.params.len() {
-            return Err(EncodingError::Shape {
-                what: "hash grid parameter gradients",
-                expected: (self.params.len(), 1),
-                got: (d_params.len(), 1),
-            });
-        }
+        self.check_backward(x, d_out, d_params.len())?;
         let f = self.config.features;
         let mut dx = Array2::zeros(x.dim());
         for ((row, g), mut dxr) in x.rows().into_iter().zip(d_out.rows()).zip(dx.rows_mut()) {
