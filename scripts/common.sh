@@ -43,6 +43,19 @@ ensure_rust() {
     done
 }
 
+# ensure_trimesh: python3's trimesh (and numpy), from PyPI when missing and pip is there; a
+# note otherwise (the tests that read files with it skip outside CI).
+ensure_trimesh() {
+    if ! command -v python3 >/dev/null 2>&1; then
+        ensure_packages python3 python3-pip
+    fi
+    python3 -c "import trimesh" 2>/dev/null && return 0
+    echo "installing python3's trimesh (the independent mesh reader)" >&2
+    python3 -m pip install --quiet trimesh 2>/dev/null \
+        || python3 -m pip install --quiet --break-system-packages trimesh \
+        || echo "note: could not install trimesh: the independent mesh reader test will skip" >&2
+}
+
 # The system packages every build needs: a C toolchain (the linker, and `cc` for build scripts).
 BUILD_PACKAGES=(gcc libc6-dev)
 # The font the plots' labels are drawn with.

@@ -2,8 +2,10 @@
 # The whole test suite: formatting, lints (warnings are errors), every test and doctest, and
 # the docs build without warnings.
 source "$(dirname "$0")/common.sh"
-# xvfb and xdotool: the real-window test of `nerf explore` (it skips without them outside CI).
-ensure_packages "${BUILD_PACKAGES[@]}" "${PLOT_PACKAGES[@]}" xvfb xdotool
+# xvfb and xdotool: the real-window test of `nerf explore`; ffmpeg: the MP4 test; python3 with
+# trimesh: the independent reader of our PLY/OBJ files (each skips without them outside CI).
+ensure_packages "${BUILD_PACKAGES[@]}" "${PLOT_PACKAGES[@]}" xvfb xdotool ffmpeg
+ensure_trimesh
 ensure_rust rustfmt clippy
 set -x
 cargo fmt --all -- --check

@@ -8,10 +8,10 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use ndarray::Array3;
-use nerf_pose::{Action, Flight, Intrinsics, Move, Turn};
+use nerf_pose::{Action, CameraToWorld, Flight, Intrinsics, Move, Turn};
 
 use crate::files::write_png;
-use nerf_colmap::PoseFile;
+use nerf_colmap::{CameraPathFile, PoseFile};
 use nerf_model::Model;
 
 #[derive(Debug, clap::Args)]
@@ -41,6 +41,68 @@ pub struct ExploreArgs {
     /// Downscale factor of the rendered view (default: the training one).
     #[arg(long)]
     downscale: Option<u32>,
+    /// Write the flight as a nerfstudio camera_path.json (for `nerf render --path`): every
+    /// pose the camera takes, or with --keyframes only those marked with Space (a ' ' in
+    /// --keys).
+    #[arg(long, value_name = "FILE")]
+    record: Option<PathBuf>,
+    /// Record keyframes only (2 seconds apart when played; `nerf render --path` interpolates).
+    #[arg(long, requires = "record")]
+    keyframes: bool,
+    /// Frames per second of the recorded path.
+    #[arg(long, default_value_t = 24.0)]
+    fps: f64,
+}
+
+/// The poses of a flight, for `--record`.
+struct Recorder {
+    poses: Vec<CameraToWorld>,
+    keyframes: bool,
+}
+
+impl Recorder {
+    /// Records a pose the camera moved to (ignored when recording keyframes).
+    fn moved(&mut self, pose: &CameraToWorld) {
+        if !self.keyframes && self.poses.last() != Some(pose) {
+            self.poses.push(*pose);
+        }
+    }
+
+    /// Marks a keyframe (with every-pose recording, the pose is already there).
+    fn mark(&mut self, pose: &CameraToWorld) {
+        if self.keyframes {
+            self.poses.push(*pose);
+        }
+    }
+
+    fn write(&self, args: &ExploreArgs, k: &Intrinsics) -> Result<()> {
+        let Some(path) = &args.record else {
+            return Ok(());
+        };
+        if self.poses.is_empty() {
+            bail!(
+                "--record {}: no keyframe was marked (Space in the window, ' ' in --keys); nothing written",
+                path.display()
+            );
+        }
+        if !(args.fps.is_finite() && args.fps > 0.0) {
+            bail!("--fps {}: use a positive number", args.fps);
+        }
+        let mut file = CameraPathFile::new(&self.poses, k, args.fps);
+        if self.keyframes {
+            file.seconds = (2.0 * (self.poses.len() as f64 - 1.0)).max(1.0);
+        }
+        file.write(path)?;
+        println!(
+            "recorded {} {} into {} ({:.1} s at {} fps; render it with nerf render --path)",
+            self.poses.len(),
+            if self.keyframes { "keyframes" } else { "poses" },
+            path.display(),
+            file.seconds,
+            args.fps
+        );
+        Ok(())
+    }
 }
 
 struct Setup {
@@ -68,20 +130,31 @@ fn setup(args: &ExploreArgs) -> Result<Setup> {
 
 pub fn run(args: &ExploreArgs) -> Result<()> {
     let mut s = setup(args)?;
+    let mut recorder = Recorder {
+        poses: Vec::new(),
+        keyframes: args.keyframes,
+    };
+    recorder.moved(&s.flight.pose);
     match &args.keys {
-        Some(keys) => headless(args, &mut s, keys),
-        None => window(args, &mut s),
+        Some(keys) => headless(args, &mut s, keys, &mut recorder)?,
+        None => window(args, &mut s, &mut recorder)?,
     }
+    recorder.write(args, &s.k)
 }
 
-fn headless(args: &ExploreArgs, s: &mut Setup, keys: &str) -> Result<()> {
+fn headless(args: &ExploreArgs, s: &mut Setup, keys: &str, rec: &mut Recorder) -> Result<()> {
     crate::files::create_dir(&args.out)?;
     let mut written = 0;
     for (i, c) in keys.chars().enumerate() {
+        if c == ' ' {
+            rec.mark(&s.flight.pose);
+            continue;
+        }
         let Some(action) = Action::from_key(c) else {
-            bail!("--keys: {c:?} (key {i}) is not a key (w a s d q e j l i k + - r p)");
+            bail!("--keys: {c:?} (key {i}) is not a key (w a s d q e j l i k + - r p, space)");
         };
         s.flight.apply(action);
+        rec.moved(&s.flight.pose);
         let r = s.model.render_view(&s.flight.pose, &s.k, s.downscale)?;
         let name = format!("frame_{i:03}");
         write_png(&args.out.join(format!("{name}.png")), &r.rgb)?;
@@ -135,7 +208,7 @@ fn overlay(buffer: &mut [u32], w: usize, h: usize, text: &str) -> Result<()> {
     Ok(())
 }
 
-fn window(args: &ExploreArgs, s: &mut Setup) -> Result<()> {
+fn window(args: &ExploreArgs, s: &mut Setup, rec: &mut Recorder) -> Result<()> {
     use minifb::{Key, KeyRepeat, Window, WindowOptions};
     let (w, h) = (s.k.width as usize, s.k.height as usize);
     let scale = (640 / w.max(1)).clamp(1, 8);
@@ -192,6 +265,10 @@ fn window(args: &ExploreArgs, s: &mut Setup) -> Result<()> {
         } else {
             last_mouse = None;
         }
+        if win.is_key_pressed(Key::Space, KeyRepeat::No) {
+            rec.mark(&s.flight.pose);
+        }
+        rec.moved(&s.flight.pose);
         let start = Instant::now();
         if changed {
             // Preview while moving.
@@ -225,7 +302,7 @@ fn window(args: &ExploreArgs, s: &mut Setup) -> Result<()> {
         }
         let p = s.flight.pose.position();
         let status = format!(
-            "{fps:.1} fps  position ({:.2}, {:.2}, {:.2})  step {:.3}  [WASD QE move, arrows turn, +/- step, R reset, P save, Esc quit]",
+            "{fps:.1} fps  position ({:.2}, {:.2}, {:.2})  step {:.3}  [WASD QE move, arrows turn, +/- step, R reset, P save, Space keyframe, Esc quit]",
             p.x, p.y, p.z, s.flight.step
         );
         overlay(&mut buffer, ww, wh, &status)?;

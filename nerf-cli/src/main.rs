@@ -6,6 +6,7 @@ mod bench;
 mod colmap2nerf;
 mod demo;
 mod explore;
+mod export;
 mod files;
 mod plot;
 mod poses;
@@ -50,6 +51,10 @@ enum Command {
     Eval(views::EvalArgs),
     /// PSNR, SSIM and MSE of two images, as JSON.
     Metrics(views::MetricsArgs),
+    /// A mesh of the trained surface (PLY or OBJ, coloured), in the dataset's frame.
+    Mesh(export::MeshArgs),
+    /// A coloured point cloud (PLY) from the rendered depth of a split's views.
+    Points(export::PointsArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -67,6 +72,8 @@ fn main() -> std::process::ExitCode {
         Command::Render(args) => views::render(&args),
         Command::Eval(args) => views::eval(&args),
         Command::Metrics(args) => views::metrics(&args),
+        Command::Mesh(args) => export::mesh(&args),
+        Command::Points(args) => export::points(&args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

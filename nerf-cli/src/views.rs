@@ -212,9 +212,99 @@ pub struct RenderArgs {
     /// Downscale factor (default: the training one).
     #[arg(long)]
     pub(crate) downscale: Option<u32>,
-    /// Output: a folder, or for --orbit a .gif (frames go to a folder beside it).
+    /// Output: a folder, or for a path (--orbit, --path) a .gif or an .mp4 (H.264, through
+    /// the ffmpeg program; with --depth also NAME_depth.mp4); frames go to a folder beside it.
     #[arg(long)]
     pub(crate) out: PathBuf,
+    /// Frames per second of a path's GIF, video and camera_path.json.
+    #[arg(long, default_value_t = 10.0)]
+    pub(crate) fps: f64,
+}
+
+/// What a path is written as besides its frames.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Animation {
+    None,
+    Gif,
+    Mp4,
+}
+
+impl Animation {
+    fn of(path: &Path) -> Self {
+        match path
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(str::to_ascii_lowercase)
+            .as_deref()
+        {
+            Some("gif") => Self::Gif,
+            Some("mp4") => Self::Mp4,
+            _ => Self::None,
+        }
+    }
+}
+
+/// Fails early, before any frame is rendered, when a video needs ffmpeg and there is none.
+fn check_ffmpeg(out: &Path) -> Result<()> {
+    let found = std::process::Command::new("ffmpeg")
+        .arg("-version")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    if !found {
+        bail!(
+            "--out {}: writing MP4 needs the ffmpeg program, which is not on PATH (Debian/Ubuntu: sudo apt-get install ffmpeg, the `ffmpeg` package); or write a .gif instead",
+            out.display()
+        );
+    }
+    Ok(())
+}
+
+/// Encodes `frames_dir/frame_%04d{suffix}.png` as H.264 MP4 at `fps` into `out`, atomically
+/// (ffmpeg writes a temporary sibling, renamed when it succeeds).
+fn write_mp4(out: &Path, frames_dir: &Path, suffix: &str, fps: f64) -> Result<()> {
+    let tmp = out.with_file_name(
+        nerf_fs::temporary_prefix(
+            &out.file_name()
+                .map_or("video.mp4".into(), |n| n.to_string_lossy().into_owned()),
+        ) + ".mp4",
+    );
+    let output = std::process::Command::new("ffmpeg")
+        .args([
+            "-y",
+            "-loglevel",
+            "error",
+            "-framerate",
+            &fps.to_string(),
+            "-start_number",
+            "0",
+            "-i",
+        ])
+        .arg(frames_dir.join(format!("frame_%04d{suffix}.png")))
+        // H.264 needs even sizes; yuv420p plays everywhere.
+        .args([
+            "-vf",
+            "pad=ceil(iw/2)*2:ceil(ih/2)*2",
+            "-c:v",
+            "libx264",
+            "-pix_fmt",
+            "yuv420p",
+            "-movflags",
+            "+faststart",
+        ])
+        .arg(&tmp)
+        .output()
+        .with_context(|| format!("{}: cannot run ffmpeg", out.display()))?;
+    if !output.status.success() {
+        let _ = std::fs::remove_file(&tmp);
+        bail!(
+            "{}: ffmpeg failed: {}",
+            out.display(),
+            String::from_utf8_lossy(&output.stderr).trim()
+        );
+    }
+    std::fs::rename(&tmp, out).with_context(|| format!("{}: cannot write", out.display()))
 }
 
 fn parse_vec3(s: &str) -> Result<Vector3<f64>, String> {
@@ -338,11 +428,14 @@ fn write_frames(
     write_view: &ViewWriter<'_>,
 ) -> Result<()> {
     let total = poses.len();
-    let is_gif = args
-        .out
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("gif"));
-    let frames_dir = if is_gif {
+    let animation = Animation::of(&args.out);
+    if animation == Animation::Mp4 {
+        check_ffmpeg(&args.out)?;
+    }
+    if !(args.fps.is_finite() && args.fps > 0.0) {
+        bail!("--fps {}: use a positive number", args.fps);
+    }
+    let frames_dir = if animation != Animation::None {
         let stem = args
             .out
             .file_stem()
@@ -352,7 +445,7 @@ fn write_frames(
         args.out.clone()
     };
     crate::files::create_dir(&frames_dir)?;
-    CameraPathFile::new(poses, k, 10.0).write(&frames_dir.join("camera_path.json"))?;
+    CameraPathFile::new(poses, k, args.fps).write(&frames_dir.join("camera_path.json"))?;
     let bar = crate::progress::bar(range.len() as u64, "rendering the path");
     let mut seconds = 0.0;
     for (i, pose) in poses.iter().enumerate().take(range.end).skip(range.start) {
@@ -375,22 +468,41 @@ fn write_frames(
         k.height,
         frames_dir.display()
     );
-    if is_gif {
-        if names.iter().all(|p| p.is_file()) {
-            write_gif(&args.out, &names)?;
-            println!("wrote {} ({total} frames)", args.out.display());
-        } else {
-            println!(
-                "{} of {total} frames exist: the GIF is written by the call that completes them",
-                names.iter().filter(|p| p.is_file()).count().max(rendered)
-            );
-        }
+    if animation == Animation::None {
+        return Ok(());
+    }
+    if !names.iter().all(|p| p.is_file()) {
+        println!(
+            "{} of {total} frames exist: the animation is written by the call that completes them",
+            names.iter().filter(|p| p.is_file()).count().max(rendered)
+        );
+        return Ok(());
+    }
+    if animation == Animation::Gif {
+        write_gif(&args.out, &names, args.fps)?;
+        println!("wrote {} ({total} frames)", args.out.display());
+        return Ok(());
+    }
+    write_mp4(&args.out, &frames_dir, "", args.fps)?;
+    println!(
+        "wrote {} ({total} frames, H.264, {} fps)",
+        args.out.display(),
+        args.fps
+    );
+    if args.depth {
+        let stem = args
+            .out
+            .file_stem()
+            .map_or("video".into(), |s| s.to_string_lossy().into_owned());
+        let depth = args.out.with_file_name(format!("{stem}_depth.mp4"));
+        write_mp4(&depth, &frames_dir, "_depth", args.fps)?;
+        println!("wrote {} (depth)", depth.display());
     }
     Ok(())
 }
 
-/// An animated GIF from PNG frames (10 frames per second, looping), written atomically.
-pub fn write_gif(path: &Path, frames: &[PathBuf]) -> Result<()> {
+/// An animated GIF from PNG frames (`fps` frames per second, looping), written atomically.
+pub fn write_gif(path: &Path, frames: &[PathBuf], fps: f64) -> Result<()> {
     use image::codecs::gif::{GifEncoder, Repeat};
     let mut bytes = Vec::new();
     {
@@ -400,8 +512,12 @@ pub fn write_gif(path: &Path, frames: &[PathBuf]) -> Result<()> {
             let img = image::open(f)
                 .with_context(|| format!("{}: cannot read frame", f.display()))?
                 .to_rgba8();
-            let frame =
-                image::Frame::from_parts(img, 0, 0, image::Delay::from_numer_denom_ms(100, 1));
+            let frame = image::Frame::from_parts(
+                img,
+                0,
+                0,
+                image::Delay::from_numer_denom_ms((1000.0 / fps).round() as u32, 1),
+            );
             enc.encode_frame(frame)
                 .with_context(|| format!("{}: cannot encode", path.display()))?;
         }

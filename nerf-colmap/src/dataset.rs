@@ -194,6 +194,22 @@ pub fn points(path: &Path) -> Result<Vec<[f64; 3]>, ColmapError> {
         .collect())
 }
 
+/// The transform from the frame [`load`] puts the cameras of `path` in back to the dataset's
+/// own frame: for a COLMAP model, the inverse of the recentring, up alignment and rescaling
+/// (so that exported geometry overlays COLMAP's points); the identity for every other format,
+/// whose cameras load as written.
+///
+/// # Errors
+/// [`detect`]'s errors, and reading or converting the COLMAP model.
+pub fn to_source_frame(path: &Path) -> Result<nerf_pose::Similarity, ColmapError> {
+    let Format::Colmap { model, .. } = detect(path)? else {
+        return Ok(nerf_pose::Similarity::identity());
+    };
+    let rec = Reconstruction::read(&model)?;
+    let scene = colmap_to_nerf(&rec, &ConvertOptions::default(), &model)?;
+    Ok(scene.transform.inverse())
+}
+
 /// Decodes one image as linear RGB in `[0, 1]`, compositing alpha on `background`.
 ///
 /// # Errors

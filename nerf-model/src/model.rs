@@ -67,6 +67,8 @@ pub struct Rendered {
     pub rgb: Array3<f32>,
     /// Expected depth of the visible surface, world units (0 where nothing is hit).
     pub depth: Array2<f32>,
+    /// Opacity `sum w_i` in `[0, 1]` (how much of the pixel the surface covers).
+    pub opacity: Array2<f32>,
     /// Wall-clock seconds.
     pub seconds: f64,
     /// Rays traced.
@@ -447,6 +449,7 @@ impl Model {
         let (w, h) = (k.width as usize, k.height as usize);
         let mut rgb = Array3::<f32>::zeros((h, w, 3));
         let mut depth = Array2::<f32>::zeros((h, w));
+        let mut opacity = Array2::<f32>::zeros((h, w));
         // Blocks of pixels, so that per-ray results (weights included) never exist for the
         // whole image at once: memory does not grow with the image size.
         let mut traced = 0;
@@ -465,6 +468,7 @@ impl Model {
                             rgb[[y, x, c]] = best.rgb[c];
                         }
                         depth[[y, x]] = best.surface_depth().unwrap_or(0.0) * to_world;
+                        opacity[[y, x]] = best.opacity;
                     }
                     None => {
                         for c in 0..3 {
@@ -477,9 +481,35 @@ impl Model {
         Ok(Rendered {
             rgb,
             depth,
+            opacity,
             seconds: start.elapsed().as_secs_f64(),
             rays: traced,
         })
+    }
+
+    /// Renders rays given in model units between depths `near` and `far` (model units,
+    /// `0 < near < far`), with the rendering settings otherwise: the best pass of each ray.
+    ///
+    /// # Errors
+    /// [`ModelError::Render`] for bad bounds or when the networks fail.
+    pub fn render_model_rays(
+        &self,
+        rays: &[Ray],
+        near: f32,
+        far: f32,
+    ) -> Result<Vec<nerf_render::Composite>, ModelError> {
+        let config = RenderConfig {
+            near,
+            far,
+            ..self.render_config()
+        };
+        let coarse = self.field(&self.coarse);
+        let fine = self.fine.as_ref().map(|f| self.field(f));
+        let out = render_rays(&coarse, fine.as_ref(), rays, &config, 0)?;
+        Ok(out
+            .into_iter()
+            .map(|r| r.fine.unwrap_or(r.coarse))
+            .collect())
     }
 
     /// The coarse network's density `sigma` (activated) at `points` (model units), in

@@ -113,6 +113,35 @@ impl SceneConfig {
         )
     }
 
+    /// The surface the training cameras see, in the scene's units: the first hit of the ray
+    /// through every `stride`-th pixel (rows and columns) of every training view. The true
+    /// surface a reconstruction is measured against (the shapes' undersides, never seen, are
+    /// left out).
+    pub fn visible_surface(&self, stride: u32) -> Vec<Point3<f64>> {
+        let k = self.intrinsics();
+        let stride = stride.max(1);
+        self.poses()[..self.train_views]
+            .par_iter()
+            .flat_map_iter(|c2w| {
+                let o = c2w.position();
+                let pixels = (0..k.height)
+                    .step_by(stride as usize)
+                    .flat_map(move |y| (0..k.width).step_by(stride as usize).map(move |x| (x, y)));
+                pixels.filter_map(move |(x, y)| {
+                    let (px, py) = (f64::from(x) + 0.5, f64::from(y) + 0.5);
+                    let cam = Vector3::new((px - k.cx) / k.fx, -(py - k.cy) / k.fy, -1.0);
+                    let d = c2w.direction_to_world(&cam).normalize();
+                    first_hit(&o, &d).map(|t| (o + d * t) * self.scale)
+                })
+            })
+            .collect()
+    }
+
+    /// [`surface_distance`] of a point in the scene's units (positions times `scale`).
+    pub fn surface_distance(&self, p: &Point3<f64>) -> f64 {
+        surface_distance(&(p / self.scale)) * self.scale
+    }
+
     /// The training cameras, then the held-out ones.
     pub fn poses(&self) -> Vec<CameraToWorld> {
         let golden = 180.0 * (3.0 - 5.0_f64.sqrt());
@@ -287,6 +316,44 @@ pub fn trace(o: &Point3<f64>, d: &Vector3<f64>) -> Option<[f64; 3]> {
     let light = Vector3::new(0.4, -0.3, 0.85).normalize();
     let shade = 0.35 + 0.65 * hit.normal.dot(&light).max(0.0);
     Some(hit.albedo.map(|a| (a * shade).min(1.0)))
+}
+
+/// The depth `t` at which the ray `o + t d` (`d` unit) first hits the scene, or `None`.
+pub fn first_hit(o: &Point3<f64>, d: &Vector3<f64>) -> Option<f64> {
+    [sphere(o, d), cube(o, d), cylinder(o, d)]
+        .into_iter()
+        .flatten()
+        .map(|h| h.t)
+        .min_by(f64::total_cmp)
+}
+
+/// Signed distance to each shape's surface (negative inside), scene units.
+fn shape_distances(p: &Point3<f64>) -> [f64; 3] {
+    let sphere = (p - Point3::from(SPHERE_CENTRE)).norm() - SPHERE_RADIUS;
+    let l = rotate_z(&(p - Point3::from(BOX_CENTRE)), -BOX_TURN_DEG);
+    let q = l.map(|v| v.abs() - BOX_HALF);
+    let cube = q.map(|v| v.max(0.0)).norm() + q.max().min(0.0);
+    let radial = (p.x - CYLINDER_AXIS[0]).hypot(p.y - CYLINDER_AXIS[1]) - CYLINDER_RADIUS;
+    let mid = 0.5 * (CYLINDER_Z[0] + CYLINDER_Z[1]);
+    let axial = (p.z - mid).abs() - 0.5 * (CYLINDER_Z[1] - CYLINDER_Z[0]);
+    let cylinder = radial.max(0.0).hypot(axial.max(0.0)) + radial.max(axial).min(0.0);
+    [sphere, cube, cylinder]
+}
+
+/// The distance from `p` to the scene's surface (the boundary of the union of its shapes),
+/// scene units: exact outside the shapes; inside, the distance to the boundary of the
+/// containing shape (exact except near where shapes meet, where it is a lower bound).
+pub fn surface_distance(p: &Point3<f64>) -> f64 {
+    let d = shape_distances(p);
+    let outside = d.iter().copied().fold(f64::INFINITY, f64::min);
+    if outside >= 0.0 {
+        outside
+    } else {
+        d.iter()
+            .filter(|&&v| v < 0.0)
+            .map(|v| -v)
+            .fold(0.0, f64::max)
+    }
 }
 
 /// Renders one view as RGBA in `[0, 1]` (`H x W x 4`): colour averaged over the rays that
@@ -510,5 +577,36 @@ mod tests {
             let worst = (a - b).abs().fold(0.0_f32, |m, &v| m.max(v));
             assert!(worst < 1.5 / 255.0, "{worst}");
         }
+    }
+
+    #[test]
+    fn traced_hits_lie_on_the_distance_functions_zero_set() {
+        // Two independent descriptions of the shapes (ray intersection and distance
+        // function) must agree: every hit is at distance ~0, and stepping back along the
+        // ray leaves the surface by the step (to first order, at least a little).
+        let config = SceneConfig {
+            width: 24,
+            height: 24,
+            train_views: 6,
+            scale: 2.5,
+            ..SceneConfig::default()
+        };
+        let hits = config.visible_surface(1);
+        assert!(hits.len() > 6 * 24 * 24 / 8, "{}", hits.len());
+        for p in &hits {
+            let d = config.surface_distance(p);
+            assert!(d.abs() < 1e-9, "{p:?}: {d}");
+        }
+        let o = Point3::new(0.0, 0.0, CAMERA_RADIUS);
+        let d = Vector3::new(-0.35, 0.0, 0.05 - CAMERA_RADIUS).normalize();
+        let t = first_hit(&o, &d).unwrap();
+        // Straight at the sphere's centre: the hit is its top, the distance along the ray
+        // exact.
+        let back = o + d * (t - 0.1);
+        assert!((surface_distance(&back) - 0.1).abs() < 1e-9);
+        // Inside: the distance to the containing shape's boundary.
+        let centre = Point3::from(SPHERE_CENTRE);
+        assert!((surface_distance(&centre) - SPHERE_RADIUS).abs() < 1e-12);
+        assert!((surface_distance(&Point3::from(BOX_CENTRE)) - BOX_HALF).abs() < 1e-12);
     }
 }

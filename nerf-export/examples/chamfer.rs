@@ -1,0 +1,100 @@
+//! Measures a mesh or point cloud of the procedural scene (`nerf demo`'s) against its analytic
+//! surface: the distance from every vertex to the true surface, and from the surface the
+//! training cameras see to the nearest vertex, as fractions of the objects' box diagonal.
+//!
+//! ```text
+//! nerf demo --out demo && nerf mesh --run demo/run --out demo/mesh.ply
+//! cargo run --release -p nerf-export --example chamfer -- demo/mesh.ply
+//! ```
+#![allow(clippy::print_stdout, clippy::print_stderr)]
+
+use std::process::ExitCode;
+
+use nerf_export::Chamfer;
+use nerf_pose::nalgebra::Point3;
+use ply_rs_bw::parser::Parser;
+use ply_rs_bw::ply::{DefaultElement, Property};
+
+fn vertices(path: &str) -> Result<Vec<[f32; 3]>, String> {
+    let mut f = std::fs::File::open(path).map_err(|e| format!("{path}: {e}"))?;
+    let ply = Parser::<DefaultElement>::new()
+        .read_ply(&mut f)
+        .map_err(|e| format!("{path}: {e}"))?;
+    let rows = ply
+        .payload
+        .get("vertex")
+        .ok_or(format!("{path}: no vertices"))?;
+    let coordinate = |row: &DefaultElement, name: &str| match row.get(name) {
+        Some(Property::Float(v)) => Ok(*v),
+        Some(Property::Double(v)) => Ok(*v as f32),
+        _ => Err(format!("{path}: a vertex without a float {name}")),
+    };
+    rows.iter()
+        .map(|r| {
+            Ok([
+                coordinate(r, "x")?,
+                coordinate(r, "y")?,
+                coordinate(r, "z")?,
+            ])
+        })
+        .collect()
+}
+
+fn main() -> ExitCode {
+    let Some(path) = std::env::args().nth(1) else {
+        eprintln!("usage: chamfer MESH.ply (of nerf demo's procedural scene, default settings)");
+        return ExitCode::FAILURE;
+    };
+    let points = match vertices(&path) {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    // The demo's cameras; the sampling of the seen surface is finer than its images.
+    let scene = nerf_scene::SceneConfig {
+        width: 256,
+        height: 256,
+        ..nerf_scene::SceneConfig::default()
+    };
+    let truth: Vec<[f32; 3]> = scene
+        .visible_surface(1)
+        .iter()
+        .map(|p| [p.x as f32, p.y as f32, p.z as f32])
+        .collect();
+    let c = Chamfer::measure(&points, &truth, |p| {
+        scene.surface_distance(&Point3::new(
+            f64::from(p[0]),
+            f64::from(p[1]),
+            f64::from(p[2]),
+        ))
+    });
+    let diagonal = 2.0 * 3f64.sqrt() * nerf_scene::SCENE_RADIUS * scene.scale;
+    let (to, from) = (
+        c.to_truth.relative_to(diagonal),
+        c.from_truth.relative_to(diagonal),
+    );
+    println!(
+        "{path}: {} vertices, {} true surface samples; as % of the box diagonal ({diagonal:.3}):",
+        points.len(),
+        truth.len()
+    );
+    println!(
+        "  vertex -> surface: mean {:.3}%, 95th percentile {:.3}%, max {:.3}%",
+        100.0 * to.mean,
+        100.0 * to.p95,
+        100.0 * to.max
+    );
+    println!(
+        "  surface -> vertex: mean {:.3}%, 95th percentile {:.3}%, max {:.3}%",
+        100.0 * from.mean,
+        100.0 * from.p95,
+        100.0 * from.max
+    );
+    println!(
+        "  Chamfer (mean of the two means): {:.3}%",
+        100.0 * c.mean() / diagonal
+    );
+    ExitCode::SUCCESS
+}
