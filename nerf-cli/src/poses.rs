@@ -82,10 +82,21 @@ where
             p.scale = 0.85;
             p.into_matrix()
         });
+        // Few, short labels; none on the axis that points at the viewer (its labels would
+        // pile up on one spot in the top and side views).
+        let short = |v: &f64| format!("{v:.1}");
+        let labels = |seen: bool| if seen { 4 } else { 0 };
         chart
             .configure_axes()
             .light_grid_style(BLACK.mix(0.08))
             .max_light_lines(3)
+            .x_labels(4)
+            .y_labels(labels(pitch < 1.0))
+            .z_labels(labels(yaw != 0.0 || pitch > 1.0))
+            .x_formatter(&short)
+            .y_formatter(&short)
+            .z_formatter(&short)
+            .label_style(("sans-serif", 11))
             .draw()
             .map_err(err)?;
         // plotters' 3-D axes are (x, y up, z); our worlds are z-up: plot (x, z, y).

@@ -12,41 +12,14 @@ use std::process::ExitCode;
 
 use nerf_export::Chamfer;
 use nerf_pose::nalgebra::Point3;
-use ply_rs_bw::parser::Parser;
-use ply_rs_bw::ply::{DefaultElement, Property};
-
-fn vertices(path: &str) -> Result<Vec<[f32; 3]>, String> {
-    let mut f = std::fs::File::open(path).map_err(|e| format!("{path}: {e}"))?;
-    let ply = Parser::<DefaultElement>::new()
-        .read_ply(&mut f)
-        .map_err(|e| format!("{path}: {e}"))?;
-    let rows = ply
-        .payload
-        .get("vertex")
-        .ok_or(format!("{path}: no vertices"))?;
-    let coordinate = |row: &DefaultElement, name: &str| match row.get(name) {
-        Some(Property::Float(v)) => Ok(*v),
-        Some(Property::Double(v)) => Ok(*v as f32),
-        _ => Err(format!("{path}: a vertex without a float {name}")),
-    };
-    rows.iter()
-        .map(|r| {
-            Ok([
-                coordinate(r, "x")?,
-                coordinate(r, "y")?,
-                coordinate(r, "z")?,
-            ])
-        })
-        .collect()
-}
 
 fn main() -> ExitCode {
     let Some(path) = std::env::args().nth(1) else {
         eprintln!("usage: chamfer MESH.ply (of nerf demo's procedural scene, default settings)");
         return ExitCode::FAILURE;
     };
-    let points = match vertices(&path) {
-        Ok(p) => p,
+    let points = match nerf_export::read_ply(std::path::Path::new(&path)) {
+        Ok(m) => m.positions,
         Err(e) => {
             eprintln!("error: {e}");
             return ExitCode::FAILURE;

@@ -5,9 +5,11 @@
 use std::io::Write;
 use std::path::Path;
 
+use ply_rs_bw::parser::Parser;
 use ply_rs_bw::ply::{
     Addable, ElementDef, Encoding, Ply, PropertyAccess, PropertyDef, PropertyType, ScalarType,
 };
+use ply_rs_bw::ply::{DefaultElement, Property};
 use ply_rs_bw::writer::Writer;
 
 use crate::{ExportError, Mesh};
@@ -49,11 +51,11 @@ impl PropertyAccess for Row {
     }
 }
 
-fn check(mesh: &Mesh, path: &Path) -> Result<(), ExportError> {
+fn check(mesh: &Mesh, path: &Path, verb: &str) -> Result<(), ExportError> {
     let n = mesh.positions.len();
     let bad = |what: &str| {
         Err(ExportError::Invalid(format!(
-            "{}: not written: {what}",
+            "{}: not {verb}: {what}",
             path.display()
         )))
     };
@@ -77,7 +79,7 @@ fn check(mesh: &Mesh, path: &Path) -> Result<(), ExportError> {
 /// [`ExportError::Invalid`] for an inconsistent mesh (nothing written), [`ExportError::Io`]
 /// naming the file.
 pub fn write_ply(path: &Path, mesh: &Mesh, ascii: bool) -> Result<(), ExportError> {
-    check(mesh, path)?;
+    check(mesh, path, "written")?;
     let mut ply = Ply::<Row>::new();
     ply.header.encoding = if ascii {
         Encoding::Ascii
@@ -145,7 +147,7 @@ pub fn write_ply(path: &Path, mesh: &Mesh, ascii: bool) -> Result<(), ExportErro
 /// # Errors
 /// As [`write_ply`].
 pub fn write_obj(path: &Path, mesh: &Mesh) -> Result<(), ExportError> {
-    check(mesh, path)?;
+    check(mesh, path, "written")?;
     let normals = !mesh.normals.is_empty();
     nerf_fs::write_with(path, |f| {
         writeln!(f, "# written by nerf-rs {}", env!("CARGO_PKG_VERSION"))?;
@@ -176,4 +178,73 @@ pub fn write_obj(path: &Path, mesh: &Mesh) -> Result<(), ExportError> {
         path: path.to_owned(),
         source,
     })
+}
+
+/// Reads a PLY mesh or point cloud (any of the three encodings): vertex `x y z`, and where
+/// present `nx ny nz`, `red green blue` (uchar) and triangle faces (`vertex_indices`;
+/// polygons are fanned into triangles). Vertices without colours come out grey.
+///
+/// # Errors
+/// [`ExportError::Io`] for an unreadable file, [`ExportError::Invalid`] naming the file for a
+/// malformed one (no vertices, a missing coordinate, a face naming a missing vertex).
+pub fn read_ply(path: &Path) -> Result<Mesh, ExportError> {
+    let bad = |what: String| ExportError::Invalid(format!("{}: {what}", path.display()));
+    let file = std::fs::File::open(path).map_err(|source| ExportError::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    let ply = Parser::<DefaultElement>::new()
+        .read_ply(&mut std::io::BufReader::new(file))
+        .map_err(|e| bad(format!("not a readable PLY file: {e}")))?;
+    let rows = ply
+        .payload
+        .get("vertex")
+        .ok_or_else(|| bad("no vertex element".into()))?;
+    let float = |row: &DefaultElement, name: &str| match row.get(name) {
+        Some(Property::Float(v)) => Some(*v),
+        Some(Property::Double(v)) => Some(*v as f32),
+        _ => None,
+    };
+    let byte = |row: &DefaultElement, name: &str| match row.get(name) {
+        Some(Property::UChar(v)) => Some(*v),
+        _ => None,
+    };
+    let mut mesh = Mesh::default();
+    for (i, row) in rows.iter().enumerate() {
+        let p = ["x", "y", "z"].map(|n| float(row, n));
+        let [Some(x), Some(y), Some(z)] = p else {
+            return Err(bad(format!("vertex {i} lacks a float x, y or z")));
+        };
+        mesh.positions.push([x, y, z]);
+        if let [Some(a), Some(b), Some(c)] = ["nx", "ny", "nz"].map(|n| float(row, n)) {
+            mesh.normals.push([a, b, c]);
+        }
+        mesh.colours
+            .push(match ["red", "green", "blue"].map(|n| byte(row, n)) {
+                [Some(r), Some(g), Some(b)] => [r, g, b],
+                _ => [180; 3],
+            });
+    }
+    if mesh.normals.len() != mesh.positions.len() {
+        mesh.normals.clear();
+    }
+    for (f, row) in ply.payload.get("face").into_iter().flatten().enumerate() {
+        let indices: Vec<u32> = match row
+            .get("vertex_indices")
+            .or_else(|| row.get("vertex_index"))
+        {
+            Some(Property::ListUInt(v)) => v.clone(),
+            Some(Property::ListInt(v)) => v
+                .iter()
+                .map(|&i| u32::try_from(i).unwrap_or(u32::MAX))
+                .collect(),
+            _ => return Err(bad(format!("face {f} has no vertex_indices list"))),
+        };
+        for k in 2..indices.len() {
+            mesh.triangles
+                .push([indices[0], indices[k - 1], indices[k]]);
+        }
+    }
+    check(&mesh, path, "read")?;
+    Ok(mesh)
 }

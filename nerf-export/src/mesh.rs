@@ -51,10 +51,12 @@ impl Mesh {
 /// The density the surface is drawn at.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Threshold {
-    /// The density the field has where the views see its surface: the median density at the
-    /// rendered depth of their opaque pixels ([`MeshOptions::views`]), so that the level set
-    /// passes through the surface the renders show, whatever the density's scale. Without
-    /// views, the density at which one grid cell is half opaque (`ln 2 / cell`).
+    /// The density the field has where the views see its surface: the lower quartile of the
+    /// density at the rendered depth of their opaque pixels ([`MeshOptions::views`]), so that
+    /// the level set passes through the surface the renders show, whatever the density's
+    /// scale (three quarters of those points inside it: a median leaves holes where a thin
+    /// shell's density peaks lower). Without views, the density at which one grid cell is
+    /// half opaque (`ln 2 / cell`).
     Auto,
     /// This density (`sigma`, per model unit).
     Density(f32),
@@ -246,7 +248,8 @@ pub fn extract_mesh(
     Ok((mesh, report))
 }
 
-/// The median density at the rendered surface of `views` (`None` when no pixel is opaque).
+/// The lower quartile of the density at the rendered surface of `views` (`None` when no
+/// pixel is opaque).
 fn surface_density(
     model: &Model,
     views: &[(CameraToWorld, Intrinsics)],
@@ -271,9 +274,9 @@ fn surface_density(
     if sigma.is_empty() {
         return Ok(None);
     }
-    let mid = sigma.len() / 2;
-    let (_, median, _) = sigma.select_nth_unstable_by(mid, f32::total_cmp);
-    Ok(Some(*median))
+    let rank = sigma.len() / 4;
+    let (_, quartile, _) = sigma.select_nth_unstable_by(rank, f32::total_cmp);
+    Ok(Some(*quartile))
 }
 
 fn unit(v: [f32; 3]) -> [f32; 3] {

@@ -86,8 +86,10 @@ fn a_short_fast_run_meshes_close_to_the_true_surface_and_its_points_agree() {
         from.p95
     );
     assert!(mesh.triangles.len() > 1000);
-    // A short run at 48x48: well within 2% both ways (the README's figures are of the demo).
-    assert!(to.mean < 0.02 && from.mean < 0.02, "{to:?} {from:?}");
+    // A short run at 48x48 (a pixel is 2% of the diagonal there): within 3% above the
+    // surface, 1.5% of holes (the README's figures are of longer runs). An untrained field
+    // or a wrong frame is far from both.
+    assert!(to.mean < 0.03 && from.mean < 0.015, "{to:?} {from:?}");
     // Grey where the field is: vertex colours come from the field, not a constant.
     let distinct: std::collections::BTreeSet<[u8; 3]> = mesh.colours.iter().copied().collect();
     assert!(distinct.len() > 50, "{}", distinct.len());
@@ -129,6 +131,9 @@ fn written_files_are_consistent() {
     for ascii in [false, true] {
         let path = dir.path().join(format!("m{ascii}.ply"));
         write_ply(&path, &mesh, ascii).unwrap();
+        // Our own reader gets the mesh back (positions exactly: f32 in, f32 out).
+        let back = nerf_export::read_ply(&path).unwrap();
+        assert_eq!(back, mesh);
         let bytes = std::fs::read(&path).unwrap();
         let header_end = bytes
             .windows(11)
