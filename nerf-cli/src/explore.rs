@@ -116,8 +116,8 @@ fn setup(args: &ExploreArgs) -> Result<Setup> {
     let loaded = nerf_train::TrainedRun::open(&args.run)?;
     let data_path = loaded.data_path(args.data.as_deref())?;
     let downscale = loaded.downscale(args.downscale);
+    let data = crate::progress::load_run(&loaded, &data_path, downscale, [1.0; 3], true)?;
     let model = loaded.model;
-    let data = crate::progress::load(&data_path, downscale, [1.0; 3], true)?;
     let train_views = data.train_test_split().train;
     let first = &data.views[*train_views.first().context("the dataset has no views")?];
     Ok(Setup {

@@ -122,7 +122,7 @@ fn open(run: &Path, data: Option<&Path>, images: bool) -> Result<(TrainedRun, Da
     let lr = TrainedRun::open(run)?;
     let path = lr.data_path(data)?;
     let bg = lr.model.config().background;
-    let data = crate::progress::load(&path, lr.downscale(None), bg, !images)?;
+    let data = crate::progress::load_run(&lr, &path, lr.downscale(None), bg, !images)?;
     Ok((lr, data, path))
 }
 

@@ -3,6 +3,7 @@
 #![allow(clippy::print_stdout, clippy::print_stderr)]
 
 mod bench;
+mod check;
 mod colmap2nerf;
 mod demo;
 mod explore;
@@ -51,6 +52,8 @@ enum Command {
     Eval(views::EvalArgs),
     /// PSNR, SSIM and MSE of two images, as JSON.
     Metrics(views::MetricsArgs),
+    /// Say what is wrong with a capture before training it (check.json, check.png).
+    Check(check::CheckArgs),
     /// A mesh of the trained surface (PLY or OBJ, coloured), in the dataset's frame.
     Mesh(export::MeshArgs),
     /// A coloured point cloud (PLY) from the rendered depth of a split's views.
@@ -72,6 +75,7 @@ fn main() -> std::process::ExitCode {
         Command::Render(args) => views::render(&args),
         Command::Eval(args) => views::eval(&args),
         Command::Metrics(args) => views::metrics(&args),
+        Command::Check(args) => check::run(&args),
         Command::Mesh(args) => export::mesh(&args),
         Command::Points(args) => export::points(&args),
     };

@@ -53,3 +53,19 @@ pub fn load(
     bar.finish_and_clear();
     Ok(data)
 }
+
+/// [`load`] for a trained run: its dataset less the images it left out (`--exclude`), so that
+/// the splits are the ones it was trained and held out with.
+pub fn load_run(
+    run: &nerf_train::TrainedRun,
+    path: &std::path::Path,
+    downscale: u32,
+    background: [f32; 3],
+    cameras_only: bool,
+) -> anyhow::Result<nerf_colmap::Dataset> {
+    let data = load(path, downscale, background, cameras_only)?;
+    if run.excluded().is_empty() {
+        return Ok(data);
+    }
+    Ok(data.exclude(run.excluded(), path)?)
+}

@@ -51,6 +51,11 @@ pub struct TrainArgs {
     /// extend the budget).
     #[arg(long)]
     pub resume: bool,
+    /// Leave these images out (comma-separated names, as `nerf check` lists them: a file
+    /// name, its stem, or its path in the images folder); recorded in the run, so eval,
+    /// render and resume leave them out too.
+    #[arg(long, value_delimiter = ',', value_name = "NAMES")]
+    pub exclude: Vec<String>,
 }
 
 fn flags(args: &TrainArgs) -> nerf_train::ScheduleFlags {
@@ -70,16 +75,35 @@ pub fn prepare(args: &TrainArgs) -> Result<Trainer> {
         let (saved, mut state) = nerf_train::open_to_resume(&args.out)
             .with_context(|| format!("--resume: cannot read the run in {}", args.out.display()))?;
         flags(args).apply(&mut state.config, true)?;
-        let data =
+        if !args.exclude.is_empty() {
+            anyhow::bail!(
+                "--exclude is fixed when a run starts (this one leaves out: {:?})",
+                state.excluded
+            );
+        }
+        let mut data =
             crate::progress::load(&args.data, state.config.schedule.downscale, [1.0; 3], false)?;
+        if !state.excluded.is_empty() {
+            data = data.exclude(&state.excluded, &args.data)?;
+        }
         state.data = args.data.clone();
         Trainer::resume_with(saved, state, data).with_context(|| format!("{}", ckpt.display()))?
     } else {
         let mut config =
             nerf_train::TrainConfig::layered(args.preset, args.config.as_deref(), &args.set)?;
         flags(args).apply(&mut config, false)?;
-        let data = crate::progress::load(&args.data, config.schedule.downscale, [1.0; 3], false)?;
-        Trainer::new(config, data, args.data.clone())?
+        let mut data =
+            crate::progress::load(&args.data, config.schedule.downscale, [1.0; 3], false)?;
+        if !args.exclude.is_empty() {
+            data = data.exclude(&args.exclude, &args.data)?;
+            eprintln!(
+                "left out {} image(s): {}",
+                args.exclude.len(),
+                args.exclude.join(", ")
+            );
+        }
+        crate::check::warn_at_start(&args.data, &data);
+        Trainer::new(config, data, args.data.clone())?.with_excluded(args.exclude.clone())
     };
     Ok(trainer.with_checkpoint(ckpt))
 }

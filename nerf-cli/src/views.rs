@@ -79,7 +79,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     let data_path = lr.data_path(args.data.as_deref())?;
     let downscale = lr.downscale(args.downscale);
     let bg = lr.model.config().background;
-    let data = crate::progress::load(&data_path, downscale, bg, true)?;
+    let data = crate::progress::load_run(&lr, &data_path, downscale, bg, true)?;
     let mut views = data.split(&args.split, &data_path)?;
     if let Some(k) = args.limit {
         views.truncate(k.max(1));
@@ -323,7 +323,13 @@ pub fn render(args: &RenderArgs) -> Result<()> {
     let lr = TrainedRun::open(&args.run)?;
     let data_path = lr.data_path(args.data.as_deref())?;
     let downscale = lr.downscale(args.downscale);
-    let data = crate::progress::load(&data_path, downscale, lr.model.config().background, true)?;
+    let data = crate::progress::load_run(
+        &lr,
+        &data_path,
+        downscale,
+        lr.model.config().background,
+        true,
+    )?;
     let train = data.train_test_split().train;
     let base_k = data.views[*train.first().context("the dataset has no views")?].intrinsics;
     let (near, far) = lr.model.depth_range();

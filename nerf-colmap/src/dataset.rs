@@ -417,6 +417,78 @@ impl Dataset {
         }
     }
 
+    /// Whether view `i` is the image `name`: its file name, its stem, or a trailing part of
+    /// its path (`train/r_3.png`, `DSC_5283`).
+    pub fn view_is(&self, i: usize, name: &str) -> bool {
+        let path = &self.views[i].path;
+        let name_path = Path::new(name);
+        path.file_name().is_some_and(|f| f == name_path.as_os_str())
+            || path.file_stem().is_some_and(|f| f == name_path.as_os_str())
+            || (name_path.components().count() > 1 && path.ends_with(name_path))
+    }
+
+    /// The dataset without the views named in `names` (see [`Dataset::view_is`]); splits are
+    /// renumbered, and a split left empty is dropped.
+    ///
+    /// # Errors
+    /// [`ColmapError::Model`] naming `source` and the names that match no view, or when
+    /// nothing would be left.
+    pub fn exclude(&self, names: &[String], source: &Path) -> Result<Dataset, ColmapError> {
+        let unknown: Vec<&String> = names
+            .iter()
+            .filter(|n| !(0..self.views.len()).any(|i| self.view_is(i, n)))
+            .collect();
+        if !unknown.is_empty() {
+            return Err(ColmapError::Model {
+                path: source.into(),
+                message: format!(
+                    "--exclude: no image is named {}",
+                    unknown
+                        .iter()
+                        .map(|n| format!("{n:?}"))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+            });
+        }
+        let keep: Vec<usize> = (0..self.views.len())
+            .filter(|&i| !names.iter().any(|n| self.view_is(i, n)))
+            .collect();
+        if keep.is_empty() {
+            return Err(ColmapError::Model {
+                path: source.into(),
+                message: "--exclude leaves no image".into(),
+            });
+        }
+        let new_index: BTreeMap<usize, usize> =
+            keep.iter().enumerate().map(|(k, &i)| (i, k)).collect();
+        let splits = self
+            .splits
+            .iter()
+            .map(|(name, views)| {
+                let kept: Vec<usize> = views
+                    .iter()
+                    .filter_map(|i| new_index.get(i).copied())
+                    .collect();
+                (name.clone(), kept)
+            })
+            .filter(|(_, v)| !v.is_empty())
+            .collect();
+        Ok(Dataset {
+            views: keep.iter().map(|&i| self.views[i].clone()).collect(),
+            images: if self.images.is_empty() {
+                Vec::new()
+            } else {
+                keep.iter().map(|&i| self.images[i].clone()).collect()
+            },
+            splits,
+            near: self.near,
+            far: self.far,
+            background: self.background,
+            transparent: self.transparent,
+        })
+    }
+
     /// The views of the split `name`: `train` and `test` as [`Dataset::train_test_split`]
     /// chooses them, any other name from [`Dataset::splits`].
     ///

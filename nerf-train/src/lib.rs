@@ -34,6 +34,7 @@
 #![deny(missing_docs)]
 
 mod bench;
+mod capture;
 mod config;
 mod error;
 mod eval;
@@ -44,6 +45,7 @@ mod trainer;
 mod video;
 
 pub use bench::{BenchRow, BenchVariant, bench_csv, bench_markdown, bench_variants};
+pub use capture::{check_capture, view_names};
 pub use config::{
     ComputeSettings, DirectionKind, EncodingSettings, FIELDS, Field, NetworkSettings,
     OccupancySettings, OptimizerSettings, PositionKind, Preset, SamplingSettings, ScheduleSettings,

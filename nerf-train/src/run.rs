@@ -69,6 +69,11 @@ impl TrainedRun {
             .map_or_else(|| "imported".into(), |s| s.config.preset.to_string())
     }
 
+    /// The images the run left out of its dataset (`--exclude`).
+    pub fn excluded(&self) -> &[String] {
+        self.state.as_ref().map_or(&[], |s| &s.excluded)
+    }
+
     /// Steps trained (0 for imported weights).
     pub fn steps(&self) -> u64 {
         self.state.as_ref().map_or(0, |s| s.step)

@@ -22,6 +22,9 @@ pub struct TrainState {
     pub lanes: usize,
     /// The dataset trained on.
     pub data: PathBuf,
+    /// Its images left out (`nerf train --exclude`), as named there; every command that
+    /// reloads the dataset for this run leaves them out too.
+    pub excluded: Vec<String>,
     /// The loss watch of the current (re)start.
     pub watch: LossWatch,
 }
@@ -35,6 +38,8 @@ struct StoredState {
     seconds: f64,
     lanes: usize,
     data: PathBuf,
+    #[serde(default)]
+    excluded: Vec<String>,
     #[serde(default)]
     watch: LossWatch,
 }
@@ -59,6 +64,7 @@ impl TrainState {
             seconds: stored.seconds,
             lanes: stored.lanes,
             data: stored.data,
+            excluded: stored.excluded,
             watch: stored.watch,
         })
     }

@@ -453,6 +453,7 @@ impl Trainer {
                 seconds: 0.0,
                 lanes,
                 data: source,
+                excluded: Vec::new(),
                 watch: LossWatch::default(),
             },
             data,
@@ -558,6 +559,13 @@ impl Trainer {
     /// while the loss is healthy, at the end, and when stopped).
     pub fn with_checkpoint(mut self, path: impl Into<PathBuf>) -> Self {
         self.checkpoint = Some(path.into());
+        self
+    }
+
+    /// Records the images left out of the dataset (`--exclude`), so that the run's later
+    /// commands leave them out too.
+    pub fn with_excluded(mut self, names: Vec<String>) -> Self {
+        self.state.excluded = names;
         self
     }
 
