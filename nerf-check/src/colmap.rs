@@ -227,3 +227,102 @@ pub fn point_exposure<'a>(
         })
         .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nerf_colmap::{Camera, CameraModel, Image, Point2D, Point3D, TrackElement};
+
+    /// Three pinhole cameras looking at a cloud of points, whose observations were made with
+    /// a lens of radial distortion `k1` the model does not know of.
+    fn model(k1: f64) -> Reconstruction {
+        let (w, h, f) = (800.0, 600.0, 700.0);
+        let mut rec = Reconstruction::default();
+        let mut state = 12345u64;
+        let mut random = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let points: Vec<[f64; 3]> = (0..400)
+            .map(|_| {
+                [
+                    4.0 * random() - 2.0,
+                    3.0 * random() - 1.5,
+                    2.0 * random() - 1.0,
+                ]
+            })
+            .collect();
+        for c in 0..3u32 {
+            rec.cameras.insert(
+                c + 1,
+                Camera {
+                    id: c + 1,
+                    model: CameraModel::Pinhole,
+                    width: w as u64,
+                    height: h as u64,
+                    params: vec![f, f, w / 2.0, h / 2.0],
+                },
+            );
+            // Cameras 6 units back along z, shifted sideways; identity rotation.
+            let t = [0.3 * f64::from(c) - 0.3, 0.0, 6.0];
+            let mut points2d = Vec::new();
+            for (i, p) in points.iter().enumerate() {
+                let (x, y) = ((p[0] + t[0]) / (p[2] + t[2]), (p[1] + t[1]) / (p[2] + t[2]));
+                let r2 = x * x + y * y;
+                let (xd, yd) = (x * (1.0 + k1 * r2), y * (1.0 + k1 * r2));
+                points2d.push(Point2D {
+                    x: f * xd + w / 2.0,
+                    y: f * yd + h / 2.0,
+                    point3d_id: Some(i as u64),
+                });
+            }
+            rec.images.insert(
+                c + 1,
+                Image {
+                    id: c + 1,
+                    qvec: [1.0, 0.0, 0.0, 0.0],
+                    tvec: t,
+                    camera_id: c + 1,
+                    name: format!("{c}.jpg"),
+                    points2d,
+                },
+            );
+        }
+        for (i, p) in points.iter().enumerate() {
+            let track = (1..=3)
+                .map(|image_id| TrackElement {
+                    image_id,
+                    point2d_idx: i as u32,
+                })
+                .collect();
+            rec.points3d.insert(
+                i as u64,
+                Point3D {
+                    id: i as u64,
+                    xyz: *p,
+                    rgb: [0; 3],
+                    error: 0.0,
+                    track,
+                },
+            );
+        }
+        rec
+    }
+
+    #[test]
+    fn leftover_distortion_shows_in_the_radial_residuals() {
+        let source = Path::new("synthetic");
+        let (clean, fit) = reprojection(&model(0.0), source);
+        assert!(clean.values().all(|r| r.mean < 1e-6), "{clean:?}");
+        // Nothing to fit: no residual at all (or a negligible one).
+        assert!(fit.is_none_or(|f| f.corner_px.abs() < 1e-6), "{fit:?}");
+        let (bent, fit) = reprojection(&model(-0.15), source);
+        let fit = fit.unwrap();
+        // Barrel distortion pulls observations inward: a negative radial residual, large
+        // at the corners, and nearly all of the radial residual.
+        assert!(fit.corner_px < -5.0 && fit.explained > 0.9, "{fit:?}");
+        assert!(bent.values().all(|r| r.mean > 1.0), "{bent:?}");
+    }
+}

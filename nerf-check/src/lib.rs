@@ -38,6 +38,10 @@ pub struct CheckOptions {
     /// the other images where a COLMAP model has them: content changes move the first, view-
     /// dependent shading and mismatched points the second, a real exposure change both).
     pub exposure_stops: f64,
+    /// Inconsistent points: the same sparse points more than this many stops off in an image
+    /// whose mean luminance is normal (lego_colmap's mis-registered r_25: +2.2; the untouched
+    /// statue's largest: 1.3).
+    pub inconsistent_stops: f64,
     /// White balance off: `ln(R/G)` or `ln(B/G)` more than this from the median.
     pub white_balance: f64,
     /// Reprojection outlier: mean error above this many times the median image's, and above
@@ -61,6 +65,7 @@ impl Default for CheckOptions {
         Self {
             blur_ratio: 0.35,
             exposure_stops: 1.0,
+            inconsistent_stops: 1.6,
             white_balance: 0.25,
             reprojection_factor: 3.0,
             reprojection_min_px: 1.5,
@@ -480,6 +485,31 @@ pub fn check(input: &CheckInput<'_>, options: &CheckOptions) -> Report {
             format!(
                 "lock the exposure when shooting; train with appearance codes (`--set appearance=16`, the fast preset's default for photos), or drop them: --exclude {}",
                 list(&exposure)
+            ),
+        );
+    }
+    // Points that look different here than everywhere else while the image as a whole does
+    // not: the image sees other points than the model thinks (a mis-registered view: COLMAP
+    // flips views of near-symmetric objects), or a strong reflection.
+    let inconsistent = names_where(&|r| {
+        matches!((r.exposure_points, r.exposure_mean), (Some(p), Some(m))
+            if p.abs() > options.inconsistent_stops && m.abs() <= options.exposure_stops)
+    });
+    if !inconsistent.is_empty() {
+        add(
+            &mut problems,
+            "inconsistent_points",
+            Severity::Warning,
+            inconsistent.clone(),
+            format!(
+                "{} image(s) see the sparse points more than {} stops brighter or darker than the other images do, while their overall exposure is normal: {}",
+                inconsistent.len(),
+                options.inconsistent_stops,
+                list(&inconsistent)
+            ),
+            format!(
+                "their poses are likely wrong (COLMAP can register a view of a near-symmetric object from the opposite side): drop them (--exclude {}) or re-run the mapper",
+                list(&inconsistent)
             ),
         );
     }

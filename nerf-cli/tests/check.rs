@@ -42,15 +42,7 @@ fn check_finds_a_blurred_frame_and_train_leaves_it_out() {
     let run_arg = s(&run);
     let train = |extra: &[&str]| {
         let mut args = vec![
-            "train",
-            "--data",
-            &scene,
-            "--out",
-            &run_arg,
-            "--preset",
-            "tiny",
-            "--steps",
-            "4",
+            "train", "--data", &scene, "--out", &run_arg, "--preset", "tiny", "--steps", "4",
         ];
         args.extend(extra);
         nerf(&args)

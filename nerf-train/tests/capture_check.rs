@@ -38,6 +38,24 @@ fn untouched_captures_pass_clean() {
     }
 }
 
+#[test]
+fn a_view_colmap_registered_from_the_wrong_side_is_found() {
+    // lego_colmap's r_25 is COLMAP's own mistake (PROVENANCE.md: about 7 units from its
+    // true centre, turned by 172 degrees; lego is nearly symmetric): its points look
+    // different there than in the other views, while the image's exposure is normal.
+    let Some(dir) = nerf_tests::data_dir("lego_colmap") else {
+        return;
+    };
+    let r = check(&dir, 4);
+    assert_eq!(
+        names_of(&r, "inconsistent_points"),
+        ["r_25.jpg"],
+        "{:?}",
+        warnings(&r)
+    );
+    assert_eq!(warnings(&r).len(), 1, "{:?}", warnings(&r));
+}
+
 /// A statue copy in `dir`: symbolic links to the images (all but `skip`), the model as
 /// given.
 fn statue_copy(source: &Path, dir: &Path, model: &Reconstruction, skip: &[String]) -> PathBuf {

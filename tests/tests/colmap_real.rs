@@ -225,3 +225,35 @@ fn lego_conversion_matches_the_ground_truth_poses() {
         assert_eq!(t.file_path, format!("images/{}", f.name));
     }
 }
+
+#[test]
+fn exported_geometry_goes_back_to_colmaps_frame() {
+    // `nerf points` and `nerf mesh` write in the dataset's own frame: the loader's COLMAP
+    // points, moved by `to_source_frame`, are COLMAP's own coordinates again.
+    for name in ["colmap_statue", "lego_colmap"] {
+        let Some(dir) = data_dir(name) else {
+            continue;
+        };
+        let loaded = nerf_colmap::points(&dir).unwrap();
+        let back = nerf_colmap::to_source_frame(&dir).unwrap();
+        let Ok(nerf_colmap::Format::Colmap { model, .. }) = nerf_colmap::detect(&dir) else {
+            panic!("{name} is not a COLMAP capture");
+        };
+        let rec = Reconstruction::read(&model).unwrap();
+        let size = rec
+            .points3d
+            .values()
+            .map(|p| nalgebra::Vector3::from(p.xyz).norm())
+            .fold(0.0, f64::max);
+        assert_eq!(loaded.len(), rec.points3d.len());
+        for (p, original) in loaded.iter().zip(rec.points3d.values()) {
+            let q = back.apply_point(&nalgebra::Point3::from(*p));
+            let d = (q - nalgebra::Point3::from(original.xyz)).norm();
+            assert!(d < 1e-9 * size.max(1.0), "{name}: {d}");
+        }
+        assert!(
+            back.scale != 1.0 || back.translation.norm() > 0.0,
+            "{name}: a real transform is undone"
+        );
+    }
+}
