@@ -298,15 +298,17 @@ pub fn check(input: &CheckInput<'_>, options: &CheckOptions) -> Report {
             let index: BTreeMap<String, usize> = (0..n)
                 .filter_map(|i| colmap_name(i).map(|m| (m, i)))
                 .collect();
+            let cameras: BTreeMap<&str, u64> = c
+                .model
+                .images
+                .values()
+                .filter_map(|im| {
+                    Some((im.name.as_str(), c.model.cameras.get(&im.camera_id)?.width))
+                })
+                .collect();
             point_exposure(c.model, |name| {
                 let &i = index.get(name)?;
-                let camera = c
-                    .model
-                    .images
-                    .values()
-                    .find(|im| im.name == name)
-                    .and_then(|im| c.model.cameras.get(&im.camera_id))?;
-                let scale = f64::from(data.views[i].intrinsics.width) / camera.width as f64;
+                let scale = f64::from(data.views[i].intrinsics.width) / *cameras.get(name)? as f64;
                 Some((&data.images[i], scale))
             })
         }
@@ -325,7 +327,10 @@ pub fn check(input: &CheckInput<'_>, options: &CheckOptions) -> Report {
         .map(|i| {
             let v = &data.views[i];
             let p = pixels[i];
-            let r = colmap_name(i).and_then(|name| reproj.get(&name).copied());
+            let name = colmap_name(i);
+            let r = name.as_ref().and_then(|n| reproj.get(n).copied());
+            let exposure_mean = p.map(|p| (p.luminance / lum_median).log2());
+            let exposure_points = name.as_ref().and_then(|n| by_points.get(n).copied());
             ImageReport {
                 name: input.names[i].clone(),
                 split: if is_train[i] { "train" } else { "test" },
@@ -333,11 +338,9 @@ pub fn check(input: &CheckInput<'_>, options: &CheckOptions) -> Report {
                 height: v.intrinsics.height,
                 sharpness: p.map(|p| p.sharpness),
                 sharpness_ratio: p.map(|p| p.sharpness / sharp_median),
-                exposure_stops: colmap_name(i)
-                    .and_then(|name| by_points.get(&name).copied())
-                    .or_else(|| p.map(|p| (p.luminance / lum_median).log2())),
-                exposure_mean: p.map(|p| (p.luminance / lum_median).log2()),
-                exposure_points: colmap_name(i).and_then(|name| by_points.get(&name).copied()),
+                exposure_stops: exposure_points.or(exposure_mean),
+                exposure_mean,
+                exposure_points,
                 white_balance: p.map(|p| {
                     [
                         p.chroma[0] - chroma_median[0],

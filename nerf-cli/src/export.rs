@@ -91,13 +91,11 @@ fn parse_box(text: &str, scale: f32) -> Result<Option<Aabb>> {
     if text == "auto" {
         return Ok(None);
     }
-    let v: Vec<f32> = text
-        .split(',')
-        .map(|s| s.trim().parse::<f32>())
-        .collect::<Result<_, _>>()
-        .ok()
-        .filter(|v: &Vec<f32>| v.len() == 6 && v.iter().all(|x| x.is_finite()))
-        .with_context(|| format!("--box {text}: use auto or six numbers x0,y0,z0,x1,y1,z1"))?;
+    let v: Vec<f32> = crate::views::finite_numbers(text, 6)
+        .with_context(|| format!("--box {text}: use auto or six numbers x0,y0,z0,x1,y1,z1"))?
+        .into_iter()
+        .map(|x| x as f32)
+        .collect();
     if (0..3).any(|a| v[a] >= v[a + 3]) {
         bail!("--box {text}: each lower corner coordinate must be below the upper one");
     }

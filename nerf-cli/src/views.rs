@@ -307,16 +307,20 @@ fn write_mp4(out: &Path, frames_dir: &Path, suffix: &str, fps: f64) -> Result<()
     std::fs::rename(&tmp, out).with_context(|| format!("{}: cannot write", out.display()))
 }
 
-fn parse_vec3(s: &str) -> Result<Vector3<f64>, String> {
+/// `n` finite comma-separated numbers, or `None`.
+pub(crate) fn finite_numbers(s: &str, n: usize) -> Option<Vec<f64>> {
     let v: Vec<f64> = s
         .split(',')
         .map(|p| p.trim().parse::<f64>())
         .collect::<Result<_, _>>()
-        .map_err(|_| format!("{s:?}: expected x,y,z"))?;
-    match v.as_slice() {
-        [x, y, z] if v.iter().all(|c| c.is_finite()) => Ok(Vector3::new(*x, *y, *z)),
-        _ => Err(format!("{s:?}: expected three finite numbers x,y,z")),
-    }
+        .ok()?;
+    (v.len() == n && v.iter().all(|c| c.is_finite())).then_some(v)
+}
+
+fn parse_vec3(s: &str) -> Result<Vector3<f64>, String> {
+    let v = finite_numbers(s, 3)
+        .ok_or_else(|| format!("{s:?}: expected three finite numbers x,y,z"))?;
+    Ok(Vector3::new(v[0], v[1], v[2]))
 }
 
 pub fn render(args: &RenderArgs) -> Result<()> {

@@ -171,24 +171,33 @@ pub fn load(path: &Path, options: &LoadOptions<'_>) -> Result<Dataset, ColmapErr
     }
 }
 
+/// The COLMAP model at `path` (if it is a COLMAP capture) and the world transform [`load`]
+/// applies to it.
+fn colmap_model(
+    path: &Path,
+) -> Result<Option<(Reconstruction, nerf_pose::Similarity)>, ColmapError> {
+    let Format::Colmap { model, .. } = detect(path)? else {
+        return Ok(None);
+    };
+    let rec = Reconstruction::read(&model)?;
+    let scene = colmap_to_nerf(&rec, &ConvertOptions::default(), &model)?;
+    Ok(Some((rec, scene.transform)))
+}
+
 /// The sparse points of the dataset at `path`, in the frame [`load`] puts its cameras in
 /// (COLMAP models; other formats have none and give an empty list).
 ///
 /// # Errors
 /// [`detect`]'s errors, and reading or converting the COLMAP model.
 pub fn points(path: &Path) -> Result<Vec<[f64; 3]>, ColmapError> {
-    let Format::Colmap { model, .. } = detect(path)? else {
+    let Some((rec, transform)) = colmap_model(path)? else {
         return Ok(Vec::new());
     };
-    let rec = Reconstruction::read(&model)?;
-    let scene = colmap_to_nerf(&rec, &ConvertOptions::default(), &model)?;
     Ok(rec
         .points3d
         .values()
         .map(|p| {
-            let q = scene
-                .transform
-                .apply_point(&nerf_pose::nalgebra::Point3::from(p.xyz));
+            let q = transform.apply_point(&nerf_pose::nalgebra::Point3::from(p.xyz));
             [q.x, q.y, q.z]
         })
         .collect())
@@ -202,12 +211,7 @@ pub fn points(path: &Path) -> Result<Vec<[f64; 3]>, ColmapError> {
 /// # Errors
 /// [`detect`]'s errors, and reading or converting the COLMAP model.
 pub fn to_source_frame(path: &Path) -> Result<nerf_pose::Similarity, ColmapError> {
-    let Format::Colmap { model, .. } = detect(path)? else {
-        return Ok(nerf_pose::Similarity::identity());
-    };
-    let rec = Reconstruction::read(&model)?;
-    let scene = colmap_to_nerf(&rec, &ConvertOptions::default(), &model)?;
-    Ok(scene.transform.inverse())
+    Ok(colmap_model(path)?.map_or_else(nerf_pose::Similarity::identity, |(_, t)| t.inverse()))
 }
 
 /// Decodes one image as linear RGB in `[0, 1]`, compositing alpha on `background`.

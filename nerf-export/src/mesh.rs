@@ -377,16 +377,15 @@ fn vertex_colours(model: &Model, mesh: &Mesh, cell: f32) -> Result<Vec<[u8; 3]>,
     let background = model.config().background;
     let lead = 3.0 * cell;
     let mut colours = Vec::with_capacity(mesh.positions.len());
-    let items: Vec<([f32; 3], [f32; 3])> = mesh
+    for (positions, normals) in mesh
         .positions
-        .iter()
-        .copied()
-        .zip(mesh.normals.iter().copied())
-        .collect();
-    for chunk in items.chunks(COLOUR_CHUNK) {
-        let rays: Vec<Ray> = chunk
+        .chunks(COLOUR_CHUNK)
+        .zip(mesh.normals.chunks(COLOUR_CHUNK))
+    {
+        let rays: Vec<Ray> = positions
             .iter()
-            .map(|&(p, n)| {
+            .zip(normals)
+            .map(|(&p, &n)| {
                 // A vertex without a normal is looked at from above.
                 let n = if n == [0.0; 3] { [0.0, 0.0, 1.0] } else { n };
                 Ray {
@@ -396,12 +395,7 @@ fn vertex_colours(model: &Model, mesh: &Mesh, cell: f32) -> Result<Vec<[u8; 3]>,
             })
             .collect();
         for c in model.render_model_rays(&rays, 0.25 * cell, 2.0 * lead)? {
-            let rgb: [f32; 3] = if c.opacity > 0.05 {
-                std::array::from_fn(|k| (c.rgb[k] - (1.0 - c.opacity) * background[k]) / c.opacity)
-            } else {
-                c.rgb
-            };
-            colours.push(rgb.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8));
+            colours.push(crate::points::surface_colour(c.rgb, c.opacity, background));
         }
     }
     Ok(colours)

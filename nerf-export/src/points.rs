@@ -80,13 +80,23 @@ pub fn point_cloud(
                 continue;
             };
             cloud.positions.push(ray.at(r.depth[[y, x]]));
-            let a = r.opacity[[y, x]];
-            cloud.colours.push(std::array::from_fn(|c| {
-                let surface = (r.rgb[[y, x, c]] - (1.0 - a) * background[c]) / a;
-                (surface.clamp(0.0, 1.0) * 255.0).round() as u8
-            }));
+            let rgb = std::array::from_fn(|c| r.rgb[[y, x, c]]);
+            cloud
+                .colours
+                .push(surface_colour(rgb, r.opacity[[y, x]], background));
         }
         progress(v + 1, views.len());
     }
     Ok(cloud)
+}
+
+/// The colour of the surface itself in a rendered colour of `opacity` over `background` (the
+/// background's share taken out; left as rendered below 5% opacity), as 8 bits.
+pub(crate) fn surface_colour(rgb: [f32; 3], opacity: f32, background: [f32; 3]) -> [u8; 3] {
+    let surface: [f32; 3] = if opacity > 0.05 {
+        std::array::from_fn(|k| (rgb[k] - (1.0 - opacity) * background[k]) / opacity)
+    } else {
+        rgb
+    };
+    surface.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
 }
