@@ -36,6 +36,26 @@ fn each_capture_kind_is_detected_from_its_cameras() {
 }
 
 #[test]
+fn an_objects_far_bound_follows_its_views_not_stray_points() {
+    // COLMAP's points put lego_colmap's scene-wide far at 11.8 (a few views see stray
+    // points); the Blender scene's far is 6, and the model should march about as far.
+    let Some(dir) = data_dir("lego_colmap") else {
+        return;
+    };
+    let options = nerf_colmap::LoadOptions {
+        cameras_only: true,
+        ..Default::default()
+    };
+    let data = nerf_colmap::load(&dir, &options).unwrap();
+    let train = data.train_test_split().train;
+    let config =
+        nerf_train::model_config_for(&nerf_train::TrainConfig::fast(), &data, &train).unwrap();
+    let far = f64::from(config.far) / config.scene_scale;
+    assert!(data.far > 11.0, "the dataset's far {}", data.far);
+    assert!((5.5..7.0).contains(&far), "the model's far {far}");
+}
+
+#[test]
 fn the_statue_trains_in_contracted_space_and_renders() {
     let Some(dir) = data_dir("colmap_statue") else {
         return;

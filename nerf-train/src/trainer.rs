@@ -211,14 +211,20 @@ pub fn model_config_for(
     train_views: &[usize],
 ) -> Result<ModelConfig, TrainError> {
     let s = &c.sampling;
+    let detection = detect_scene(data, train_views, s.scene);
     let near = if s.near > 0.0 { s.near } else { data.near };
-    let far = if s.far > 0.0 { s.far } else { data.far };
+    let far = if s.far > 0.0 {
+        s.far
+    } else if detection.kind == SceneKind::Object {
+        object_far(data, train_views)
+    } else {
+        data.far
+    };
     // Everything below is in model units.
     let scale = scene_scale_for(far);
     let (near, far) = (near * scale, far * scale);
     let hash = c.encoding.position == PositionKind::Hash;
     let o = &c.occupancy;
-    let detection = detect_scene(data, train_views, s.scene);
     let cameras: Vec<_> = train_views
         .iter()
         .map(|&i| {
@@ -304,6 +310,26 @@ pub fn model_config_for(
             },
         ),
     })
+}
+
+/// The far bound of an object scene: the 90th percentile of the training views' own far
+/// bounds where the format gives them (COLMAP's, from the points each image sees), else the
+/// dataset's. The scene-wide maximum follows a few stray points: on `lego_colmap` one view's
+/// far is 11.8 where 90% are under 6.2, and the larger far cost 1.5x the samples per ray
+/// (15 against 10) and a third of the steps in a fixed budget. An object's far only has to
+/// reach past the object, which nearly every view's own bounds already do.
+fn object_far(data: &Dataset, train_views: &[usize]) -> f64 {
+    let mut fars: Vec<f64> = train_views
+        .iter()
+        .filter_map(|&i| data.views[i].far)
+        .filter(|f| f.is_finite() && *f > data.near)
+        .collect();
+    if fars.len() < train_views.len().max(1) {
+        return data.far;
+    }
+    fars.sort_by(f64::total_cmp);
+    let at = ((fars.len() - 1) as f64 * 0.9).round() as usize;
+    fars[at].min(data.far)
 }
 
 /// The foreground of a contracted scene (model units): for a forward-facing capture, what
@@ -1031,5 +1057,53 @@ impl Trainer {
             heldout_psnr,
             heldout_views: c.schedule.eval_views.min(self.split.test.len()),
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nerf_pose::{Intrinsics, pose_spherical};
+
+    fn ring(fars: &[Option<f64>]) -> Dataset {
+        let k = Intrinsics::pinhole(50.0, 50.0, 25.0, 25.0, 50, 50);
+        let views = fars
+            .iter()
+            .enumerate()
+            .map(|(i, &far)| nerf_colmap::View {
+                path: "x.jpg".into(),
+                c2w: pose_spherical(10.0 * i as f64, -30.0, 4.0),
+                intrinsics: k,
+                near: far.map(|_| 2.5),
+                far,
+            })
+            .collect();
+        Dataset {
+            views,
+            images: Vec::new(),
+            splits: Default::default(),
+            near: 2.5,
+            far: fars.iter().flatten().fold(6.0, |a, &b| f64::max(a, b)),
+            background: [1.0; 3],
+            transparent: false,
+        }
+    }
+
+    #[test]
+    fn an_objects_far_ignores_a_few_stray_views() {
+        // 19 views see the object out to 5.0-5.9; two see stray points at 11 and 12.
+        let mut fars: Vec<Option<f64>> = (0..19).map(|i| Some(5.0 + 0.05 * i as f64)).collect();
+        fars.extend([Some(11.0), Some(12.0)]);
+        let data = ring(&fars);
+        let all: Vec<usize> = (0..fars.len()).collect();
+        let far = object_far(&data, &all);
+        assert!((5.8..=6.0).contains(&far), "far {far}");
+        // Leaving the two stray views out of training changes nothing.
+        assert!((5.8..=6.0).contains(&object_far(&data, &all[..19])));
+        // Without per-view bounds (Blender), or with only some, the dataset's far stays.
+        let mut partial = fars.clone();
+        partial[3] = None;
+        assert_eq!(object_far(&ring(&partial), &all), 12.0);
+        assert_eq!(object_far(&ring(&[None; 5]), &[0, 1, 2, 3, 4]), 6.0);
     }
 }
