@@ -138,6 +138,10 @@ pub struct InputGradients<T> {
     pub direction: Option<Array2<T>>,
 }
 
+/// [`Mlp::forward_density`]'s result: the density per sample (`N`) and the trunk's features
+/// (`N x` trunk width) for [`Mlp::forward_colour`].
+pub type DensityAndFeatures<T> = (Array1<T>, Array2<T>);
+
 /// A NeRF MLP (see [`MlpConfig`]) with its parameters.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Mlp<T> {
@@ -381,16 +385,82 @@ impl<T: Scalar> Mlp<T> {
         self.run(position, direction, cache, true)
     }
 
-    /// The forward pass into `cache`. With `keep`, every trunk output stays (slot `l + 1`);
-    /// without, two slots alternate.
-    fn run(
+    /// Inference in two parts, for callers that need colour only where it will be seen: the
+    /// density of every sample and the trunk's features, which [`Mlp::forward_colour`] turns
+    /// into colour for any subset of the rows. `None` for a network whose one output layer
+    /// gives colour and density together (no view directions).
+    ///
+    /// # Errors
+    /// [`MlpError::Shape`] when `position` does not match the config.
+    pub fn forward_density(
         &self,
         position: &ArrayView2<'_, T>,
+    ) -> Result<Option<DensityAndFeatures<T>>, MlpError> {
+        let Heads::Split { alpha, .. } = self.heads else {
+            return Ok(None);
+        };
+        if position.ncols() != self.config.position_dim {
+            return Err(shape_err(
+                "position input",
+                (position.nrows(), self.config.position_dim),
+                position.dim(),
+            ));
+        }
+        let mut cache = ForwardCache::default();
+        let at = self.run_trunk(position, &mut cache, false)?;
+        let features = std::mem::replace(&mut cache.trunk[at], Array2::zeros((0, 0)));
+        let mut density = Array2::zeros((features.nrows(), 1));
+        self.dense(
+            alpha,
+            &features.view(),
+            &mut density.view_mut(),
+            self.config.density_activation,
+        )?;
+        Ok(Some((density.column(0).to_owned(), features)))
+    }
+
+    /// The activated colour (`N x 3`) from trunk features of [`Mlp::forward_density`] and
+    /// the direction input (given exactly when the network uses view directions).
+    ///
+    /// # Errors
+    /// [`MlpError::Shape`] when the inputs do not match, or for a network without a separate
+    /// colour branch.
+    pub fn forward_colour(
+        &self,
+        features: &ArrayView2<'_, T>,
         direction: Option<&ArrayView2<'_, T>>,
+    ) -> Result<Array2<T>, MlpError> {
+        let n = features.nrows();
+        let c = &self.config;
+        if !matches!(self.heads, Heads::Split { .. }) {
+            return Err(shape_err(
+                "colour branch (network has none)",
+                (n, 0),
+                (n, 0),
+            ));
+        }
+        if features.ncols() != c.trunk_output_dim() {
+            return Err(shape_err(
+                "trunk features",
+                (n, c.trunk_output_dim()),
+                features.dim(),
+            ));
+        }
+        let position = Array2::zeros((n, c.position_dim));
+        self.check_inputs(&position.view(), direction)?;
+        let mut cache = ForwardCache::default();
+        self.colour_branch(features, direction, &mut cache)?;
+        Ok(cache.rgb)
+    }
+
+    /// The trunk into `cache.trunk`; returns the slot holding its output. With `keep`, every
+    /// trunk output stays (slot `l + 1`); without, two slots alternate.
+    fn run_trunk(
+        &self,
+        position: &ArrayView2<'_, T>,
         cache: &mut ForwardCache<T>,
         keep: bool,
-    ) -> Result<(), MlpError> {
-        self.check_inputs(position, direction)?;
+    ) -> Result<usize, MlpError> {
         let n = position.nrows();
         let c = &self.config;
         let p = c.position_dim;
@@ -414,43 +484,83 @@ impl<T: Scalar> Mlp<T> {
                 Activation::Relu,
             )?;
         }
-        let features = cache.trunk[slot(c.depth)].view();
+        Ok(slot(c.depth))
+    }
+
+    /// The split heads' colour: bottleneck, then `[bottleneck, direction]` through the colour
+    /// layer and the rgb layer, into `cache.concat`, `cache.hidden` and `cache.rgb`.
+    fn colour_branch(
+        &self,
+        features: &ArrayView2<'_, T>,
+        direction: Option<&ArrayView2<'_, T>>,
+        cache: &mut ForwardCache<T>,
+    ) -> Result<(), MlpError> {
+        let Heads::Split {
+            bottleneck,
+            colour,
+            rgb,
+            ..
+        } = self.heads
+        else {
+            unreachable!("only split heads have a colour branch")
+        };
+        let c = &self.config;
+        let n = features.nrows();
+        let concat = ensure(&mut cache.concat, (n, c.width + c.direction_dim));
+        self.dense(
+            bottleneck,
+            features,
+            &mut concat.slice_mut(s![.., ..c.width]),
+            Activation::Identity,
+        )?;
+        if let Some(d) = direction {
+            concat.slice_mut(s![.., c.width..]).assign(d);
+        }
+        let hidden = ensure(&mut cache.hidden, (n, c.colour_width));
+        self.dense(
+            colour,
+            &cache.concat.view(),
+            &mut hidden.view_mut(),
+            Activation::Relu,
+        )?;
+        let out_rgb = ensure(&mut cache.rgb, (n, 3));
+        self.dense(
+            rgb,
+            &cache.hidden.view(),
+            &mut out_rgb.view_mut(),
+            c.rgb_activation,
+        )
+    }
+
+    /// The forward pass into `cache` (every trunk output kept with `keep`).
+    fn run(
+        &self,
+        position: &ArrayView2<'_, T>,
+        direction: Option<&ArrayView2<'_, T>>,
+        cache: &mut ForwardCache<T>,
+        keep: bool,
+    ) -> Result<(), MlpError> {
+        self.check_inputs(position, direction)?;
+        let n = position.nrows();
+        let c = &self.config;
+        let at = self.run_trunk(position, cache, keep)?;
         match self.heads {
-            Heads::Split {
-                alpha,
-                bottleneck,
-                colour,
-                rgb,
-            } => {
+            Heads::Split { alpha, .. } => {
+                let features = std::mem::replace(&mut cache.trunk[at], Array2::zeros((0, 0)));
                 let dens = ensure(&mut cache.joint, (n, 1));
-                self.dense(alpha, &features, &mut dens.view_mut(), c.density_activation)?;
-                let concat = ensure(&mut cache.concat, (n, c.width + c.direction_dim));
                 self.dense(
-                    bottleneck,
-                    &features,
-                    &mut concat.slice_mut(s![.., ..c.width]),
-                    Activation::Identity,
+                    alpha,
+                    &features.view(),
+                    &mut dens.view_mut(),
+                    c.density_activation,
                 )?;
-                if let Some(d) = direction {
-                    concat.slice_mut(s![.., c.width..]).assign(d);
-                }
-                let hidden = ensure(&mut cache.hidden, (n, c.colour_width));
-                self.dense(
-                    colour,
-                    &cache.concat.view(),
-                    &mut hidden.view_mut(),
-                    Activation::Relu,
-                )?;
-                let out_rgb = ensure(&mut cache.rgb, (n, 3));
-                self.dense(
-                    rgb,
-                    &cache.hidden.view(),
-                    &mut out_rgb.view_mut(),
-                    c.rgb_activation,
-                )?;
+                let done = self.colour_branch(&features.view(), direction, cache);
+                cache.trunk[at] = features;
+                done?;
                 cache.density = cache.joint.column(0).to_owned();
             }
             Heads::Joint { output } => {
+                let features = cache.trunk[at].view();
                 let out = ensure(&mut cache.joint, (n, 4));
                 self.dense(output, &features, &mut out.view_mut(), Activation::Identity)?;
                 cache.rgb = cache

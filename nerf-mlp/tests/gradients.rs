@@ -341,3 +341,57 @@ fn preset_layer_shapes() {
         .is_err()
     );
 }
+
+/// Density first, then colour for a subset of the rows (inference's colour-where-seen path):
+/// the same numbers as the whole forward pass, row for row (up to the matrix kernel's
+/// rounding).
+#[test]
+fn density_then_colour_of_some_rows_equals_the_whole_pass() {
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    for (config, with_dirs) in [
+        (base(4), true),
+        (
+            MlpConfig {
+                skips: vec![2],
+                ..base(4)
+            },
+            true,
+        ),
+    ] {
+        let mlp = Mlp::<f64>::new(config, 12).unwrap();
+        let pos = random2(7, 5, &mut rng);
+        let dir = random2(7, 4, &mut rng);
+        let dir_view = with_dirs.then(|| dir.view());
+        let whole = mlp.forward(&pos.view(), dir_view.as_ref()).unwrap();
+        let (density, features) = mlp.forward_density(&pos.view()).unwrap().unwrap();
+        assert_eq!(density, whole.density);
+        let rows = [1, 4, 6];
+        let pick = |a: &Array2<f64>| a.select(ndarray::Axis(0), &rows);
+        let some_dirs = pick(&dir);
+        let rgb = mlp
+            .forward_colour(&pick(&features).view(), Some(&some_dirs.view()))
+            .unwrap();
+        let gap = (&rgb - &pick(&whole.rgb))
+            .mapv(f64::abs)
+            .fold(0.0, |a: f64, &b| a.max(b));
+        assert!(gap <= 1e-12, "colour differs by {gap}");
+        // Wrong widths are refused.
+        assert!(mlp.forward_colour(&pos.view(), Some(&dir.view())).is_err());
+        assert!(mlp.forward_colour(&features.view(), None).is_err());
+    }
+    // One joint output layer has no separate colour branch.
+    let joint = Mlp::<f64>::new(
+        MlpConfig {
+            skips: vec![],
+            ..base(0)
+        },
+        13,
+    )
+    .unwrap();
+    assert!(
+        joint
+            .forward_density(&random2(3, 5, &mut rng).view())
+            .unwrap()
+            .is_none()
+    );
+}

@@ -168,6 +168,12 @@ pub const EARLY_STOP_TRANSMITTANCE: f32 = 1e-4;
 /// Samples per ray evaluated per round of early-terminated marching.
 const MARCH_ROUND: usize = 16;
 
+/// At inference a sample whose weight in its pixel (its round's weight times the ray's
+/// transmittance before the round) is below this gets no colour: the colour branch, most of
+/// the network's work, runs only where it will be seen. A pixel's colour changes by at most
+/// the sum of its skipped weights.
+pub const COLOUR_MIN_WEIGHT: f32 = 1e-4;
+
 impl RenderConfig {
     /// Whether a fine network gets hierarchical samples: not when marching, and only with
     /// fine samples and at least 3 coarse ones (the bins need interior midpoints).
@@ -284,6 +290,90 @@ fn query(
     Ok((out.density.to_vec(), rgb))
 }
 
+/// One round of marched samples for the rays still alive.
+struct Round<'a> {
+    rays: &'a [Ray],
+    t: &'a [Vec<f32>],
+    steps: &'a [Vec<f32>],
+    /// Each ray's transmittance before the round.
+    before: &'a [f64],
+}
+
+/// A round composited on black as [`composite_all`] does, with colour only for samples whose
+/// weight in the pixel is at least [`COLOUR_MIN_WEIGHT`] (the others count as black): the
+/// density of every sample first, then the colour branch on the seen ones. `None` for a
+/// network without a separate colour branch.
+fn composite_seen(
+    field: &Field<'_>,
+    round: &Round<'_>,
+    rngs: &mut [ChaCha8Rng],
+    config: &RenderConfig,
+    first_ray: usize,
+) -> Result<Option<Vec<Composite>>, RenderError> {
+    let total: usize = round.t.iter().map(Vec::len).sum();
+    let mut points = Array2::<f32>::zeros((total, 3));
+    let mut dirs = Array2::<f32>::zeros((total, 3));
+    fill_samples(round.rays, round.t, &mut points, &mut dirs, config);
+    let encoded = field.position_encoding.encode(&points.view())?;
+    let Some((density, features)) = field.mlp.forward_density(&encoded.view())? else {
+        return Ok(None);
+    };
+    let mut density = density.to_vec();
+    let black = vec![[0.0_f32; 3]; total];
+    let mut parts = composite_all(
+        round.rays,
+        round.t,
+        &mut density,
+        &black,
+        rngs,
+        config,
+        first_ray,
+        Some(round.steps),
+        [0.0; 3],
+    )?;
+    // The seen samples: (ray, sample) and their row among the round's samples.
+    let mut seen: Vec<(usize, usize)> = Vec::new();
+    let mut rows: Vec<usize> = Vec::new();
+    let mut seen_t: Vec<Vec<f32>> = vec![Vec::new(); parts.len()];
+    let mut offset = 0;
+    for (r, part) in parts.iter().enumerate() {
+        for (i, &w) in part.weights.iter().enumerate() {
+            if f64::from(w) * round.before[r] >= f64::from(COLOUR_MIN_WEIGHT) {
+                seen.push((r, i));
+                rows.push(offset + i);
+                seen_t[r].push(round.t[r][i]);
+            }
+        }
+        offset += part.weights.len();
+    }
+    if rows.is_empty() {
+        return Ok(Some(parts));
+    }
+    let features = features.select(ndarray::Axis(0), &rows);
+    let rgb = match field.direction_encoding {
+        Some(enc) => {
+            let dirs = dirs.select(ndarray::Axis(0), &rows);
+            let mut d = Array2::zeros((rows.len(), field.direction_dim()));
+            encode_directions(field, enc, &dirs, &seen_t, 0, &mut d)?;
+            field
+                .mlp
+                .forward_colour(&features.view(), Some(&d.view()))?
+        }
+        None => field.mlp.forward_colour(&features.view(), None)?,
+    };
+    let mut sums = vec![[0.0_f64; 3]; parts.len()];
+    for (&(r, i), c) in seen.iter().zip(rgb.rows()) {
+        let w = f64::from(parts[r].weights[i]);
+        for (acc, &v) in sums[r].iter_mut().zip(c) {
+            *acc += w * f64::from(v);
+        }
+    }
+    for (part, sum) in parts.iter_mut().zip(sums) {
+        part.rgb = sum.map(|v| v as f32);
+    }
+    Ok(Some(parts))
+}
+
 /// Composites every ray of a chunk from the flat per-sample outputs.
 #[allow(clippy::too_many_arguments)]
 fn composite_all(
@@ -370,19 +460,36 @@ fn render_chunk_marched(
             .zip(&seg_t)
             .map(|(&r, ts)| planned_steps[r][next[r]..next[r] + ts.len()].to_vec())
             .collect();
-        let (mut density, seg_rgb) = query(field, &seg_rays, &seg_t, config)?;
         let mut seg_rngs: Vec<ChaCha8Rng> = alive.iter().map(|&r| rngs[r].clone()).collect();
-        let parts = composite_all(
-            &seg_rays,
-            &seg_t,
-            &mut density,
-            &seg_rgb,
-            &mut seg_rngs,
-            config,
-            first_ray,
-            Some(&steps),
-            [0.0; 3],
-        )?;
+        let seen = if stop > 0.0 {
+            let before: Vec<f64> = alive.iter().map(|&r| transmittance[r]).collect();
+            let round = Round {
+                rays: &seg_rays,
+                t: &seg_t,
+                steps: &steps,
+                before: &before,
+            };
+            composite_seen(field, &round, &mut seg_rngs, config, first_ray)?
+        } else {
+            None
+        };
+        let parts = match seen {
+            Some(parts) => parts,
+            None => {
+                let (mut density, seg_rgb) = query(field, &seg_rays, &seg_t, config)?;
+                composite_all(
+                    &seg_rays,
+                    &seg_t,
+                    &mut density,
+                    &seg_rgb,
+                    &mut seg_rngs,
+                    config,
+                    first_ray,
+                    Some(&steps),
+                    [0.0; 3],
+                )?
+            }
+        };
         for ((&r, part), (ts, rng)) in alive.iter().zip(parts).zip(seg_t.iter().zip(seg_rngs)) {
             let t_prev = transmittance[r];
             for (acc, v) in rgb[r].iter_mut().zip(part.rgb) {
@@ -518,4 +625,99 @@ pub fn render_rays(
         })
         .collect::<Result<_, _>>()?;
     Ok(chunks.into_iter().flatten().collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nerf_encoding::PositionalEncoding;
+    use nerf_mlp::MlpConfig;
+    use nerf_pose::nalgebra::{Point3, Vector3};
+    use nerf_pose::{Intrinsics, look_at};
+
+    /// Colour only where seen: the same weights, depth and opacity as compositing every
+    /// sample, and a colour off by no more than the skipped samples' weights.
+    #[test]
+    #[allow(clippy::unwrap_used)]
+    fn colour_where_seen_differs_by_at_most_the_skipped_weights() {
+        let pos = PositionalEncoding::new(3, 4, true, 1.0).unwrap();
+        let dir = PositionalEncoding::new(3, 2, true, 1.0).unwrap();
+        let mut mlp =
+            Mlp::<f32>::new(MlpConfig::small(pos.output_dim(), dir.output_dim()), 3).unwrap();
+        let alpha = mlp.layers().iter().position(|l| l.name == "alpha").unwrap();
+        mlp.layer_params_mut(alpha).1.fill(0.3);
+        let field = Field {
+            mlp: &mlp,
+            position_encoding: &pos,
+            direction_encoding: Some(&dir),
+            appearance: None,
+        };
+        let c2w = look_at(
+            &Point3::new(0.5, -4.0, 1.0),
+            &Point3::origin(),
+            &Vector3::z(),
+        )
+        .unwrap();
+        let k = Intrinsics::pinhole(6.0, 6.0, 3.0, 2.5, 6, 5);
+        let rays: Vec<Ray> = crate::camera_rays(&c2w, &k, crate::PIXEL_CENTRE)
+            .into_iter()
+            .map(Option::unwrap)
+            .collect();
+        let t: Vec<Vec<f32>> = rays
+            .iter()
+            .map(|_| (0..16).map(|i| 2.0 + 0.25 * i as f32).collect())
+            .collect();
+        let steps: Vec<Vec<f32>> = t.iter().map(|ts| vec![0.25; ts.len()]).collect();
+        // Some rays fresh, some nearly spent, so that both kinds of sample occur.
+        let before: Vec<f64> = (0..rays.len()).map(|r| [1.0, 0.05, 1e-3][r % 3]).collect();
+        let config = RenderConfig::default();
+        let rngs =
+            || -> Vec<ChaCha8Rng> { (0..rays.len()).map(|r| ray_rng(0, r as u64)).collect() };
+        let round = Round {
+            rays: &rays,
+            t: &t,
+            steps: &steps,
+            before: &before,
+        };
+        let seen = composite_seen(&field, &round, &mut rngs(), &config, 0)
+            .unwrap()
+            .unwrap();
+        let (mut density, rgb) = query(&field, &rays, &t, &config).unwrap();
+        let all = composite_all(
+            &rays,
+            &t,
+            &mut density,
+            &rgb,
+            &mut rngs(),
+            &config,
+            0,
+            Some(&steps),
+            [0.0; 3],
+        )
+        .unwrap();
+        let (mut skipped, mut kept) = (0, 0);
+        for (r, (a, b)) in seen.iter().zip(&all).enumerate() {
+            assert_eq!(a.weights, b.weights);
+            assert_eq!((a.depth, a.opacity), (b.depth, b.opacity));
+            let bound: f64 = a
+                .weights
+                .iter()
+                .map(|&w| f64::from(w))
+                .filter(|w| w * before[r] < f64::from(COLOUR_MIN_WEIGHT))
+                .inspect(|_| skipped += 1)
+                .sum();
+            kept += a.weights.len();
+            for c in 0..3 {
+                let gap = f64::from((a.rgb[c] - b.rgb[c]).abs());
+                assert!(
+                    gap <= bound + 1e-6,
+                    "ray {r}: colour off by {gap}, bound {bound}"
+                );
+            }
+        }
+        assert!(
+            skipped > 0 && skipped < kept,
+            "{skipped} of {kept} samples skipped"
+        );
+    }
 }
