@@ -9,7 +9,9 @@
 //! The `fast` logs are compared within 1e-4 everywhere since issue 16: the hash grid's
 //! parameter gradient now sums every lane's samples in ray order in one pass, where the
 //! build before summed each lane's samples and then the lanes (the losses differ from the
-//! seventh significant digit).
+//! seventh significant digit). The checkpoints' metrics are compared to 1e-3 dB / 1e-5
+//! SSIM since issue 15's colour only where seen (inference leaves out the colour of samples
+//! that weigh under 1e-4 in their pixel).
 #![allow(clippy::unwrap_used)]
 
 use std::path::{Path, PathBuf};
@@ -128,14 +130,14 @@ fn checkpoints_of_the_build_before_the_move_load_and_render_its_numbers() {
         };
         let got = read(out.join("metrics.json"));
         let want = read(fixtures().join(name).join("metrics.json"));
-        for key in [
-            "mean_psnr",
-            "mean_ssim",
-            "steps",
-            "preset",
-            "occupancy_grid",
-        ] {
+        for key in ["steps", "preset", "occupancy_grid"] {
             assert_eq!(got[key], want[key], "{name}: {key}");
+        }
+        // The metrics to float rounding: colour only where seen (issue 15) leaves out the
+        // colour of samples that weigh under 1e-4 in their pixel.
+        for (key, tolerance) in [("mean_psnr", 1e-3), ("mean_ssim", 1e-5)] {
+            let (g, w) = (got[key].as_f64().unwrap(), want[key].as_f64().unwrap());
+            assert!((g - w).abs() <= tolerance, "{name}: {key} {g} against {w}");
         }
         // And training resumes from them.
         ok(&nerf(&[

@@ -47,4 +47,7 @@ pub use checkpoint::{
 pub use config::{Init, MlpConfig};
 pub use error::MlpError;
 pub use linalg::{Scalar, gemm_kernel, matmul, matmul_into, reshape_buffer};
-pub use mlp::{DensityAndFeatures, ForwardCache, InputGradients, LayerSpec, Mlp, MlpOutput};
+pub use mlp::{
+    DensityAndFeatures, DensityAndFeaturesView, ForwardCache, InputGradients, LayerSpec, Mlp,
+    MlpOutput,
+};

@@ -142,6 +142,10 @@ pub struct InputGradients<T> {
 /// (`N x` trunk width) for [`Mlp::forward_colour`].
 pub type DensityAndFeatures<T> = (Array1<T>, Array2<T>);
 
+/// [`Mlp::forward_density_into`]'s result: views of the density and the features in the
+/// caller's cache.
+pub type DensityAndFeaturesView<'c, T> = (ArrayView1<'c, T>, ArrayView2<'c, T>);
+
 /// A NeRF MLP (see [`MlpConfig`]) with its parameters.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Mlp<T> {
@@ -396,6 +400,23 @@ impl<T: Scalar> Mlp<T> {
         &self,
         position: &ArrayView2<'_, T>,
     ) -> Result<Option<DensityAndFeatures<T>>, MlpError> {
+        let mut cache = ForwardCache::default();
+        Ok(self
+            .forward_density_into(position, &mut cache)?
+            .map(|(d, f)| (d.to_owned(), f.to_owned())))
+    }
+
+    /// [`Mlp::forward_density`] into `cache`'s buffers, reused from call to call (nothing is
+    /// allocated once the largest batch has been seen): views of the density and the
+    /// features in `cache`.
+    ///
+    /// # Errors
+    /// As [`Mlp::forward_density`].
+    pub fn forward_density_into<'c>(
+        &self,
+        position: &ArrayView2<'_, T>,
+        cache: &'c mut ForwardCache<T>,
+    ) -> Result<Option<DensityAndFeaturesView<'c, T>>, MlpError> {
         let Heads::Split { alpha, .. } = self.heads else {
             return Ok(None);
         };
@@ -406,17 +427,16 @@ impl<T: Scalar> Mlp<T> {
                 position.dim(),
             ));
         }
-        let mut cache = ForwardCache::default();
-        let at = self.run_trunk(position, &mut cache, false)?;
-        let features = std::mem::replace(&mut cache.trunk[at], Array2::zeros((0, 0)));
-        let mut density = Array2::zeros((features.nrows(), 1));
+        let at = self.run_trunk(position, cache, false)?;
+        let n = position.nrows();
+        let density = ensure(&mut cache.joint, (n, 1));
         self.dense(
             alpha,
-            &features.view(),
+            &cache.trunk[at].view(),
             &mut density.view_mut(),
             self.config.density_activation,
         )?;
-        Ok(Some((density.column(0).to_owned(), features)))
+        Ok(Some((cache.joint.column(0), cache.trunk[at].view())))
     }
 
     /// The activated colour (`N x 3`) from trunk features of [`Mlp::forward_density`] and
@@ -430,6 +450,22 @@ impl<T: Scalar> Mlp<T> {
         features: &ArrayView2<'_, T>,
         direction: Option<&ArrayView2<'_, T>>,
     ) -> Result<Array2<T>, MlpError> {
+        let mut cache = ForwardCache::default();
+        self.forward_colour_into(features, direction, &mut cache)?;
+        Ok(cache.rgb)
+    }
+
+    /// [`Mlp::forward_colour`] into `cache`'s buffers (reused from call to call); the colour
+    /// is [`ForwardCache::rgb`].
+    ///
+    /// # Errors
+    /// As [`Mlp::forward_colour`].
+    pub fn forward_colour_into(
+        &self,
+        features: &ArrayView2<'_, T>,
+        direction: Option<&ArrayView2<'_, T>>,
+        cache: &mut ForwardCache<T>,
+    ) -> Result<(), MlpError> {
         let n = features.nrows();
         let c = &self.config;
         if !matches!(self.heads, Heads::Split { .. }) {
@@ -446,11 +482,33 @@ impl<T: Scalar> Mlp<T> {
                 features.dim(),
             ));
         }
-        let position = Array2::zeros((n, c.position_dim));
-        self.check_inputs(&position.view(), direction)?;
-        let mut cache = ForwardCache::default();
-        self.colour_branch(features, direction, &mut cache)?;
-        Ok(cache.rgb)
+        match (direction, c.uses_directions()) {
+            (Some(d), true) if d.dim() == (n, c.direction_dim) => {}
+            (None, false) => {}
+            (d, _) => {
+                return Err(shape_err(
+                    "direction input",
+                    (n, c.direction_dim),
+                    d.map_or((0, 0), |d| d.dim()),
+                ));
+            }
+        }
+        self.colour_branch(features, direction, cache)
+    }
+
+    /// Inference into `cache`'s buffers, reused from call to call (nothing is allocated once
+    /// the largest batch has been seen); the outputs are [`ForwardCache::rgb`] and
+    /// [`ForwardCache::density`].
+    ///
+    /// # Errors
+    /// As [`Mlp::forward`].
+    pub fn forward_into(
+        &self,
+        position: &ArrayView2<'_, T>,
+        direction: Option<&ArrayView2<'_, T>>,
+        cache: &mut ForwardCache<T>,
+    ) -> Result<(), MlpError> {
+        self.run(position, direction, cache, false)
     }
 
     /// The trunk into `cache.trunk`; returns the slot holding its output. With `keep`, every
@@ -557,7 +615,11 @@ impl<T: Scalar> Mlp<T> {
                 let done = self.colour_branch(&features.view(), direction, cache);
                 cache.trunk[at] = features;
                 done?;
-                cache.density = cache.joint.column(0).to_owned();
+                if cache.density.len() == n {
+                    cache.density.assign(&cache.joint.column(0));
+                } else {
+                    cache.density = cache.joint.column(0).to_owned();
+                }
             }
             Heads::Joint { output } => {
                 let features = cache.trunk[at].view();
@@ -572,9 +634,6 @@ impl<T: Scalar> Mlp<T> {
                     .column(3)
                     .mapv(|v| c.density_activation.apply(v));
             }
-        }
-        if !keep {
-            cache.trunk.clear();
         }
         Ok(())
     }

@@ -544,81 +544,151 @@ impl Marcher {
         far: f32,
         rng: Option<&mut ChaCha8Rng>,
     ) -> (Vec<f32>, Vec<f32>) {
-        let jitter = rng.map_or(0.5, |r| r.random::<f32>());
-        match self.contraction {
-            Some(c) => self.samples_contracted(&c, ray, near, far, jitter),
-            None => self.samples_in_box(ray, near, far, jitter),
-        }
+        let mut state = self.start(ray, near, far, rng);
+        let (mut t, mut dts) = (Vec::new(), Vec::new());
+        self.advance(ray, &mut state, usize::MAX, &mut t, &mut dts);
+        (t, dts)
     }
 
-    fn samples_in_box(&self, ray: &Ray, near: f32, far: f32, jitter: f32) -> (Vec<f32>, Vec<f32>) {
-        let norm = ray.direction_norm();
-        let dt = self.step / norm;
-        let Some((t0, t1)) = self.grid.aabb.ray_interval(ray) else {
-            return (Vec::new(), Vec::new());
-        };
-        let (start, end) = (t0.max(near), t1.min(far));
-        if !(start < end && dt > 0.0 && dt.is_finite()) {
-            return (Vec::new(), Vec::new());
-        }
-        let mut out = Vec::new();
-        let mut t = start + jitter * dt;
-        // Bounded even where `t += dt` no longer moves `t` (a far camera in f32); the margin
-        // covers the rounding of the running sum, so that ordinary rays stop at `end`.
-        let steps =
-            (1.125 * ((end - start) / dt).ceil() + 4.0).min(4.0 * MAX_STEPS_PER_DIAGONAL) as usize;
-        for _ in 0..steps {
-            if t >= end || out.len() >= self.max_samples {
-                break;
-            }
-            let p = ray.at(t);
-            if self.dense || self.grid.cell_of(p).is_some_and(|c| self.grid.occupied[c]) {
-                out.push(t);
-            }
-            t += dt;
-        }
-        let n = out.len();
-        (out, vec![dt; n])
-    }
-
-    fn samples_contracted(
+    /// The start of a march along `ray` that [`Marcher::advance`] continues a few samples
+    /// at a time (inference stops a ray once it is opaque, so planning all of it would be
+    /// wasted); together they give exactly [`Marcher::samples`].
+    pub fn start(
         &self,
-        c: &Contraction,
         ray: &Ray,
         near: f32,
         far: f32,
-        jitter: f32,
-    ) -> (Vec<f32>, Vec<f32>) {
+        rng: Option<&mut ChaCha8Rng>,
+    ) -> MarchState {
+        let jitter = rng.map_or(0.5, |r| r.random::<f32>());
+        let done = MarchState {
+            t: 0.0,
+            end: 0.0,
+            dt: 0.0,
+            steps_left: 0,
+            given: 0,
+        };
         let norm = ray.direction_norm();
-        if !(near < far && norm > 0.0 && norm.is_finite()) {
-            return (Vec::new(), Vec::new());
+        match self.contraction {
+            Some(c) => {
+                if !(near < far && norm > 0.0 && norm.is_finite()) {
+                    return done;
+                }
+                let t =
+                    near + jitter * self.contracted_step(&c, ray, near, c.stretch(ray.at(near)));
+                MarchState {
+                    t,
+                    end: far,
+                    dt: 0.0,
+                    steps_left: 4 * MAX_STEPS_PER_DIAGONAL as usize,
+                    given: 0,
+                }
+            }
+            None => {
+                let dt = self.step / norm;
+                let Some((t0, t1)) = self.grid.aabb.ray_interval(ray) else {
+                    return done;
+                };
+                let (start, end) = (t0.max(near), t1.min(far));
+                if !(start < end && dt > 0.0 && dt.is_finite()) {
+                    return done;
+                }
+                // Bounded even where `t += dt` no longer moves `t` (a far camera in f32); the
+                // margin covers the rounding of the running sum, so that ordinary rays stop
+                // at `end`.
+                let steps = (1.125 * ((end - start) / dt).ceil() + 4.0)
+                    .min(4.0 * MAX_STEPS_PER_DIAGONAL) as usize;
+                MarchState {
+                    t: start + jitter * dt,
+                    end,
+                    dt,
+                    steps_left: steps,
+                    given: 0,
+                }
+            }
         }
-        // One cell of the contracted cube, as a world length at the foreground's scale. A
-        // step is `max(step, cone x distance)` but at most a cell, in the foreground's
-        // measure; outside the foreground it stretches as the contraction squeezes, so that
-        // every cell of the shell gets as many samples as one of the foreground.
-        let cell = (4.0 / self.grid.resolution as f32 * c.min_half()).max(self.step);
-        let length =
-            |t: f32, stretch: f32| (self.cone * t * norm).clamp(self.step, cell) * stretch / norm;
-        let (mut t, mut out, mut dts) = (near, Vec::new(), Vec::new());
-        t += jitter * length(t, c.stretch(ray.at(t)));
-        for _ in 0..4 * MAX_STEPS_PER_DIAGONAL as usize {
-            if t >= far || t.is_nan() || out.len() >= self.max_samples {
+    }
+
+    /// Appends up to `limit` more samples of the march `state` to `t` and `dts` (as
+    /// [`Marcher::samples`] gives them). Nothing is appended once the march is over.
+    pub fn advance(
+        &self,
+        ray: &Ray,
+        state: &mut MarchState,
+        limit: usize,
+        t: &mut Vec<f32>,
+        dts: &mut Vec<f32>,
+    ) {
+        let mut added = 0;
+        while state.steps_left > 0 && added < limit {
+            state.steps_left -= 1;
+            if state.t >= state.end || state.t.is_nan() || state.given >= self.max_samples {
+                state.steps_left = 0;
                 break;
             }
-            let (q, stretch) = c.contract_and_stretch(ray.at(t));
-            let dt = length(t, stretch);
-            if self.dense || self.grid.cell_of(q).is_some_and(|i| self.grid.occupied[i]) {
-                out.push(t);
+            let (occupied, dt) = match &self.contraction {
+                Some(c) => {
+                    let (q, stretch) = c.contract_and_stretch(ray.at(state.t));
+                    let dt = self.contracted_step(c, ray, state.t, stretch);
+                    (
+                        self.grid.cell_of(q).is_some_and(|i| self.grid.occupied[i]),
+                        dt,
+                    )
+                }
+                None => {
+                    let p = ray.at(state.t);
+                    (
+                        self.grid.cell_of(p).is_some_and(|c| self.grid.occupied[c]),
+                        state.dt,
+                    )
+                }
+            };
+            if self.dense || occupied {
+                t.push(state.t);
                 dts.push(dt);
+                state.given += 1;
+                added += 1;
             }
-            let next = t + dt;
-            if next <= t {
+            let next = state.t + dt;
+            if self.contraction.is_some() && next <= state.t {
+                state.steps_left = 0;
                 break;
             }
-            t = next;
+            state.t = next;
         }
-        (out, dts)
+    }
+
+    /// An unbounded march's step at depth `t` where the contraction stretches by `stretch`:
+    /// one cell of the contracted cube, as a world length at the foreground's scale. A step
+    /// is `max(step, cone x distance)` but at most a cell, in the foreground's measure;
+    /// outside the foreground it stretches as the contraction squeezes, so that every cell
+    /// of the shell gets as many samples as one of the foreground.
+    fn contracted_step(&self, c: &Contraction, ray: &Ray, t: f32, stretch: f32) -> f32 {
+        let norm = ray.direction_norm();
+        let cell = (4.0 / self.grid.resolution as f32 * c.min_half()).max(self.step);
+        (self.cone * t * norm).clamp(self.step, cell) * stretch / norm
+    }
+}
+
+/// Where a ray's march stands ([`Marcher::start`], [`Marcher::advance`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MarchState {
+    /// The next depth to test.
+    t: f32,
+    /// Where the march ends.
+    end: f32,
+    /// The step inside a box (unbounded steps grow with depth).
+    dt: f32,
+    /// Steps it may still take.
+    steps_left: usize,
+    /// Samples it has given.
+    given: usize,
+}
+
+impl MarchState {
+    /// Whether the march is over (no more samples will come).
+    pub fn done(&self) -> bool {
+        self.steps_left == 0
     }
 }
 
@@ -784,6 +854,50 @@ mod tests {
         // Consecutive samples are spaced by their intervals: no gap, no overlap.
         for i in 1..t.len() {
             assert!((t[i] - t[i - 1] - dt[i - 1]).abs() <= 1e-3 * t[i], "{i}");
+        }
+    }
+
+    /// Marching a few samples at a time (inference) gives exactly the samples of one whole
+    /// march, in a box and in contracted space, with a partly occupied grid.
+    #[test]
+    fn marching_in_rounds_equals_one_march() {
+        let fg = Aabb::new([-1.0; 3], [1.0; 3]).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let mut half = |aabb: Aabb| {
+            let mut grid = OccupancyGrid::new(aabb, 8, 1.0).unwrap();
+            let pts = grid.sample_points(&mut rng);
+            let dens: Vec<f32> = pts
+                .iter()
+                .map(|p| if p[0] + p[1] > 0.0 { 5.0 } else { 0.0 })
+                .collect();
+            grid.update(&dens, 0.95).unwrap();
+            grid
+        };
+        let boxed = Marcher::new(half(fg), 0.01, 300).unwrap();
+        let contracted =
+            Marcher::contracted(half(CONTRACTED_CUBE), Contraction::new(fg), 0.01, 0.02, 300)
+                .unwrap();
+        for m in [&boxed, &contracted] {
+            let mut sampled = 0;
+            for i in 0..20 {
+                let a = f32::from(i as u8) * 0.3;
+                let ray = Ray {
+                    origin: [3.0 * a.cos(), 3.0 * a.sin(), 0.3],
+                    direction: [-a.cos() + 0.1, -a.sin(), -0.05],
+                };
+                let whole = m.samples(&ray, 0.1, 50.0, None);
+                let mut state = m.start(&ray, 0.1, 50.0, None);
+                let (mut t, mut dt) = (Vec::new(), Vec::new());
+                while !state.done() {
+                    m.advance(&ray, &mut state, 7, &mut t, &mut dt);
+                }
+                assert_eq!((t, dt), whole, "ray {i}");
+                sampled += usize::from(whole.0.len() > 7);
+            }
+            assert!(
+                sampled >= 10,
+                "only {sampled} of 20 rays take more than one round"
+            );
         }
     }
 }

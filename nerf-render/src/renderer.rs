@@ -1,14 +1,14 @@
 //! Rendering batches of rays through a coarse and an optional fine network, in parallel over
 //! chunks of rays (rayon), each chunk one batched network call per pass.
 
-use ndarray::Array2;
+use ndarray::{Array2, ArrayView2};
 use nerf_encoding::Encoding;
-use nerf_mlp::Mlp;
+use nerf_mlp::{ForwardCache, Mlp, reshape_buffer};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 use crate::composite::{Composite, DensityActivation, RaySamples, composite};
-use crate::occupancy::Marcher;
+use crate::occupancy::{MarchState, Marcher};
 use crate::sampling::{Spacing, add_raw_noise, hierarchical, plan_samples, ray_rng};
 use crate::{Ray, RenderError};
 use std::sync::Arc;
@@ -310,12 +310,54 @@ fn composite_seen(
     config: &RenderConfig,
     first_ray: usize,
 ) -> Result<Option<Vec<Composite>>, RenderError> {
+    MARCH_BUFFERS.with(|b| {
+        let b = &mut *b.borrow_mut();
+        composite_seen_in(field, round, rngs, config, first_ray, b)
+    })
+}
+
+/// A thread's buffers for [`composite_seen`], kept from round to round (a round has at most
+/// `chunk_rays x MARCH_ROUND` samples), so that inference allocates and zeroes nothing once
+/// the largest round has been seen.
+#[derive(Default)]
+struct MarchBuffers {
+    points: Array2<f32>,
+    dirs: Array2<f32>,
+    encoded: Array2<f32>,
+    seen_dirs: Array2<f32>,
+    seen_features: Array2<f32>,
+    seen_encoded_dirs: Array2<f32>,
+    density: ForwardCache<f32>,
+    colour: ForwardCache<f32>,
+}
+
+thread_local! {
+    static MARCH_BUFFERS: std::cell::RefCell<MarchBuffers> = std::cell::RefCell::default();
+}
+
+fn composite_seen_in(
+    field: &Field<'_>,
+    round: &Round<'_>,
+    rngs: &mut [ChaCha8Rng],
+    config: &RenderConfig,
+    first_ray: usize,
+    b: &mut MarchBuffers,
+) -> Result<Option<Vec<Composite>>, RenderError> {
     let total: usize = round.t.iter().map(Vec::len).sum();
-    let mut points = Array2::<f32>::zeros((total, 3));
-    let mut dirs = Array2::<f32>::zeros((total, 3));
-    fill_samples(round.rays, round.t, &mut points, &mut dirs, config);
-    let encoded = field.position_encoding.encode(&points.view())?;
-    let Some((density, features)) = field.mlp.forward_density(&encoded.view())? else {
+    let points = reshape_buffer(&mut b.points, (total, 3));
+    let dirs = reshape_buffer(&mut b.dirs, (total, 3));
+    fill_samples(round.rays, round.t, points, dirs, config);
+    let encoded = reshape_buffer(
+        &mut b.encoded,
+        (total, field.position_encoding.output_dim()),
+    );
+    field
+        .position_encoding
+        .encode_into(&b.points.view(), &mut encoded.view_mut())?;
+    let Some((density, features)) = field
+        .mlp
+        .forward_density_into(&b.encoded.view(), &mut b.density)?
+    else {
         return Ok(None);
     };
     let mut density = density.to_vec();
@@ -349,20 +391,33 @@ fn composite_seen(
     if rows.is_empty() {
         return Ok(Some(parts));
     }
-    let features = features.select(ndarray::Axis(0), &rows);
-    let rgb = match field.direction_encoding {
-        Some(enc) => {
-            let dirs = dirs.select(ndarray::Axis(0), &rows);
-            let mut d = Array2::zeros((rows.len(), field.direction_dim()));
-            encode_directions(field, enc, &dirs, &seen_t, 0, &mut d)?;
-            field
-                .mlp
-                .forward_colour(&features.view(), Some(&d.view()))?
+    let gather = |from: &ArrayView2<'_, f32>, to: &mut Array2<f32>| {
+        let to = reshape_buffer(to, (rows.len(), from.ncols()));
+        for (mut dst, &row) in to.rows_mut().into_iter().zip(&rows) {
+            dst.assign(&from.row(row));
         }
-        None => field.mlp.forward_colour(&features.view(), None)?,
     };
+    gather(&features, &mut b.seen_features);
+    match field.direction_encoding {
+        Some(enc) => {
+            gather(&b.dirs.view(), &mut b.seen_dirs);
+            let d = reshape_buffer(
+                &mut b.seen_encoded_dirs,
+                (rows.len(), field.direction_dim()),
+            );
+            encode_directions(field, enc, &b.seen_dirs, &seen_t, 0, d)?;
+            field.mlp.forward_colour_into(
+                &b.seen_features.view(),
+                Some(&b.seen_encoded_dirs.view()),
+                &mut b.colour,
+            )?;
+        }
+        None => field
+            .mlp
+            .forward_colour_into(&b.seen_features.view(), None, &mut b.colour)?,
+    }
     let mut sums = vec![[0.0_f64; 3]; parts.len()];
-    for (&(r, i), c) in seen.iter().zip(rgb.rows()) {
+    for (&(r, i), c) in seen.iter().zip(b.colour.rgb().rows()) {
         let w = f64::from(parts[r].weights[i]);
         for (acc, &v) in sums[r].iter_mut().zip(c) {
             *acc += w * f64::from(v);
@@ -425,41 +480,58 @@ fn render_chunk_marched(
     let mut rngs: Vec<ChaCha8Rng> = (0..rays.len())
         .map(|i| ray_rng(seed, (first_ray + i) as u64))
         .collect();
-    let plan = plan_samples(config, rays, &mut rngs);
-    let planned_steps = plan.steps.unwrap_or_default();
     let n = rays.len();
     let mut rgb = vec![[0.0_f64; 3]; n];
     let mut depth = vec![0.0_f64; n];
     let mut transmittance = vec![1.0_f64; n];
     let mut weights: Vec<Vec<f32>> = vec![Vec::new(); n];
-    let mut next = vec![0usize; n];
     let stop = if config.perturb || marcher.dense() {
         0.0
     } else {
         f64::from(EARLY_STOP_TRANSMITTANCE)
     };
+    // Inference marches each ray a round at a time (it stops once the ray is opaque);
+    // training plans every sample up front (the same samples either way).
+    let lazy = stop > 0.0;
+    let plan = (!lazy).then(|| plan_samples(config, rays, &mut rngs));
+    let mut states: Vec<MarchState> = if lazy {
+        rays.iter()
+            .map(|ray| marcher.start(ray, config.near, config.far, None))
+            .collect()
+    } else {
+        Vec::new()
+    };
+    let mut next = vec![0usize; n];
     loop {
-        let alive: Vec<usize> = (0..n)
-            .filter(|&r| {
-                next[r] < plan.t[r].len() && transmittance[r] >= stop.max(f64::MIN_POSITIVE)
-            })
-            .collect();
+        let (mut alive, mut seg_t, mut steps) = (Vec::new(), Vec::new(), Vec::new());
+        for r in 0..n {
+            if transmittance[r] < stop.max(f64::MIN_POSITIVE) {
+                continue;
+            }
+            let (ts, dts) = match &plan {
+                Some(plan) => {
+                    let ts = &plan.t[r];
+                    let end = (next[r] + MARCH_ROUND).min(ts.len());
+                    let planned = plan.steps.as_ref().map_or(&[][..], |s| &s[r][..]);
+                    (ts[next[r]..end].to_vec(), planned[next[r]..end].to_vec())
+                }
+                None => {
+                    let (mut ts, mut dts) = (Vec::new(), Vec::new());
+                    marcher.advance(&rays[r], &mut states[r], MARCH_ROUND, &mut ts, &mut dts);
+                    (ts, dts)
+                }
+            };
+            if ts.is_empty() {
+                continue;
+            }
+            alive.push(r);
+            seg_t.push(ts);
+            steps.push(dts);
+        }
         if alive.is_empty() {
             break;
         }
         let seg_rays: Vec<Ray> = alive.iter().map(|&r| rays[r]).collect();
-        let seg_t: Vec<Vec<f32>> = alive
-            .iter()
-            .map(|&r| {
-                let ts = &plan.t[r];
-                ts[next[r]..(next[r] + MARCH_ROUND).min(ts.len())].to_vec()
-            })
-            .collect();
-        let steps: Vec<Vec<f32>> = alive
-            .iter()
-            .zip(&seg_t)
-            .map(|(&r, ts)| planned_steps[r][next[r]..next[r] + ts.len()].to_vec())
-            .collect();
         let mut seg_rngs: Vec<ChaCha8Rng> = alive.iter().map(|&r| rngs[r].clone()).collect();
         let seen = if stop > 0.0 {
             let before: Vec<f64> = alive.iter().map(|&r| transmittance[r]).collect();
