@@ -45,8 +45,8 @@ pub use occupancy::{
 };
 pub use rays::{PIXEL_CENTRE, PIXEL_CORNER, Ray, camera_rays, pixel_ray};
 pub use renderer::{
-    Appearance, AppearanceRows, EARLY_STOP_TRANSMITTANCE, Field, RenderConfig, RenderedRay,
-    render_rays,
+    Appearance, AppearanceRows, COLOUR_MIN_WEIGHT, EARLY_STOP_TRANSMITTANCE, Field, RenderConfig,
+    RenderedRay, render_rays,
 };
 pub use sampling::{
     PlannedSamples, Spacing, add_raw_noise, hierarchical, merge_sorted, plan_samples, ray_rng,

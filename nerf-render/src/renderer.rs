@@ -310,9 +310,17 @@ fn composite_seen(
     config: &RenderConfig,
     first_ray: usize,
 ) -> Result<Option<Vec<Composite>>, RenderError> {
-    MARCH_BUFFERS.with(|b| {
-        let b = &mut *b.borrow_mut();
-        composite_seen_in(field, round, rngs, config, first_ray, b)
+    MARCH_BUFFERS.with(|b| match b.try_borrow_mut() {
+        Ok(mut b) => composite_seen_in(field, round, rngs, config, first_ray, &mut b),
+        // Re-entered on this thread (a parallel call nested inside): buffers of its own.
+        Err(_) => composite_seen_in(
+            field,
+            round,
+            rngs,
+            config,
+            first_ray,
+            &mut MarchBuffers::default(),
+        ),
     })
 }
 
