@@ -422,16 +422,83 @@ fn encode_level<T: Float>(
     out: &mut [T],
     width: usize,
 ) {
-    for (u, row) in units.iter().zip(out.chunks_exact_mut(width)) {
-        let (idx, w) = HashGrid::<T>::corner_weights(level, u);
-        let mut acc = [T::zero(); MAX_FEATURES];
-        for k in 0..8 {
-            let entry = &params[idx[k] * f..idx[k] * f + f];
-            for (a, &p) in acc[..f].iter_mut().zip(entry) {
-                *a = *a + w[k] * p;
+    let mut idx = [[0u32; BLOCK]; 8];
+    let mut w = [[T::zero(); BLOCK]; 8];
+    for (block, rows) in units.chunks(BLOCK).zip(out.chunks_mut(BLOCK * width)) {
+        block_corners(level, block, &mut idx, &mut w);
+        for (j, row) in rows.chunks_exact_mut(width).enumerate() {
+            let mut acc = [T::zero(); MAX_FEATURES];
+            for k in 0..8 {
+                let at = idx[k][j] as usize * f;
+                for (a, &p) in acc[..f].iter_mut().zip(&params[at..at + f]) {
+                    *a = *a + w[k][j] * p;
+                }
+            }
+            row[l * f..(l + 1) * f].copy_from_slice(&acc[..f]);
+        }
+    }
+}
+
+/// Points per block of the level passes: their corners and weights are computed together
+/// (loops the compiler vectorises), then their table entries gathered.
+const BLOCK: usize = 16;
+
+/// The corner indices (`idx[k][j]`, corner `k` of point `j`) and trilinear weights of a
+/// block of at most [`BLOCK`] points at one level: the arithmetic of
+/// [`HashGrid::corner_weights`], operation for operation, so both give the same bits.
+#[inline(always)]
+fn block_corners<T: Float>(
+    level: &Level,
+    units: &[[f64; 3]],
+    idx: &mut [[u32; BLOCK]; 8],
+    w: &mut [[T; BLOCK]; 8],
+) {
+    let n = level.resolution;
+    let m = units.len().min(BLOCK);
+    let mut cell = [[0u32; BLOCK]; 3];
+    let mut frac = [[T::zero(); BLOCK]; 3];
+    for i in 0..3 {
+        for j in 0..m {
+            let pos = units[j][i] * f64::from(n);
+            let c = (pos as u32).min(n.saturating_sub(1));
+            cell[i][j] = c;
+            frac[i][j] = T::from(pos - f64::from(c)).unwrap_or_else(T::zero);
+        }
+    }
+    if level.dense {
+        // Dense levels hold at most 2^26 entries, so their indices fit in u32.
+        let side = n + 1;
+        for j in 0..m {
+            let base = cell[0][j] + side * (cell[1][j] + side * cell[2][j]);
+            for (k, corner) in idx.iter_mut().enumerate() {
+                corner[j] = base
+                    + (k as u32 & 1)
+                    + ((k as u32 >> 1) & 1) * side
+                    + (k as u32 >> 2) * side * side;
             }
         }
-        row[l * f..(l + 1) * f].copy_from_slice(&acc[..f]);
+    } else {
+        let mask = (level.size - 1) as u32;
+        for j in 0..m {
+            let h = |i: usize, up: u32| (cell[i][j] + up).wrapping_mul(HASH_PRIMES[i]);
+            for (k, corner) in idx.iter_mut().enumerate() {
+                let k = k as u32;
+                corner[j] = (h(0, k & 1) ^ h(1, (k >> 1) & 1) ^ h(2, k >> 2)) & mask;
+            }
+        }
+    }
+    let one = T::one();
+    for j in 0..m {
+        let (x1, y1, z1) = (frac[0][j], frac[1][j], frac[2][j]);
+        let (x0, y0, z0) = (one - x1, one - y1, one - z1);
+        w[0][j] = x0 * y0 * z0;
+        w[1][j] = x1 * y0 * z0;
+        w[2][j] = x0 * y1 * z0;
+        w[3][j] = x1 * y1 * z0;
+        w[4][j] = x0 * y0 * z1;
+        w[5][j] = x1 * y0 * z1;
+        w[6][j] = x0 * y1 * z1;
+        w[7][j] = x1 * y1 * z1;
     }
 }
 
@@ -448,16 +515,20 @@ fn scatter_level<T: Float>(
     width: usize,
     table: &mut [T],
 ) {
-    for (u, row) in units.iter().zip(g.chunks_exact(width)) {
-        let gl = &row[l * f..(l + 1) * f];
-        if gl.iter().all(|&v| v == T::zero()) {
-            continue;
-        }
-        let (idx, w) = HashGrid::<T>::corner_weights(level, u);
-        for k in 0..8 {
-            let entry = &mut table[idx[k] * f..idx[k] * f + f];
-            for (slot, &gj) in entry.iter_mut().zip(gl) {
-                *slot = *slot + w[k] * gj;
+    let mut idx = [[0u32; BLOCK]; 8];
+    let mut w = [[T::zero(); BLOCK]; 8];
+    for (block, rows) in units.chunks(BLOCK).zip(g.chunks(BLOCK * width)) {
+        block_corners(level, block, &mut idx, &mut w);
+        for (j, row) in rows.chunks_exact(width).enumerate() {
+            let gl = &row[l * f..(l + 1) * f];
+            if gl.iter().all(|&v| v == T::zero()) {
+                continue;
+            }
+            for k in 0..8 {
+                let at = idx[k][j] as usize * f;
+                for (slot, &gj) in table[at..at + f].iter_mut().zip(gl) {
+                    *slot = *slot + w[k][j] * gj;
+                }
             }
         }
     }

@@ -287,14 +287,29 @@ impl<T: Scalar> Mlp<T> {
         position: &ArrayView2<'_, T>,
         direction: Option<&ArrayView2<'_, T>>,
     ) -> Result<(), MlpError> {
-        let n = position.nrows();
+        self.check_position(position)?;
+        self.check_direction(position.nrows(), direction)
+    }
+
+    /// The position input's width.
+    fn check_position(&self, position: &ArrayView2<'_, T>) -> Result<(), MlpError> {
         if position.ncols() != self.config.position_dim {
             return Err(shape_err(
                 "position input",
-                (n, self.config.position_dim),
+                (position.nrows(), self.config.position_dim),
                 position.dim(),
             ));
         }
+        Ok(())
+    }
+
+    /// The direction input of `n` rows: given, of the config's width, exactly when the
+    /// network uses view directions.
+    fn check_direction(
+        &self,
+        n: usize,
+        direction: Option<&ArrayView2<'_, T>>,
+    ) -> Result<(), MlpError> {
         match (direction, self.config.uses_directions()) {
             (Some(d), true) if d.dim() == (n, self.config.direction_dim) => Ok(()),
             (Some(d), true) => Err(shape_err(
@@ -420,13 +435,7 @@ impl<T: Scalar> Mlp<T> {
         let Heads::Split { alpha, .. } = self.heads else {
             return Ok(None);
         };
-        if position.ncols() != self.config.position_dim {
-            return Err(shape_err(
-                "position input",
-                (position.nrows(), self.config.position_dim),
-                position.dim(),
-            ));
-        }
+        self.check_position(position)?;
         let at = self.run_trunk(position, cache, false)?;
         let n = position.nrows();
         let density = ensure(&mut cache.joint, (n, 1));
@@ -482,17 +491,7 @@ impl<T: Scalar> Mlp<T> {
                 features.dim(),
             ));
         }
-        match (direction, c.uses_directions()) {
-            (Some(d), true) if d.dim() == (n, c.direction_dim) => {}
-            (None, false) => {}
-            (d, _) => {
-                return Err(shape_err(
-                    "direction input",
-                    (n, c.direction_dim),
-                    d.map_or((0, 0), |d| d.dim()),
-                ));
-            }
-        }
+        self.check_direction(n, direction)?;
         self.colour_branch(features, direction, cache)
     }
 

@@ -337,6 +337,12 @@ struct MarchBuffers {
     seen_encoded_dirs: Array2<f32>,
     density: ForwardCache<f32>,
     colour: ForwardCache<f32>,
+    /// The round's raw densities (noise is added in place) and its black colours.
+    raw: Vec<f32>,
+    black: Vec<[f32; 3]>,
+    /// The seen samples: (ray, sample), and their rows among the round's samples.
+    seen: Vec<(usize, usize)>,
+    rows: Vec<usize>,
 }
 
 thread_local! {
@@ -368,13 +374,14 @@ fn composite_seen_in(
     else {
         return Ok(None);
     };
-    let mut density = density.to_vec();
-    let black = vec![[0.0_f32; 3]; total];
+    b.raw.clear();
+    b.raw.extend(density.iter());
+    b.black.resize(total, [0.0; 3]);
     let mut parts = composite_all(
         round.rays,
         round.t,
-        &mut density,
-        &black,
+        &mut b.raw,
+        &b.black[..total],
         rngs,
         config,
         first_ray,
@@ -382,8 +389,9 @@ fn composite_seen_in(
         [0.0; 3],
     )?;
     // The seen samples: (ray, sample) and their row among the round's samples.
-    let mut seen: Vec<(usize, usize)> = Vec::new();
-    let mut rows: Vec<usize> = Vec::new();
+    let (seen, rows) = (&mut b.seen, &mut b.rows);
+    seen.clear();
+    rows.clear();
     let mut seen_t: Vec<Vec<f32>> = vec![Vec::new(); parts.len()];
     let mut offset = 0;
     for (r, part) in parts.iter().enumerate() {
@@ -401,7 +409,7 @@ fn composite_seen_in(
     }
     let gather = |from: &ArrayView2<'_, f32>, to: &mut Array2<f32>| {
         let to = reshape_buffer(to, (rows.len(), from.ncols()));
-        for (mut dst, &row) in to.rows_mut().into_iter().zip(&rows) {
+        for (mut dst, &row) in to.rows_mut().into_iter().zip(rows.iter()) {
             dst.assign(&from.row(row));
         }
     };
@@ -578,7 +586,9 @@ fn render_chunk_marched(
             depth[r] += t_prev * f64::from(part.depth);
             weights[r].extend(part.weights.iter().map(|w| (f64::from(*w) * t_prev) as f32));
             transmittance[r] = t_prev * (1.0 - f64::from(part.opacity)).max(0.0);
-            next[r] += ts.len();
+            if plan.is_some() {
+                next[r] += ts.len();
+            }
             rngs[r] = rng;
         }
     }
