@@ -10,6 +10,7 @@
 # ../shared/data/lego is absent). For a `train` command the training seconds come from the
 # run's log.csv (steps only, no loading or evaluation), and training rays per second are
 # `steps x rays_per_step / seconds`; for any command the wall-clock seconds are reported too.
+# OLD_BIN=PATH uses that binary (built earlier from OLD_REV) instead of building OLD_REV.
 # Noise: the machine has 2 cores and other processes; check `uptime` first, and prefer
 # ratios of medians from one run of this script over absolute figures from different runs.
 source "$(dirname "$0")/common.sh"
@@ -17,7 +18,7 @@ ensure_packages "${BUILD_PACKAGES[@]}" "${PLOT_PACKAGES[@]}"
 ensure_rust
 
 if [ $# -lt 1 ] || [ "$1" = "-h" ] || [ "$1" = "--help" ]; then
-    sed -n '2,14p' "$0" | sed 's/^# \{0,1\}//'
+    sed -n '2,15p' "$0" | sed 's/^# \{0,1\}//'
     exit 2
 fi
 old_rev="$1"
@@ -52,11 +53,20 @@ if [ $# -eq 0 ]; then
     fi
 fi
 
-echo "building $old_rev ($old_sha) in a worktree and this tree, release..." >&2
-git worktree add --detach --quiet "$work/old" "$old_sha"
-(cd "$work/old" && cargo build --release --quiet -p nerf-cli)
+if [ -n "${OLD_BIN:-}" ]; then
+    [ -x "$OLD_BIN" ] || {
+        echo "error: OLD_BIN=$OLD_BIN is not an executable file" >&2
+        exit 1
+    }
+    echo "using $OLD_BIN for $old_rev ($old_sha); building this tree, release..." >&2
+    old_bin="$OLD_BIN"
+else
+    echo "building $old_rev ($old_sha) in a worktree and this tree, release..." >&2
+    git worktree add --detach --quiet "$work/old" "$old_sha"
+    (cd "$work/old" && cargo build --release --quiet -p nerf-cli)
+    old_bin="$work/old/target/release/nerf"
+fi
 cargo build --release --quiet -p nerf-cli
-old_bin="$work/old/target/release/nerf"
 new_bin="$(pwd)/target/release/nerf"
 if [ "${need_scene:-0}" = 1 ]; then
     "$new_bin" scene --out "$work/scene" >/dev/null

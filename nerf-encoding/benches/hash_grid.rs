@@ -1,7 +1,8 @@
 //! The hash grid's encode and parameter backward on samples laid out as a training chunk
 //! sees them (rays in random directions through the box, samples in order along each), for
 //! the `fast` preset's grid (16 levels x 2 features, 2^17 entries, resolutions 16 to 512),
-//! today's level-major passes next to the point-major ones they replaced, in one run.
+//! today's level-major passes (SIMD where the CPU has AVX-512, and the portable ones) next
+//! to the point-major ones they replaced, in one run.
 //! Throughput is in samples.
 //!
 //! Run: `cargo bench -p nerf-encoding --bench hash_grid`.
@@ -40,6 +41,8 @@ fn bench(c: &mut Criterion) {
         ..HashGridConfig::default()
     };
     let grid = HashGrid::<f32>::new(config, 0).unwrap();
+    let mut portable = grid.clone();
+    portable.set_simd(false);
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     for (rays, per_ray) in [(256, 20), (2048, 20)] {
         let x = samples(rays, per_ray, &mut rng);
@@ -62,6 +65,22 @@ fn bench(c: &mut Criterion) {
             b.iter(|| {
                 grid.encode_into(&x.view(), &mut out.view_mut()).unwrap();
                 black_box(&out);
+            });
+        });
+        group.bench_function("encode/level_major_portable", |b| {
+            b.iter(|| {
+                portable
+                    .encode_into(&x.view(), &mut out.view_mut())
+                    .unwrap();
+                black_box(&out);
+            });
+        });
+        group.bench_function("backward/level_major_portable", |b| {
+            b.iter(|| {
+                portable
+                    .backward_params(&x.view(), &d_out.view(), &mut d_params)
+                    .unwrap();
+                black_box(&d_params);
             });
         });
         group.bench_function("backward/point_major", |b| {

@@ -18,6 +18,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::{Encoding, EncodingError, Float};
 
+mod simd;
+
 /// The primes of instant-ngp's spatial hash.
 pub const HASH_PRIMES: [u32; 3] = [1, 2_654_435_761, 805_459_861];
 
@@ -69,11 +71,21 @@ struct Level {
 }
 
 /// The trainable hash encoding of 3-D positions.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct HashGrid<T> {
     config: HashGridConfig,
     levels: Vec<Level>,
     params: Vec<T>,
+    /// Whether the level passes take the SIMD kernels (`f32`, two features, a CPU with
+    /// AVX-512); [`HashGrid::set_simd`] turns them off, for tests and benchmarks.
+    simd: bool,
+}
+
+/// Equal shape and parameters (whichever level passes each uses).
+impl<T: PartialEq> PartialEq for HashGrid<T> {
+    fn eq(&self, other: &Self) -> bool {
+        self.config == other.config && self.levels == other.levels && self.params == other.params
+    }
 }
 
 /// Up to this many levels (the per-point scratch lives on the stack).
@@ -155,7 +167,16 @@ impl<T: Float> HashGrid<T> {
             config,
             levels,
             params,
+            simd: simd::available(),
         })
+    }
+
+    /// Chooses the SIMD level passes (where the CPU has them, for an `f32` grid of two
+    /// features) or the portable ones; both give the same bits. Returns whether the SIMD
+    /// passes are in use.
+    pub fn set_simd(&mut self, on: bool) -> bool {
+        self.simd = on && simd::available();
+        self.simd
     }
 
     /// The configuration.
@@ -324,6 +345,13 @@ impl<T: Float> HashGrid<T> {
         for (l, level) in self.levels.iter().enumerate() {
             let params =
                 &self.params[level.offset..level.offset + level.size * self.config.features];
+            if self.config.features == 2
+                && self.simd
+                && let (Some(params), Some(out)) = (T::as_f32(params), T::as_f32_mut(out))
+            {
+                simd::encode_level_f2(level, l, units, params, out, width);
+                continue;
+            }
             match self.config.features {
                 2 => encode_level(2, level, l, units, params, out, width),
                 4 => encode_level(4, level, l, units, params, out, width),
@@ -669,6 +697,13 @@ impl<T: Float> Encoding<T> for HashGrid<T> {
             let level = &self.levels[l];
             let start = level.offset - span.start;
             let table = &mut d_parts[start..start + level.size * f];
+            if f == 2
+                && self.simd
+                && let (Some(g), Some(table)) = (T::as_f32(g), T::as_f32_mut(table))
+            {
+                simd::scatter_level_f2(l, level, &units, g, width, table);
+                continue;
+            }
             match f {
                 2 => scatter_level(2, l, level, &units, g, width, table),
                 4 => scatter_level(4, l, level, &units, g, width, table),
@@ -806,7 +841,8 @@ mod tests {
     /// and a transposed (non-contiguous) output gradient.
     #[test]
     fn level_major_is_bit_identical_to_point_major() {
-        for features in [1, 2, 4, 3] {
+        // Two features in f32 take the SIMD passes where the CPU has them: both ways here.
+        for (features, simd) in [(1, true), (2, true), (2, false), (4, true), (3, true)] {
             let mut g = HashGrid::<f32>::new(
                 HashGridConfig {
                     levels: 6,
@@ -820,6 +856,8 @@ mod tests {
                 11,
             )
             .unwrap();
+            let uses_simd = g.set_simd(simd);
+            assert_eq!(uses_simd, simd && simd::available());
             let mut rng = ChaCha8Rng::seed_from_u64(features as u64);
             for p in g.params_mut() {
                 *p = rng.random_range(-1.0..1.0);
@@ -832,7 +870,7 @@ mod tests {
             let mut b = Array2::zeros((n, width));
             g.encode_into(&x.view(), &mut a.view_mut()).unwrap();
             g.encode_point_major(&x.view(), &mut b.view_mut()).unwrap();
-            assert_eq!(a, b, "{features} features: outputs");
+            assert_eq!(a, b, "{features} features (SIMD {uses_simd}): outputs");
             let mut d = Array2::from_shape_fn((width, n), |_| rng.random_range(-1.0f32..1.0));
             d.column_mut(3).fill(0.0);
             let d = d.t();
@@ -844,7 +882,7 @@ mod tests {
             assert!(da.iter().any(|&v| v != 0.0));
             assert!(
                 da.iter().zip(&db).all(|(p, q)| p.to_bits() == q.to_bits()),
-                "{features} features: gradients"
+                "{features} features (SIMD {uses_simd}): gradients"
             );
             // Levels 0..2 and 2..6 as two parts give the same gradient; bad parts are errors.
             let parts = g.param_parts();

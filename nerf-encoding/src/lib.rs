@@ -40,9 +40,28 @@ pub use spherical::SphericalHarmonics;
 use ndarray::{Array2, ArrayView2, ArrayViewMut2};
 
 /// The floating-point types encodings run in (`f32`, `f64`).
-pub trait Float: num_traits::Float + Send + Sync + std::fmt::Debug + 'static {}
-impl Float for f32 {}
-impl Float for f64 {}
+pub trait Float: num_traits::Float + Send + Sync + std::fmt::Debug + 'static {
+    /// The slice as `f32`, when `Self` is `f32` (for the SIMD paths, which run in `f32`).
+    fn as_f32(values: &[Self]) -> Option<&[f32]>;
+    /// [`Float::as_f32`] of a writable slice.
+    fn as_f32_mut(values: &mut [Self]) -> Option<&mut [f32]>;
+}
+impl Float for f32 {
+    fn as_f32(values: &[Self]) -> Option<&[f32]> {
+        Some(values)
+    }
+    fn as_f32_mut(values: &mut [Self]) -> Option<&mut [f32]> {
+        Some(values)
+    }
+}
+impl Float for f64 {
+    fn as_f32(_: &[Self]) -> Option<&[f32]> {
+        None
+    }
+    fn as_f32_mut(_: &mut [Self]) -> Option<&mut [f32]> {
+        None
+    }
+}
 
 /// An encoding of network inputs: a fixed function or one with trainable parameters.
 pub trait Encoding<T: Float>: Send + Sync {
