@@ -547,16 +547,32 @@ fn scatter_level<T: Float>(
     let mut w = [[T::zero(); BLOCK]; 8];
     for (block, rows) in units.chunks(BLOCK).zip(g.chunks(BLOCK * width)) {
         block_corners(level, block, &mut idx, &mut w);
-        for (j, row) in rows.chunks_exact(width).enumerate() {
-            let gl = &row[l * f..(l + 1) * f];
-            if gl.iter().all(|&v| v == T::zero()) {
-                continue;
-            }
-            for k in 0..8 {
-                let at = idx[k][j] as usize * f;
-                for (slot, &gj) in table[at..at + f].iter_mut().zip(gl) {
-                    *slot = *slot + w[k][j] * gj;
-                }
+        scatter_block(f, l, &idx, &w, rows, width, table);
+    }
+}
+
+/// Adds one block's rows of the output gradient (`rows`, `width` each; level `l`'s `f`
+/// values) into `table` through the points' corners `idx[k][j]` and weights `w[k][j]`, point
+/// by point and corner by corner: the one scatter-add of the portable and the SIMD passes.
+#[inline(always)]
+fn scatter_block<T: Float, const B: usize>(
+    f: usize,
+    l: usize,
+    idx: &[[u32; B]; 8],
+    w: &[[T; B]; 8],
+    rows: &[T],
+    width: usize,
+    table: &mut [T],
+) {
+    for (j, row) in rows.chunks_exact(width).enumerate() {
+        let gl = &row[l * f..(l + 1) * f];
+        if gl.iter().all(|&v| v == T::zero()) {
+            continue;
+        }
+        for k in 0..8 {
+            let at = idx[k][j] as usize * f;
+            for (slot, &gj) in table[at..at + f].iter_mut().zip(gl) {
+                *slot = *slot + w[k][j] * gj;
             }
         }
     }

@@ -224,18 +224,7 @@ mod x86 {
                     _mm256_storeu_ps(w[k].as_mut_ptr(), vw[k]);
                 }
             }
-            for (j, row) in rows.chunks_exact(width).enumerate() {
-                let (g0, g1) = (row[2 * l], row[2 * l + 1]);
-                if g0 == 0.0 && g1 == 0.0 {
-                    continue;
-                }
-                for k in 0..8 {
-                    let at = idx[k][j] as usize * 2;
-                    let entry = &mut table[at..at + 2];
-                    entry[0] += w[k][j] * g0;
-                    entry[1] += w[k][j] * g1;
-                }
-            }
+            super::super::scatter_block(2, l, &idx, &w, rows, width, table);
         }
     }
 }
