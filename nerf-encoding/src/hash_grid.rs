@@ -330,6 +330,59 @@ impl<T: Float> HashGrid<T> {
                 .product()
         })
     }
+    /// `dL/dx` point by point in f64, adding `dL/d(parameters)` into `d_params` when given
+    /// (shapes already checked).
+    fn backward_point_major(
+        &self,
+        x: &ArrayView2<'_, T>,
+        d_out: &ArrayView2<'_, T>,
+        mut d_params: Option<&mut [T]>,
+    ) -> Array2<T> {
+        let f = self.config.features;
+        let mut dx = Array2::zeros(x.dim());
+        for ((row, g), mut dxr) in x.rows().into_iter().zip(d_out.rows()).zip(dx.rows_mut()) {
+            let (u, inside) = self.unit([row[0], row[1], row[2]]);
+            let mut du = [0.0_f64; 3];
+            for (l, level) in self.levels.iter().enumerate() {
+                let (idx, frac) = Self::corners(level, &u);
+                let w = Self::weights(&frac);
+                let n = f64::from(level.resolution);
+                for j in 0..f {
+                    let gj = g[l * f + j].to_f64().unwrap_or(0.0);
+                    if gj == 0.0 {
+                        continue;
+                    }
+                    for k in 0..8 {
+                        if let Some(d) = d_params.as_deref_mut() {
+                            let slot = &mut d[level.offset + idx[k] * f + j];
+                            *slot = *slot + T::from(w[k] * gj).unwrap_or_else(T::zero);
+                        }
+                        let value = self.params[level.offset + idx[k] * f + j]
+                            .to_f64()
+                            .unwrap_or(0.0);
+                        // d w_k / d frac_i: the other two factors, signed by the corner's side.
+                        for (i, d) in du.iter_mut().enumerate() {
+                            let mut dw = if (k >> i) & 1 == 1 { 1.0 } else { -1.0 };
+                            for (m, fr) in frac.iter().enumerate() {
+                                if m != i {
+                                    dw *= if (k >> m) & 1 == 1 { *fr } else { 1.0 - fr };
+                                }
+                            }
+                            *d += dw * n * value * gj;
+                        }
+                    }
+                }
+            }
+            for i in 0..3 {
+                if inside[i] {
+                    let span = self.config.aabb_max[i] - self.config.aabb_min[i];
+                    dxr[i] = T::from(du[i] / span).unwrap_or_else(T::zero);
+                }
+            }
+        }
+        dx
+    }
+
     /// Unit-cube coordinates of every row of `x` (see [`HashGrid::unit`]).
     fn units(&self, x: &ArrayView2<'_, T>) -> Vec<[f64; 3]> {
         x.rows()
@@ -613,47 +666,18 @@ impl<T: Float> Encoding<T> for HashGrid<T> {
         d_params: &mut [T],
     ) -> Result<Array2<T>, EncodingError> {
         self.check_backward(x, d_out, d_params.len())?;
-        let f = self.config.features;
-        let mut dx = Array2::zeros(x.dim());
-        for ((row, g), mut dxr) in x.rows().into_iter().zip(d_out.rows()).zip(dx.rows_mut()) {
-            let (u, inside) = self.unit([row[0], row[1], row[2]]);
-            let mut du = [0.0_f64; 3];
-            for (l, level) in self.levels.iter().enumerate() {
-                let (idx, frac) = Self::corners(level, &u);
-                let w = Self::weights(&frac);
-                let n = f64::from(level.resolution);
-                for j in 0..f {
-                    let gj = g[l * f + j].to_f64().unwrap_or(0.0);
-                    if gj == 0.0 {
-                        continue;
-                    }
-                    for k in 0..8 {
-                        let slot = &mut d_params[level.offset + idx[k] * f + j];
-                        *slot = *slot + T::from(w[k] * gj).unwrap_or_else(T::zero);
-                        let value = self.params[level.offset + idx[k] * f + j]
-                            .to_f64()
-                            .unwrap_or(0.0);
-                        // d w_k / d frac_i: the other two factors, signed by the corner's side.
-                        for (i, d) in du.iter_mut().enumerate() {
-                            let mut dw = if (k >> i) & 1 == 1 { 1.0 } else { -1.0 };
-                            for (m, fr) in frac.iter().enumerate() {
-                                if m != i {
-                                    dw *= if (k >> m) & 1 == 1 { *fr } else { 1.0 - fr };
-                                }
-                            }
-                            *d += dw * n * value * gj;
-                        }
-                    }
-                }
-            }
-            for i in 0..3 {
-                if inside[i] {
-                    let span = self.config.aabb_max[i] - self.config.aabb_min[i];
-                    dxr[i] = T::from(du[i] / span).unwrap_or_else(T::zero);
-                }
-            }
-        }
-        Ok(dx)
+        Ok(self.backward_point_major(x, d_out, Some(d_params)))
+    }
+
+    /// The input half alone: no parameter gradient is written (nor a table-sized buffer
+    /// needed).
+    fn backward_input(
+        &self,
+        x: &ArrayView2<'_, T>,
+        d_out: &ArrayView2<'_, T>,
+    ) -> Result<Array2<T>, EncodingError> {
+        self.check(x.dim(), d_out.dim(), "hash grid output gradient")?;
+        Ok(self.backward_point_major(x, d_out, None))
     }
 
     fn backward_params(
@@ -832,6 +856,8 @@ mod tests {
         for (a, b) in dp.iter().zip(&dp2) {
             assert!((a - b).abs() < 1e-12);
         }
+        // The input-only pass gives the same input gradient and writes no parameters.
+        assert_eq!(g.backward_input(&x.view(), &w.view()).unwrap(), dx);
         // An untouched entry has no effect.
         let untouched = (0..dp.len()).find(|&i| dp[i] == 0.0).unwrap();
         g.params[untouched] += 1.0;

@@ -103,6 +103,21 @@ pub trait Encoding<T: Float>: Send + Sync {
         d_params: &mut [T],
     ) -> Result<Array2<T>, EncodingError>;
 
+    /// The input half of [`Encoding::backward`]: `dL/dx` alone, no parameter gradient (a
+    /// trainable encoding overrides it to skip its parameters; the default runs the full
+    /// pass into a scratch buffer).
+    ///
+    /// # Errors
+    /// As [`Encoding::backward`].
+    fn backward_input(
+        &self,
+        x: &ArrayView2<'_, T>,
+        d_out: &ArrayView2<'_, T>,
+    ) -> Result<Array2<T>, EncodingError> {
+        let mut scratch = vec![T::zero(); self.num_params()];
+        self.backward(x, d_out, &mut scratch)
+    }
+
     /// The parameter half of [`Encoding::backward`]: adds `dL/d(parameters)` into
     /// `d_params` without computing `dL/dx` (training needs only this; a trainable encoding
     /// overrides it with a cheaper pass).

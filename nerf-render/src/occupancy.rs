@@ -218,6 +218,23 @@ impl Contraction {
         (x.map(|v| v * s), n * n)
     }
 
+    /// The gradient with respect to `p` of a loss whose gradient with respect to the
+    /// contracted point `contract(p)` is `g` (the contraction's Jacobian, transposed,
+    /// times `g`; where two coordinates tie for the max norm, the first one's side).
+    pub fn backward(&self, p: [f32; 3], g: [f32; 3]) -> [f32; 3] {
+        let (x, n) = self.relative(p);
+        let mut gx = g;
+        if n > 1.0 {
+            let s = (2.0 - 1.0 / n) / n;
+            let ds = 2.0 * (1.0 - n) / (n * n * n);
+            let m = (0..3).fold(0, |m, i| if x[i].abs() > x[m].abs() { i } else { m });
+            let dot: f32 = (0..3).map(|i| x[i] * g[i]).sum();
+            gx = g.map(|v| v * s);
+            gx[m] += x[m].signum() * ds * dot;
+        }
+        std::array::from_fn(|i| gx[i] / self.half[i])
+    }
+
     /// How much longer a step may be at `p` than in the foreground for the same contracted
     /// length: `|x|_inf^2` outside the box (the contraction's radial derivative is
     /// `1 / |x|^2`), 1 inside.
@@ -819,6 +836,39 @@ mod tests {
         assert!((along(3.0) - (2.0 - 1.0 / 3.0)).abs() < 1e-6);
         assert!((c.stretch([10.0, 0.0, 2.0]) - 100.0).abs() < 1e-3);
         assert_eq!(c.stretch([0.0, 0.0, 2.0]), 1.0);
+    }
+
+    /// The contraction's backward against central differences, inside the box and out
+    /// along each axis.
+    #[test]
+    fn contraction_backward_matches_finite_differences() {
+        let c = Contraction::new(Aabb::new([-1.0, 0.0, 1.0], [1.0, 2.0, 5.0]).unwrap());
+        let g = [0.3_f32, -0.7, 0.5];
+        let loss = |p: [f32; 3]| -> f64 {
+            let q = c.contract(p);
+            (0..3).map(|i| f64::from(q[i]) * f64::from(g[i])).sum()
+        };
+        for p in [
+            [0.2, 1.1, 3.0],
+            [4.0, 1.5, 2.0],
+            [-0.3, -6.0, 3.5],
+            [0.5, 1.0, 40.0],
+            [-9.0, 7.0, -11.0],
+        ] {
+            let analytic = c.backward(p, g);
+            for k in 0..3 {
+                let h = 1e-2_f32 * p[k].abs().max(1.0);
+                let (mut a, mut b) = (p, p);
+                a[k] += h;
+                b[k] -= h;
+                let numeric = (loss(a) - loss(b)) / f64::from(2.0 * h);
+                assert!(
+                    (numeric - f64::from(analytic[k])).abs() < 2e-3 * (1.0 + numeric.abs()),
+                    "{p:?} axis {k}: {numeric} vs {}",
+                    analytic[k]
+                );
+            }
+        }
     }
 
     #[test]

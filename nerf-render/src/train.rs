@@ -86,6 +86,18 @@ impl FieldGradients {
     }
 }
 
+/// The gradient of a step's loss with respect to one ray's origin and direction, for pose
+/// refinement. The samples' depths are held fixed (sampling is not differentiated) and so is
+/// the direction's length (it scales the sample spacing): `direction` is the component
+/// perpendicular to the ray, all a rotation of the ray changes to first order.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct RayGradient {
+    /// `dL/d origin`.
+    pub origin: [f32; 3],
+    /// `dL/d direction`, perpendicular to the direction.
+    pub direction: [f32; 3],
+}
+
 /// What one step measured.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StepStats {
@@ -140,6 +152,7 @@ impl PassBuffers {
         grads: &mut FieldGradients,
         deferred: &mut Deferred,
         steps: Option<&[Vec<f32>]>,
+        ray_grads: Option<&mut [RayGradient]>,
     ) -> Result<(f64, Vec<Vec<f32>>), RenderError> {
         let n: usize = t.iter().map(Vec::len).sum();
         if n == 0 {
@@ -258,6 +271,9 @@ impl PassBuffers {
             &self.d_density.view(),
             &mut grads.mlp,
         )?;
+        if let Some(out) = ray_grads {
+            self.ray_gradients(field, rays, t, config, &inputs, out)?;
+        }
         if field.position_encoding.num_params() > 0 {
             for (to, from) in [
                 (&mut deferred.points, self.points.view()),
@@ -293,6 +309,57 @@ impl PassBuffers {
     }
 }
 
+impl PassBuffers {
+    /// Adds this pass's [`RayGradient`]s into `out` (one per ray), from the network's input
+    /// gradients: through the encodings, the contraction, and `x = o + t d`.
+    fn ray_gradients(
+        &self,
+        field: &Field<'_>,
+        rays: &[Ray],
+        t: &[Vec<f32>],
+        config: &RenderConfig,
+        inputs: &nerf_mlp::InputGradients<f32>,
+        out: &mut [RayGradient],
+    ) -> Result<(), RenderError> {
+        let dx = field
+            .position_encoding
+            .backward_input(&self.points.view(), &inputs.position.view())?;
+        let du = match (field.direction_encoding, inputs.direction.as_ref()) {
+            (Some(enc), Some(d)) => Some(enc.backward_input(
+                &self.dirs.view(),
+                &d.slice(ndarray::s![.., ..enc.output_dim()]),
+            )?),
+            _ => None,
+        };
+        let contraction = config.march.as_ref().and_then(|m| m.contraction().copied());
+        let mut row = 0;
+        for ((ray, ts), g) in rays.iter().zip(t).zip(out.iter_mut()) {
+            let unit = ray.unit_direction();
+            let norm = ray.direction_norm();
+            let mut d = [0.0_f32; 3];
+            for &ti in ts {
+                let gx = [dx[[row, 0]], dx[[row, 1]], dx[[row, 2]]];
+                let gp = contraction.map_or(gx, |c| c.backward(ray.at(ti), gx));
+                for k in 0..3 {
+                    g.origin[k] += gp[k];
+                    d[k] += ti * gp[k];
+                }
+                if let Some(du) = &du {
+                    for k in 0..3 {
+                        d[k] += du[[row, k]] / norm;
+                    }
+                }
+                row += 1;
+            }
+            let along: f32 = (0..3).map(|k| d[k] * unit[k]).sum();
+            for k in 0..3 {
+                g.direction[k] += d[k] - along * unit[k];
+            }
+        }
+        Ok(())
+    }
+}
+
 /// One lane's buffers and gradient accumulators.
 #[derive(Debug, Default)]
 struct Lane {
@@ -305,6 +372,8 @@ struct Lane {
     deferred: [Deferred; 2],
     squared_error: [f64; 2],
     samples: usize,
+    /// The lane's rays' gradients, when the workspace asks for them.
+    rays: Vec<RayGradient>,
 }
 
 /// A lane's sample positions and the gradients of the position encoding's outputs, rows in
@@ -405,6 +474,10 @@ pub struct TrainWorkspace {
     pub coarse: FieldGradients,
     /// The fine field's gradient of the last step (empty without a fine pass).
     pub fine: FieldGradients,
+    /// Each ray's gradient of the last step, in ray order, when
+    /// [`TrainWorkspace::set_ray_gradients`] is on (else empty).
+    pub rays: Vec<RayGradient>,
+    ray_gradients: bool,
 }
 
 impl TrainWorkspace {
@@ -416,6 +489,17 @@ impl TrainWorkspace {
             lanes: (0..lanes.max(1)).map(|_| Lane::default()).collect(),
             coarse: FieldGradients::default(),
             fine: FieldGradients::default(),
+            rays: Vec::new(),
+            ray_gradients: false,
+        }
+    }
+
+    /// Whether steps also compute each ray's [`RayGradient`] into [`TrainWorkspace::rays`]
+    /// (off by default: it costs a pass through the encodings' input gradients).
+    pub fn set_ray_gradients(&mut self, on: bool) {
+        self.ray_gradients = on;
+        if !on {
+            self.rays.clear();
         }
     }
 
@@ -436,8 +520,13 @@ fn lane_step(
     seed: u64,
     first_ray: usize,
     scale: f32,
+    ray_gradients: bool,
 ) -> Result<(), RenderError> {
     lane.grad_coarse.fit(coarse, false);
+    lane.rays.clear();
+    if ray_gradients {
+        lane.rays.resize(rays.len(), RayGradient::default());
+    }
     match fine {
         Some(f) => lane.grad_fine.fit(f, false),
         None => lane.grad_fine = FieldGradients::default(),
@@ -451,6 +540,7 @@ fn lane_step(
         .enumerate()
     {
         let first = first_ray + c * config.chunk_rays;
+        let local = c * config.chunk_rays..c * config.chunk_rays + rays.len();
         let mut rngs: Vec<ChaCha8Rng> = (0..rays.len())
             .map(|i| ray_rng(seed, (first + i) as u64))
             .collect();
@@ -469,6 +559,7 @@ fn lane_step(
             &mut lane.grad_coarse,
             &mut lane.deferred[0],
             steps.as_deref(),
+            lane.rays.get_mut(local.clone()),
         )?;
         lane.squared_error[0] += se;
         if let Some(field) = fine.filter(|_| config.uses_fine_pass()) {
@@ -493,6 +584,7 @@ fn lane_step(
                 &mut lane.grad_fine,
                 &mut lane.deferred[1],
                 None,
+                lane.rays.get_mut(local.clone()),
             )?;
             lane.squared_error[1] += se;
         }
@@ -536,6 +628,7 @@ pub fn train_step(
     // The mean over rays and channels.
     let scale = 1.0 / (3.0 * rays.len() as f32);
     let fine = fine.filter(|_| config.uses_fine_pass());
+    let ray_gradients = workspace.ray_gradients;
     workspace
         .lanes
         .par_iter_mut()
@@ -553,6 +646,7 @@ pub fn train_step(
                 seed,
                 range.start,
                 scale,
+                ray_gradients,
             )
         })?;
     workspace.coarse.fit(coarse, true);
@@ -562,6 +656,7 @@ pub fn train_step(
     }
     let mut squared_error = [0.0_f64; 2];
     let mut samples = 0;
+    workspace.rays.clear();
     for lane in workspace
         .lanes
         .iter()
@@ -576,6 +671,7 @@ pub fn train_step(
         squared_error[0] += lane.squared_error[0];
         squared_error[1] += lane.squared_error[1];
         samples += lane.samples;
+        workspace.rays.extend_from_slice(&lane.rays);
     }
     let used = &workspace.lanes[..rays.len().div_ceil(per_lane)];
     scatter_deferred(

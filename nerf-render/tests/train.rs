@@ -472,3 +472,109 @@ fn cfg_plain() -> RenderConfig {
         ..RenderConfig::default()
     }
 }
+
+/// Each ray's origin and direction gradient against central differences of the loss, with
+/// the positional encodings (the default input pass) and with a hash grid and spherical
+/// harmonics (their own input passes): all rays moved at once along random directions
+/// (perpendicular to each ray for the direction), so a gradient on the wrong ray shows.
+#[test]
+fn ray_gradients_match_central_differences() {
+    use nerf_encoding::{HashGrid, HashGridConfig, SphericalHarmonics};
+    let s = setup();
+    let mut grid = HashGrid::<f32>::new(
+        HashGridConfig {
+            levels: 4,
+            features: 2,
+            log2_table_size: 10,
+            base_resolution: 2,
+            finest_resolution: 8,
+            aabb_min: [-2.5; 3],
+            aabb_max: [2.5; 3],
+        },
+        1,
+    )
+    .unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    for p in grid.params_mut() {
+        *p = rng.random_range(-1.0..1.0);
+    }
+    let sh = SphericalHarmonics::new(4).unwrap();
+    let hashed = Mlp::<f32>::new(
+        MlpConfig {
+            width: 16,
+            depth: 1,
+            colour_width: 16,
+            ..MlpConfig::small(8, 16)
+        },
+        2,
+    )
+    .unwrap();
+    let cfg = RenderConfig {
+        near: 2.0,
+        far: 6.0,
+        ..cfg_plain()
+    };
+    for with_grid in [false, true] {
+        let f = if with_grid {
+            Field {
+                mlp: &hashed,
+                position_encoding: &grid,
+                direction_encoding: Some(&sh as &dyn Encoding<f32>),
+                appearance: None,
+            }
+        } else {
+            field(&s.coarse, &s)
+        };
+        let mut ws = TrainWorkspace::new(2);
+        ws.set_ray_gradients(true);
+        train_step(&f, None, &s.rays, &s.targets, &cfg, 3, &mut ws).unwrap();
+        assert_eq!(ws.rays.len(), s.rays.len());
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let moves: Vec<([f32; 3], [f32; 3])> = s
+            .rays
+            .iter()
+            .map(|r| {
+                let a: [f32; 3] = std::array::from_fn(|_| rng.random::<f32>() - 0.5);
+                let u = r.unit_direction();
+                let dot: f32 = (0..3).map(|k| a[k] * u[k]).sum();
+                let b: [f32; 3] = std::array::from_fn(|_| rng.random::<f32>() - 0.5);
+                (b, std::array::from_fn(|k| a[k] - dot * u[k]))
+            })
+            .collect();
+        for (g, r) in ws.rays.iter().zip(&s.rays) {
+            let along: f32 = (0..3).map(|k| g.direction[k] * r.direction[k]).sum();
+            assert!(along.abs() < 1e-5, "direction gradient along the ray: {along}");
+        }
+        let analytic: f64 = ws
+            .rays
+            .iter()
+            .zip(&moves)
+            .map(|(g, (o, d))| {
+                (0..3)
+                    .map(|k| f64::from(g.origin[k] * o[k] + g.direction[k] * d[k]))
+                    .sum::<f64>()
+            })
+            .sum();
+        // Small: the grid is trilinear per cell, and a larger step crosses its kinks.
+        let h = 1e-4_f32;
+        let eval = |sign: f32| {
+            let moved: Vec<Ray> = s
+                .rays
+                .iter()
+                .zip(&moves)
+                .map(|(r, (o, d))| Ray {
+                    origin: std::array::from_fn(|k| r.origin[k] + sign * h * o[k]),
+                    direction: std::array::from_fn(|k| r.direction[k] + sign * h * d[k]),
+                })
+                .collect();
+            loss(&f, None, &moved, &s.targets, &cfg, 3).unwrap().loss
+        };
+        let numeric = (eval(1.0) - eval(-1.0)) / (2.0 * f64::from(h));
+        assert!(analytic.abs() > 1e-3, "grid={with_grid}: too small ({analytic})");
+        let rel = (numeric - analytic).abs() / analytic.abs();
+        assert!(
+            rel < 0.01,
+            "grid={with_grid}: analytic {analytic}, numeric {numeric} (rel {rel})"
+        );
+    }
+}
