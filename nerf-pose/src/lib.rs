@@ -11,6 +11,8 @@
 //! - Statistics for dataset import: [`mean_camera_centre`], [`centre_of_attention`],
 //!   [`mean_up`], [`average_pose`], [`rotation_aligning`], [`scale_to_mean_radius`], and
 //!   [`umeyama`] alignment returning a [`Similarity`].
+//! - Pose refinement: a camera's [`PoseCorrection`], its gradient, and
+//!   [`remove_common_motion`], the motion all cameras share.
 //! - The fly-through controller: [`fly`], [`turn`], and [`Flight`] driven by [`Action`]s.
 //!
 //! Every fallible function returns a [`PoseError`]; none panics on bad numbers.
@@ -34,6 +36,7 @@
 
 mod axes;
 mod controller;
+mod correction;
 mod error;
 mod intrinsics;
 mod paths;
@@ -47,6 +50,7 @@ mod trajectory;
 mod vector;
 
 pub use axes::CameraAxes;
+pub use correction::{CorrectionGradient, PoseCorrection, remove_common_motion};
 pub use controller::{Action, Flight, Move, Turn, fly, turn};
 pub use error::PoseError;
 pub use intrinsics::Intrinsics;
