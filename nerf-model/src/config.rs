@@ -145,6 +145,18 @@ pub struct ModelConfig {
     /// Per-image appearance codes into the colour branch (NeRF-W), if any.
     #[serde(default)]
     pub appearance: Option<AppearanceConfig>,
+    /// A learned rigid correction of each training camera (pose refinement), if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pose_refinement: Option<PoseRefinementConfig>,
+}
+
+/// Pose refinement: one rigid correction per training image, six numbers each (an
+/// axis-angle rotation about the camera centre, then a translation, in model units; see
+/// `nerf_pose::PoseCorrection`). Held-out views are rendered with their given poses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PoseRefinementConfig {
+    /// Training images (one correction each).
+    pub images: usize,
 }
 
 /// Per-training-image appearance codes: learned vectors appended to the colour branch's
@@ -197,6 +209,7 @@ impl ModelConfig {
             scene_scale: 1.0,
             scene: SceneKind::Object,
             appearance: None,
+            pose_refinement: None,
         }
     }
 
@@ -234,6 +247,14 @@ impl ModelConfig {
             return bad(format!(
                 "appearance codes of {} values for {} images: need 1..={MAX_APPEARANCE_DIM} values and 1..={MAX_APPEARANCE_IMAGES} images",
                 a.dim, a.images
+            ));
+        }
+        if let Some(p) = self.pose_refinement
+            && !(1..=MAX_APPEARANCE_IMAGES).contains(&p.images)
+        {
+            return bad(format!(
+                "pose corrections for {} images: need 1..={MAX_APPEARANCE_IMAGES}",
+                p.images
             ));
         }
         if !(self.scene_scale.is_finite() && self.scene_scale > 0.0) {
@@ -307,6 +328,7 @@ impl From<LegacyRunConfig> for ModelConfig {
             scene_scale: c.scene_scale,
             scene: SceneKind::Object,
             appearance: None,
+            pose_refinement: None,
         }
     }
 }

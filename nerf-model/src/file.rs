@@ -35,6 +35,8 @@ pub struct Optimizers {
     pub position_encoding: Option<Adam<f32>>,
     /// The appearance codes'.
     pub appearance: Option<Adam<f32>>,
+    /// The pose corrections'.
+    pub poses: Option<Adam<f32>>,
 }
 
 /// What a checkpoint holds besides the model.
@@ -52,6 +54,7 @@ const DENSITY: &str = "occupancy_density";
 const OCCUPIED: &str = "occupancy_occupied";
 const TABLE: &str = "position_encoding";
 const APPEARANCE: &str = "appearance_codes";
+const POSES: &str = "pose_corrections";
 
 impl Model {
     /// Writes the model alone (no optimizer or training state) to `path`, atomically.
@@ -111,6 +114,13 @@ impl Model {
                 name: APPEARANCE.into(),
                 values: self.appearance_codes().to_vec(),
                 adam: optimizers.appearance.clone(),
+            });
+        }
+        if self.config().pose_refinement.is_some() {
+            arrays.push(ArrayState {
+                name: POSES.into(),
+                values: self.pose_corrections().to_vec(),
+                adam: optimizers.poses.clone(),
             });
         }
         if let Some(m) = self.marcher() {
@@ -207,6 +217,7 @@ impl Model {
         let coarse = coarse.ok_or_else(|| file("no coarse network".into()))?;
         let mut model = Self::new(config, coarse, fine, 0).map_err(named)?;
         let (mut density, mut occupied, mut table, mut codes) = (None, None, false, false);
+        let mut poses = false;
         for a in ckpt.arrays {
             match a.name.as_str() {
                 TABLE => {
@@ -236,6 +247,18 @@ impl Model {
                     optimizers.appearance = a.adam;
                     codes = true;
                 }
+                POSES => {
+                    let want = model.pose_corrections().len();
+                    if a.values.len() != want || !a.values.iter().all(|v| v.is_finite()) {
+                        return Err(file(format!(
+                            "pose corrections: {} values (finite), the model's settings need {want}",
+                            a.values.len()
+                        )));
+                    }
+                    model.pose_corrections_mut().copy_from_slice(&a.values);
+                    optimizers.poses = a.adam;
+                    poses = true;
+                }
                 DENSITY => density = Some(a.values),
                 OCCUPIED => occupied = Some(a.values),
                 _ => {}
@@ -243,6 +266,9 @@ impl Model {
         }
         if model.config().appearance.is_some() && !codes {
             return Err(file("no appearance codes in the checkpoint".into()));
+        }
+        if model.config().pose_refinement.is_some() && !poses {
+            return Err(file("no pose corrections in the checkpoint".into()));
         }
         if model.position_encoding().num_params() > 0 && !table {
             return Err(file("no position encoding table in the checkpoint".into()));

@@ -48,6 +48,9 @@ pub struct Model {
     /// `(images + 1) x dim` appearance codes: one per training image, then the code views are
     /// rendered with (the mean of the others unless set).
     appearance: Vec<f32>,
+    /// `images x 6` pose corrections (rotation, then translation; model units), when the
+    /// model refines its training cameras.
+    poses: Vec<f32>,
 }
 
 impl std::fmt::Debug for Model {
@@ -198,6 +201,7 @@ impl Model {
         }
         let marcher = marcher(&config)?;
         let appearance = vec![0.0; config.appearance.map_or(0, |a| (a.images + 1) * a.dim)];
+        let poses = vec![0.0; config.pose_refinement.map_or(0, |p| p.images * 6)];
         Ok(Self {
             config,
             coarse,
@@ -206,6 +210,7 @@ impl Model {
             direction_encoding,
             marcher,
             appearance,
+            poses,
         })
     }
 
@@ -360,6 +365,37 @@ impl Model {
         }
         self.appearance[a.images * a.dim..].copy_from_slice(code);
         Ok(())
+    }
+
+    /// The training cameras' pose corrections, `images x 6` (each a rotation then a
+    /// translation, model units, as `nerf_pose::PoseCorrection`); empty without pose
+    /// refinement.
+    pub fn pose_corrections(&self) -> &[f32] {
+        &self.poses
+    }
+
+    /// The pose corrections, to train them.
+    pub fn pose_corrections_mut(&mut self) -> &mut [f32] {
+        &mut self.poses
+    }
+
+    /// Training image `image`'s pose correction (model units), if the model has one.
+    pub fn pose_correction(&self, image: usize) -> Option<nerf_pose::PoseCorrection> {
+        let c = self.poses.get(image * 6..image * 6 + 6)?;
+        let mut v = [0.0_f32; 6];
+        v.copy_from_slice(c);
+        Some(nerf_pose::PoseCorrection::from_slice(&v))
+    }
+
+    /// A training camera's pose (world units) with its learned correction applied: its
+    /// centre moved, its orientation turned about the centre; the pose itself without one.
+    pub fn refined_pose(&self, image: usize, c2w: &CameraToWorld) -> CameraToWorld {
+        let Some(c) = self.pose_correction(image) else {
+            return *c2w;
+        };
+        let rotation = nerf_pose::nalgebra::UnitQuaternion::from_scaled_axis(c.rotation);
+        let centre = c2w.position().coords + c.translation / self.config.scene_scale;
+        CameraToWorld::from_parts(rotation * c2w.rotation(), centre)
     }
 
     /// The code views are rendered with (empty without codes).

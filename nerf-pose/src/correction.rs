@@ -108,7 +108,9 @@ impl PoseCorrection {
 pub fn remove_common_motion(corrections: &mut [PoseCorrection], centres: &[Vector3<f64>]) {
     let n = corrections.len().min(centres.len());
     if n < 2 {
-        corrections.iter_mut().for_each(|c| *c = PoseCorrection::default());
+        corrections
+            .iter_mut()
+            .for_each(|c| *c = PoseCorrection::default());
         return;
     }
     let centroid = centres[..n].iter().sum::<Vector3<f64>>() / n as f64;
@@ -120,9 +122,11 @@ pub fn remove_common_motion(corrections: &mut [PoseCorrection], centres: &[Vecto
         let r = p - centroid;
         // Six rows: the rotation's three, then the translation's three.
         let mut a = SMatrix::<f64, 6, 7>::zeros();
-        a.fixed_view_mut::<3, 3>(0, 0).copy_from(&Matrix3::identity());
+        a.fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&Matrix3::identity());
         a.fixed_view_mut::<3, 3>(3, 0).copy_from(&(-skew(&r)));
-        a.fixed_view_mut::<3, 3>(3, 3).copy_from(&Matrix3::identity());
+        a.fixed_view_mut::<3, 3>(3, 3)
+            .copy_from(&Matrix3::identity());
         a.fixed_view_mut::<3, 1>(3, 6).copy_from(&r);
         let mut b = SVector::<f64, 6>::zeros();
         b.fixed_rows_mut::<3>(0).copy_from(&c.rotation);

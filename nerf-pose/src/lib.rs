@@ -50,8 +50,8 @@ mod trajectory;
 mod vector;
 
 pub use axes::CameraAxes;
-pub use correction::{CorrectionGradient, PoseCorrection, remove_common_motion};
 pub use controller::{Action, Flight, Move, Turn, fly, turn};
+pub use correction::{CorrectionGradient, PoseCorrection, remove_common_motion};
 pub use error::PoseError;
 pub use intrinsics::Intrinsics;
 pub use paths::{

@@ -543,7 +543,10 @@ fn ray_gradients_match_central_differences() {
             .collect();
         for (g, r) in ws.rays.iter().zip(&s.rays) {
             let along: f32 = (0..3).map(|k| g.direction[k] * r.direction[k]).sum();
-            assert!(along.abs() < 1e-5, "direction gradient along the ray: {along}");
+            assert!(
+                along.abs() < 1e-5,
+                "direction gradient along the ray: {along}"
+            );
         }
         let analytic: f64 = ws
             .rays
@@ -570,7 +573,10 @@ fn ray_gradients_match_central_differences() {
             loss(&f, None, &moved, &s.targets, &cfg, 3).unwrap().loss
         };
         let numeric = (eval(1.0) - eval(-1.0)) / (2.0 * f64::from(h));
-        assert!(analytic.abs() > 1e-3, "grid={with_grid}: too small ({analytic})");
+        assert!(
+            analytic.abs() > 1e-3,
+            "grid={with_grid}: too small ({analytic})"
+        );
         let rel = (numeric - analytic).abs() / analytic.abs();
         assert!(
             rel < 0.01,

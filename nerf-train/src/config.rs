@@ -208,6 +208,10 @@ pub struct OptimizerSettings {
     pub adam_beta2: f64,
     /// Adam's epsilon.
     pub adam_epsilon: f64,
+    /// Pose refinement: the learning rate of each training camera's rigid correction at
+    /// step 0 (decaying as `learning_rate` does); 0: the poses are kept as given.
+    #[serde(default)]
+    pub pose_learning_rate: f64,
 }
 
 /// The budget, the seed, logging, evaluation, checkpoints, warm-up and restarts.
@@ -496,6 +500,11 @@ pub const FIELDS: &[Field] = &[
         "Adam's epsilon, added to sqrt(v) (instant-ngp: 1e-15).",
     ),
     f(
+        "optimizer.pose_learning_rate",
+        "pose_learning_rate",
+        "Pose refinement: Adam's learning rate at step 0 for a small rigid correction of each training camera (rotation in radians, translation in model units), learned with the scene and decaying as learning_rate does; held-out views keep their given poses, and the motion all cameras share is removed after each step so that they still line up. 0: poses as given.",
+    ),
+    f(
         "schedule.seed",
         "seed",
         "Seed of the initialisation and of every random draw (restarts use seed + 1, + 2, ...).",
@@ -696,6 +705,7 @@ impl TrainConfig {
                 lr_decay_steps: 5000.0,
                 adam_beta2: 0.999,
                 adam_epsilon: 1e-7,
+                pose_learning_rate: 0.0,
             },
             schedule: ScheduleSettings {
                 seed: 0,
@@ -883,6 +893,12 @@ impl TrainConfig {
             return bad(format!(
                 "learning_rate {} must be positive",
                 o.learning_rate
+            ));
+        }
+        if !(o.pose_learning_rate.is_finite() && o.pose_learning_rate >= 0.0) {
+            return bad(format!(
+                "pose_learning_rate {} must be >= 0 (0: no pose refinement)",
+                o.pose_learning_rate
             ));
         }
         let s = &self.schedule;

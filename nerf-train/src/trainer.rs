@@ -10,7 +10,8 @@ use nerf_encoding::HashGridConfig;
 use nerf_mlp::{Adam, AdamConfig, ExponentialDecay};
 use nerf_model::{
     ContractionConfig, DirectionEncoding, MarchConfig, Model, ModelConfig, NetworkShape,
-    Optimizers, PositionEncoding, Saved, SceneKind, scaled_pose, scene_scale_for,
+    Optimizers, PoseRefinementConfig, PositionEncoding, Saved, SceneKind, scaled_pose,
+    scene_scale_for,
 };
 use nerf_render::{
     Aabb, CONTRACTED_CUBE, Ray, RenderConfig, StepStats, TrainWorkspace, pixel_ray, ray_rng,
@@ -309,6 +310,9 @@ pub fn model_config_for(
                 images: train_views.len(),
             },
         ),
+        pose_refinement: (c.optimizer.pose_learning_rate > 0.0).then_some(PoseRefinementConfig {
+            images: train_views.len(),
+        }),
     })
 }
 
@@ -403,6 +407,10 @@ fn fresh_optimizers(c: &TrainConfig, model: &Model) -> Result<Optimizers, TrainE
             0 => None,
             n => Some(Adam::new(adam, n)?),
         },
+        poses: match model.pose_corrections().len() {
+            0 => None,
+            n => Some(Adam::new(adam, n)?),
+        },
     })
 }
 
@@ -421,6 +429,14 @@ fn checked_split(data: &Dataset, source: &Path) -> Result<TrainTestSplit, TrainE
         )));
     }
     Ok(split)
+}
+
+/// A workspace of `lanes` lanes that computes the rays' gradients when `model` refines its
+/// training cameras.
+fn workspace_for(model: &Model, lanes: usize) -> TrainWorkspace {
+    let mut w = TrainWorkspace::new(lanes);
+    w.set_ray_gradients(!model.pose_corrections().is_empty());
+    w
 }
 
 /// A training run: the model, its optimizers, the state, the dataset and its split.
@@ -469,6 +485,7 @@ impl Trainer {
         };
         let model = Model::init(model_config, &network_shape(&config), config.schedule.seed)?;
         let optimizers = fresh_optimizers(&config, &model)?;
+        let workspace = workspace_for(&model, lanes);
         Ok(Self {
             model,
             optimizers,
@@ -484,7 +501,7 @@ impl Trainer {
             },
             data,
             split,
-            workspace: TrainWorkspace::new(lanes),
+            workspace,
             checkpoint: None,
             saved: None,
         })
@@ -516,13 +533,23 @@ impl Trainer {
         let split = checked_split(&data, &state.data)?;
         let lanes = state.lanes.max(1);
         let resumed = (state.restarts, state.step);
+        if saved.model.pose_corrections().len() != 6 * split.train.len()
+            && saved.model.config().pose_refinement.is_some()
+        {
+            return Err(TrainError::Config(format!(
+                "the checkpoint refines {} training cameras, the dataset has {}",
+                saved.model.pose_corrections().len() / 6,
+                split.train.len()
+            )));
+        }
+        let workspace = workspace_for(&saved.model, lanes);
         Ok(Self {
             model: saved.model,
             optimizers: saved.optimizers,
             state,
             data,
             split,
-            workspace: TrainWorkspace::new(lanes),
+            workspace,
             checkpoint: None,
             saved: Some(resumed),
         })
@@ -547,8 +574,13 @@ impl Trainer {
         let codes = self.model.config().appearance.map_or(String::new(), |a| {
             format!(", an appearance code of {} per training image", a.dim)
         });
+        let poses = if self.model.pose_corrections().is_empty() {
+            ""
+        } else {
+            ", each training camera's pose refined"
+        };
         format!(
-            "{} training and {} held-out views of {w}x{h}, near {near} far {far}{scale}, {} lanes{codes}",
+            "{} training and {} held-out views of {w}x{h}, near {near} far {far}{scale}, {} lanes{codes}{poses}",
             self.split.train.len(),
             self.split.test.len(),
             self.state.lanes,
@@ -695,6 +727,13 @@ impl Trainer {
             let y = rng.random_range(range(h));
             match pixel_ray(&self.model.to_model(&v.c2w), &v.intrinsics, x, y, offset) {
                 Some(ray) => {
+                    let ray = match self.model.pose_correction(image) {
+                        Some(c) => {
+                            let (origin, direction) = c.apply(ray.origin, ray.direction);
+                            Ray { origin, direction }
+                        }
+                        None => ray,
+                    };
                     let img = &self.data.images[view];
                     let (x, y) = (x as usize, y as usize);
                     rays.push(ray);
@@ -804,7 +843,11 @@ impl Trainer {
             return Err(self.diverged(&blow_up));
         }
         let lr = self.learning_rate();
-        if let Err(e) = self.apply_gradients(lr) {
+        let poses = self.pose_gradient(&rays, &images);
+        if let Err(e) = poses.and_then(|g| {
+            self.apply_gradients(lr)?;
+            self.refine_poses(lr, &g)
+        }) {
             return Err(self.diverged(&e.to_string()));
         }
         self.state.step += 1;
@@ -858,6 +901,90 @@ impl Trainer {
             let n = codes.len();
             a.step_sparse(codes, &ws.coarse.appearance[..n], lr)?;
             self.model.set_render_appearance(None)?;
+        }
+        Ok(())
+    }
+
+    /// The gradient of the step's loss with respect to each training image's pose
+    /// correction: the sum over its rays in the batch (`rays` as corrected, from `images`);
+    /// empty without pose refinement.
+    ///
+    /// # Errors
+    /// [`TrainError::Config`] for a gradient that is not finite.
+    fn pose_gradient(&self, rays: &[Ray], images: &[u32]) -> Result<Vec<f32>, TrainError> {
+        let n = self.model.pose_corrections().len() / 6;
+        if n == 0 {
+            return Ok(Vec::new());
+        }
+        let mut by_image: Vec<Vec<usize>> = vec![Vec::new(); n];
+        for (i, &image) in images.iter().enumerate() {
+            if let Some(b) = by_image.get_mut(image as usize) {
+                b.push(i);
+            }
+        }
+        let grads = &self.workspace.rays;
+        let mut gradient = vec![0.0_f32; n * 6];
+        for (image, rows) in by_image.iter().enumerate() {
+            let Some(c) = self.model.pose_correction(image) else {
+                continue;
+            };
+            if rows.is_empty() {
+                continue;
+            }
+            let g = c.gradient(rows.iter().filter_map(|&i| {
+                let g = grads.get(i)?;
+                Some((rays[i].direction, g.origin, g.direction))
+            }));
+            for k in 0..3 {
+                gradient[image * 6 + k] = g.rotation[k] as f32;
+                gradient[image * 6 + 3 + k] = g.translation[k] as f32;
+            }
+        }
+        if !gradient.iter().all(|g| g.is_finite()) {
+            return Err(TrainError::Config(
+                "a pose correction's gradient is not finite".into(),
+            ));
+        }
+        Ok(gradient)
+    }
+
+    /// Pose refinement's step: Adam on the corrections with `gradient` (from
+    /// [`Trainer::pose_gradient`]) at `pose_learning_rate`, decayed as `lr`, then the motion
+    /// all cameras share is removed ([`nerf_pose::remove_common_motion`]). Nothing without
+    /// pose refinement.
+    fn refine_poses(&mut self, lr: f64, gradient: &[f32]) -> Result<(), TrainError> {
+        let Some(adam) = self.optimizers.poses.as_mut() else {
+            return Ok(());
+        };
+        let n = self.model.pose_corrections().len() / 6;
+        let o = &self.state.config.optimizer;
+        let pose_lr = o.pose_learning_rate * lr / o.learning_rate;
+        adam.step_sparse(self.model.pose_corrections_mut(), gradient, pose_lr)?;
+        let centres: Vec<_> = self
+            .split
+            .train
+            .iter()
+            .map(|&v| {
+                self.model
+                    .to_model(&self.data.views[v].c2w)
+                    .position()
+                    .coords
+            })
+            .collect();
+        let mut corrections: Vec<_> = (0..n)
+            .filter_map(|i| self.model.pose_correction(i))
+            .collect();
+        nerf_pose::remove_common_motion(&mut corrections, &centres);
+        for (slot, c) in self
+            .model
+            .pose_corrections_mut()
+            .chunks_exact_mut(6)
+            .zip(&corrections)
+        {
+            for k in 0..3 {
+                slot[k] = c.rotation[k] as f32;
+                slot[3 + k] = c.translation[k] as f32;
+            }
         }
         Ok(())
     }
