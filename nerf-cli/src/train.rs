@@ -283,6 +283,14 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         log_path.display(),
         cli.curve.display()
     );
+    if let Some(cameras) = t.refined_cameras() {
+        let path = dir.join("refined_cameras.json");
+        cameras.write(&path)?;
+        println!(
+            "wrote {} (the training cameras' refined poses)",
+            path.display()
+        );
+    }
     // A structured summary beside the log, for `nerf bench` and scripts.
     crate::files::write_atomically(
         &dir.join("train.json"),

@@ -57,7 +57,8 @@ pub struct CameraFields {
 }
 
 impl CameraFields {
-    fn from_intrinsics(k: &Intrinsics) -> Self {
+    /// Every field of `k`, for a frame of its own.
+    pub fn from_intrinsics(k: &Intrinsics) -> Self {
         Self {
             camera_angle_x: Some(k.angle_x()),
             camera_angle_y: Some(2.0 * (0.5 * f64::from(k.height) / k.fy).atan()),

@@ -683,6 +683,41 @@ impl Trainer {
         }
     }
 
+    /// The training cameras with their learned corrections, as a `transforms.json` in the
+    /// dataset's frame and units (each frame with its image path and its intrinsics at the
+    /// training resolution); `None` without pose refinement.
+    pub fn refined_cameras(&self) -> Option<nerf_colmap::TransformsJson> {
+        if self.model.pose_corrections().is_empty() {
+            return None;
+        }
+        let frames = self
+            .split
+            .train
+            .iter()
+            .enumerate()
+            .map(|(image, &v)| {
+                let view = &self.data.views[v];
+                let m = self.model.refined_pose(image, &view.c2w).to_matrix();
+                nerf_colmap::TransformsFrame {
+                    file_path: view.path.to_string_lossy().into_owned(),
+                    transform_matrix: std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)])),
+                    camera: nerf_colmap::CameraFields::from_intrinsics(&view.intrinsics),
+                    near: view.near,
+                    far: view.far,
+                }
+            })
+            .collect();
+        Some(nerf_colmap::TransformsJson {
+            camera: nerf_colmap::CameraFields::default(),
+            aabb_scale: None,
+            frames,
+            nerf_rs: Some(serde_json::json!({
+                "source": "pose refinement",
+                "steps": self.state.step,
+            })),
+        })
+    }
+
     /// The learning rate of the current step.
     pub fn learning_rate(&self) -> f64 {
         let o = &self.state.config.optimizer;

@@ -74,6 +74,13 @@ fn a_turned_camera_is_turned_back_and_resumes_exactly() {
         "the turned camera: {before:.2} -> {after:.2} degrees off; the others moved at most {others:.2} (a pixel: {pixel:.2})"
     );
 
+    // The refined cameras, for export: the training views' paths and refined poses.
+    let cameras = trainer.refined_cameras().unwrap();
+    assert_eq!(cameras.frames.len(), 16);
+    let m = refined.to_matrix();
+    assert_eq!(cameras.frames[5].transform_matrix[0][3], m[(0, 3)]);
+    assert_eq!(cameras.frames[5].transform_matrix[2][1], m[(2, 1)]);
+
     // Checkpoint after 3 steps, resume to 6: the corrections match an uninterrupted run.
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("checkpoint.npz");
