@@ -101,3 +101,54 @@ fn the_statue_trains_in_contracted_space_and_renders() {
     let png = std::fs::read_dir(&views).unwrap().count();
     assert_eq!(png, 1);
 }
+
+#[test]
+fn the_fern_trains_in_ndc_space_and_renders() {
+    let Some(dir) = data_dir("llff_fern") else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("run");
+    let out = nerf(&[
+        "train",
+        "--data",
+        &s(&dir),
+        "--out",
+        &s(&run),
+        "--downscale",
+        "8",
+        "--steps",
+        "4",
+        "--set",
+        "rays_per_step=128",
+        "--set",
+        "lanes=2",
+        "--set",
+        "log_every=1",
+        "--set",
+        "forward_map=ndc",
+    ]);
+    ok(&out);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("scene: forward") && stderr.contains("(NDC)"),
+        "{stderr}"
+    );
+    let log = nerf_train::read_log(&run.join("log.csv"));
+    assert_eq!(log.len(), 4);
+    assert!(
+        log.iter().all(|r| r.loss.is_finite() && r.loss > 0.0),
+        "{log:?}"
+    );
+    let saved = nerf_model::Model::load(&run.join("checkpoint.npz")).unwrap();
+    assert_eq!(saved.config().scene, SceneKind::Forward);
+    assert!(
+        saved
+            .marcher()
+            .and_then(|m| m.contraction())
+            .is_some_and(|c| c.is_perspective())
+    );
+    let views = tmp.path().join("views");
+    ok(&nerf(&["render", "--run", &s(&run), "--out", &s(&views)]));
+    assert_eq!(std::fs::read_dir(&views).unwrap().count(), 1);
+}

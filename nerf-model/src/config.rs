@@ -72,6 +72,24 @@ pub struct ContractionConfig {
     pub foreground_max: [f32; 3],
     /// Steps grow as `cone x distance` (at least the march step).
     pub cone: f32,
+    /// The perspective (NDC) map of a forward-facing scene instead of the box contraction
+    /// (absent: the box; files from before it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub perspective: Option<PerspectiveConfig>,
+}
+
+/// The reference camera of a perspective (NDC) map (see `nerf_render::Contraction::perspective`),
+/// model units.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PerspectiveConfig {
+    /// Camera-to-world rotation, rows (OpenGL axes).
+    pub rotation: [[f32; 3]; 3],
+    /// The camera centre.
+    pub origin: [f32; 3],
+    /// Focal lengths over half the width and height.
+    pub focal: [f32; 2],
+    /// The depth mapped to the cube's front.
+    pub near: f32,
 }
 
 /// What kind of capture a scene is, from its cameras: it decides the space a model covers.

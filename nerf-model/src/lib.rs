@@ -34,8 +34,8 @@ mod model;
 
 pub use config::{
     AppearanceConfig, ContractionConfig, DirectionEncoding, MAX_APPEARANCE_DIM,
-    MAX_APPEARANCE_IMAGES, MAX_SAMPLES_PER_RAY, MarchConfig, ModelConfig, PoseRefinementConfig,
-    PositionEncoding, SceneKind, scene_scale_for,
+    MAX_APPEARANCE_IMAGES, MAX_SAMPLES_PER_RAY, MarchConfig, ModelConfig, PerspectiveConfig,
+    PoseRefinementConfig, PositionEncoding, SceneKind, scene_scale_for,
 };
 pub use error::ModelError;
 pub use file::{CHECKPOINT_FILE, Optimizers, Saved, checkpoint_path, remove_stale_temporaries};

@@ -130,7 +130,10 @@ fn marcher(config: &ModelConfig) -> Result<Option<Arc<Marcher>>, ModelError> {
         None => Marcher::new(grid, m.step, m.max_samples)?,
         Some(c) => {
             let foreground = Aabb::new(c.foreground_min, c.foreground_max)?;
-            let contraction = Contraction::new(foreground);
+            let contraction = match &c.perspective {
+                None => Contraction::new(foreground),
+                Some(p) => Contraction::perspective(p.rotation, p.origin, p.focal, p.near)?,
+            };
             Marcher::contracted(grid, contraction, m.step, c.cone, m.max_samples)?
         }
     };

@@ -19,6 +19,11 @@ pub struct Aabb {
 }
 
 impl Aabb {
+    /// Whether `p` lies in the box (its faces included; NaN never does).
+    pub fn contains(&self, p: [f32; 3]) -> bool {
+        (0..3).all(|i| self.min[i] <= p[i] && p[i] <= self.max[i])
+    }
+
     /// The length of the diagonal.
     pub fn diagonal(&self) -> f32 {
         (0..3)
@@ -161,15 +166,41 @@ impl Aabb {
     }
 }
 
-/// Unbounded space in a bounded cube (mip-NeRF 360's contraction with the max norm, as
-/// instant-ngp and MERF use for large scenes): a point's coordinates relative to the
-/// foreground box, `x = (p - centre) / half`, are kept inside the box (`|x|_inf <= 1`) and
-/// mapped to `(2 - 1/|x|_inf) x / |x|_inf` outside it, so everything out to infinity lands in
-/// `[-2, 2]^3`. The hash grid and the occupancy grid of a contracted model live in that cube.
+/// Unbounded space in a bounded cube. Two maps:
+///
+/// - the box contraction (mip-NeRF 360's, with the max norm, as instant-ngp and MERF use for
+///   large scenes): a point's coordinates relative to the foreground box, `x = (p - centre) /
+///   half`, are kept inside the box (`|x|_inf <= 1`) and mapped to `(2 - 1/|x|_inf) x /
+///   |x|_inf` outside it;
+/// - the perspective map of forward-facing captures (LLFF's normalised device coordinates,
+///   NDC, as the original NeRF samples them): a point seen from a reference camera at depth
+///   `z` maps to `(2 sx x / (m z), 2 sy y / (m z), 2 - 4 near / z)`, where `sx` and `sy` are
+///   the focal lengths over the half width and height (the reference frustum spans `[-1, 1]`),
+///   `m` a margin for the cameras beside the reference, and depths from `near` to infinity
+///   fill `[-2, 2]` evenly in disparity.
+///
+/// Either way everything out to infinity lands in `[-2, 2]^3` (points behind the reference
+/// camera's near plane map outside it): the hash grid and the occupancy grid of a contracted
+/// model live in that cube.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Contraction {
-    centre: [f32; 3],
-    half: [f32; 3],
+    map: Map,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Map {
+    Box {
+        centre: [f32; 3],
+        half: [f32; 3],
+    },
+    Perspective {
+        /// World-to-camera rotation rows (OpenGL camera axes: looking down -z).
+        rotation: [[f32; 3]; 3],
+        origin: [f32; 3],
+        /// `2 sx / m`, `2 sy / m`.
+        scale: [f32; 2],
+        near: f32,
+    },
 }
 
 /// The cube contracted points lie in.
@@ -178,74 +209,210 @@ pub const CONTRACTED_CUBE: Aabb = Aabb {
     max: [2.0; 3],
 };
 
+/// The perspective map's margin: the reference frustum's `[-1, 1]` fills `[-1/m, 1/m]` of the
+/// half cube, so cameras beside the reference that see a little more are still covered.
+pub const PERSPECTIVE_MARGIN: f32 = 1.25;
+
 impl Contraction {
-    /// The contraction around the foreground box `foreground`.
+    /// The box contraction around the foreground box `foreground`.
     pub fn new(foreground: Aabb) -> Self {
         Self {
-            centre: std::array::from_fn(|i| 0.5 * (foreground.min[i] + foreground.max[i])),
-            half: std::array::from_fn(|i| 0.5 * (foreground.max[i] - foreground.min[i])),
+            map: Map::Box {
+                centre: std::array::from_fn(|i| 0.5 * (foreground.min[i] + foreground.max[i])),
+                half: std::array::from_fn(|i| 0.5 * (foreground.max[i] - foreground.min[i])),
+            },
         }
     }
 
-    /// The foreground box.
+    /// The perspective (NDC) map of a reference camera: its camera-to-world rotation
+    /// `c2w_rotation` (rows; OpenGL axes) and centre `origin`, its focal lengths over its half
+    /// width and height `focal` (`fx / (W / 2)`, `fy / (H / 2)`), and the depth `near` that
+    /// maps to the cube's front.
+    ///
+    /// # Errors
+    /// [`RenderError::Invalid`] for values that are not finite, focal lengths or `near` that
+    /// are not positive.
+    pub fn perspective(
+        c2w_rotation: [[f32; 3]; 3],
+        origin: [f32; 3],
+        focal: [f32; 2],
+        near: f32,
+    ) -> Result<Self, RenderError> {
+        let finite = c2w_rotation
+            .iter()
+            .flatten()
+            .chain(&origin)
+            .all(|v| v.is_finite());
+        if !(finite
+            && focal.iter().all(|f| f.is_finite() && *f > 0.0)
+            && near.is_finite()
+            && near > 0.0)
+        {
+            return Err(RenderError::Invalid(format!(
+                "perspective contraction: rotation {c2w_rotation:?}, origin {origin:?}, focal {focal:?} and near {near} must be finite, focal and near > 0"
+            )));
+        }
+        // World to camera: the transpose.
+        let rotation = std::array::from_fn(|r| std::array::from_fn(|c| c2w_rotation[c][r]));
+        Ok(Self {
+            map: Map::Perspective {
+                rotation,
+                origin,
+                scale: focal.map(|f| 2.0 * f / PERSPECTIVE_MARGIN),
+                near,
+            },
+        })
+    }
+
+    /// Whether this is the perspective (NDC) map.
+    pub fn is_perspective(&self) -> bool {
+        matches!(self.map, Map::Perspective { .. })
+    }
+
+    /// The foreground: the box kept as is; for the perspective map, the box around the
+    /// reference frustum from `near` to `4 near` (the cube's front three quarters).
     pub fn foreground(&self) -> Aabb {
-        Aabb {
-            min: std::array::from_fn(|i| self.centre[i] - self.half[i]),
-            max: std::array::from_fn(|i| self.centre[i] + self.half[i]),
+        match self.map {
+            Map::Box { centre, half } => Aabb {
+                min: std::array::from_fn(|i| centre[i] - half[i]),
+                max: std::array::from_fn(|i| centre[i] + half[i]),
+            },
+            Map::Perspective {
+                rotation,
+                origin,
+                scale,
+                near,
+            } => {
+                let mut lo = [f32::INFINITY; 3];
+                let mut hi = [f32::NEG_INFINITY; 3];
+                for z in [near, 4.0 * near] {
+                    for (sx, sy) in [(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)] {
+                        // Camera coordinates of the corner of q = (2 sx, 2 sy) at depth z.
+                        let c = [2.0 * sx * z / scale[0], 2.0 * sy * z / scale[1], -z];
+                        for i in 0..3 {
+                            // World = R^T c + origin (rotation holds world-to-camera rows).
+                            let w = (0..3).map(|k| rotation[k][i] * c[k]).sum::<f32>() + origin[i];
+                            lo[i] = lo[i].min(w);
+                            hi[i] = hi[i].max(w);
+                        }
+                    }
+                }
+                Aabb { min: lo, max: hi }
+            }
         }
     }
 
     /// `p` relative to the foreground box and its max norm (1 on the box's surface).
-    fn relative(&self, p: [f32; 3]) -> ([f32; 3], f32) {
-        let x: [f32; 3] = std::array::from_fn(|i| (p[i] - self.centre[i]) / self.half[i]);
+    fn relative(centre: &[f32; 3], half: &[f32; 3], p: [f32; 3]) -> ([f32; 3], f32) {
+        let x: [f32; 3] = std::array::from_fn(|i| (p[i] - centre[i]) / half[i]);
         let n = x.iter().fold(0.0_f32, |m, v| m.max(v.abs()));
         (x, n)
     }
 
+    /// `p` in the reference camera's coordinates and its depth in front of the camera.
+    fn camera(rotation: &[[f32; 3]; 3], origin: &[f32; 3], p: [f32; 3]) -> ([f32; 3], f32) {
+        let d: [f32; 3] = std::array::from_fn(|i| p[i] - origin[i]);
+        let c: [f32; 3] = std::array::from_fn(|r| (0..3).map(|k| rotation[r][k] * d[k]).sum());
+        (c, -c[2])
+    }
+
     /// The contracted point, in [`CONTRACTED_CUBE`] (non-finite input gives the cube's
-    /// surface or NaN, which no cell holds).
+    /// surface or NaN, which no cell holds; for the perspective map, a point behind the near
+    /// plane lies outside the cube).
     pub fn contract(&self, p: [f32; 3]) -> [f32; 3] {
         self.contract_and_stretch(p).0
     }
 
     /// [`Contraction::contract`] and [`Contraction::stretch`] of `p` in one pass.
     pub fn contract_and_stretch(&self, p: [f32; 3]) -> ([f32; 3], f32) {
-        let (x, n) = self.relative(p);
-        if n <= 1.0 {
-            return (x, 1.0);
+        match &self.map {
+            Map::Box { centre, half } => {
+                let (x, n) = Self::relative(centre, half, p);
+                if n <= 1.0 {
+                    return (x, 1.0);
+                }
+                let s = (2.0 - 1.0 / n) / n;
+                (x.map(|v| v * s), n * n)
+            }
+            Map::Perspective {
+                rotation,
+                origin,
+                scale,
+                near,
+            } => {
+                let (c, z) = Self::camera(rotation, origin, p);
+                if z.is_nan() || z < *near {
+                    // Behind the near plane (or NaN): outside the cube, no stretch.
+                    return ([0.0, 0.0, -4.0], 1.0);
+                }
+                let q = [
+                    scale[0] * c[0] / z,
+                    scale[1] * c[1] / z,
+                    2.0 - 4.0 * near / z,
+                ];
+                let r = z / near;
+                (q, r * r)
+            }
         }
-        let s = (2.0 - 1.0 / n) / n;
-        (x.map(|v| v * s), n * n)
     }
 
     /// The gradient with respect to `p` of a loss whose gradient with respect to the
-    /// contracted point `contract(p)` is `g` (the contraction's Jacobian, transposed,
-    /// times `g`; where two coordinates tie for the max norm, the first one's side).
+    /// contracted point `contract(p)` is `g` (the map's Jacobian, transposed, times `g`;
+    /// where two coordinates tie for the box's max norm, the first one's side; zero behind the
+    /// perspective map's near plane).
     pub fn backward(&self, p: [f32; 3], g: [f32; 3]) -> [f32; 3] {
-        let (x, n) = self.relative(p);
-        let mut gx = g;
-        if n > 1.0 {
-            let s = (2.0 - 1.0 / n) / n;
-            let ds = 2.0 * (1.0 - n) / (n * n * n);
-            let m = (0..3).fold(0, |m, i| if x[i].abs() > x[m].abs() { i } else { m });
-            let dot: f32 = (0..3).map(|i| x[i] * g[i]).sum();
-            gx = g.map(|v| v * s);
-            gx[m] += x[m].signum() * ds * dot;
+        match &self.map {
+            Map::Box { centre, half } => {
+                let (x, n) = Self::relative(centre, half, p);
+                let mut gx = g;
+                if n > 1.0 {
+                    let s = (2.0 - 1.0 / n) / n;
+                    let ds = 2.0 * (1.0 - n) / (n * n * n);
+                    let m = (0..3).fold(0, |m, i| if x[i].abs() > x[m].abs() { i } else { m });
+                    let dot: f32 = (0..3).map(|i| x[i] * g[i]).sum();
+                    gx = g.map(|v| v * s);
+                    gx[m] += x[m].signum() * ds * dot;
+                }
+                std::array::from_fn(|i| gx[i] / half[i])
+            }
+            Map::Perspective {
+                rotation,
+                origin,
+                scale,
+                near,
+            } => {
+                let (c, z) = Self::camera(rotation, origin, p);
+                if z.is_nan() || z < *near {
+                    return [0.0; 3];
+                }
+                let (a, b) = (scale[0] * g[0], scale[1] * g[1]);
+                // With respect to the camera coordinates (depth z = -c[2]).
+                let gc = [
+                    a / z,
+                    b / z,
+                    (a * c[0] + b * c[1] - 4.0 * near * g[2]) / (z * z),
+                ];
+                // World = R^T: the gradient goes back through R's transpose.
+                std::array::from_fn(|i| (0..3).map(|k| rotation[k][i] * gc[k]).sum())
+            }
         }
-        std::array::from_fn(|i| gx[i] / self.half[i])
     }
 
     /// How much longer a step may be at `p` than in the foreground for the same contracted
     /// length: `|x|_inf^2` outside the box (the contraction's radial derivative is
-    /// `1 / |x|^2`), 1 inside.
+    /// `1 / |x|^2`), 1 inside; `(z / near)^2` for the perspective map (its depth derivative is
+    /// `4 near / z^2`).
     pub fn stretch(&self, p: [f32; 3]) -> f32 {
-        let (_, n) = self.relative(p);
-        n.max(1.0).powi(2)
+        self.contract_and_stretch(p).1
     }
 
-    /// The smallest half side of the foreground box.
+    /// The smallest half side of the foreground box; for the perspective map, the world
+    /// length of a contracted unit in depth at `near` (`near / 4`).
     fn min_half(&self) -> f32 {
-        self.half.iter().copied().fold(f32::INFINITY, f32::min)
+        match &self.map {
+            Map::Box { half, .. } => half.iter().copied().fold(f32::INFINITY, f32::min),
+            Map::Perspective { near, .. } => 0.25 * near,
+        }
     }
 }
 
@@ -869,6 +1036,72 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// A reference camera at (1, 2, 3) looking along world +x (OpenGL: -z is forward), with
+    /// focal lengths over half sizes 1.5 and 2.
+    fn perspective() -> Contraction {
+        // Columns: camera x = world -y, camera y = world z, camera z = world -x.
+        let c2w = [[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
+        Contraction::perspective(c2w, [1.0, 2.0, 3.0], [1.5, 2.0], 0.5).unwrap()
+    }
+
+    /// The perspective map: the near plane's centre at the cube's front, depth to infinity
+    /// towards its back, evenly in disparity, the frustum's edge at `2 / m`, points behind
+    /// the near plane outside, and its stretch and foreground.
+    #[test]
+    fn perspective_contraction_is_ndc() {
+        let c = perspective();
+        let at = |depth: f32, right: f32, up: f32| [1.0 + depth, 2.0 - right, 3.0 + up];
+        let q = c.contract(at(0.5, 0.0, 0.0));
+        assert!(
+            q.iter()
+                .zip([0.0, 0.0, -2.0])
+                .all(|(a, b)| (a - b).abs() < 1e-6),
+            "{q:?}"
+        );
+        assert!((c.contract(at(1e6, 0.0, 0.0))[2] - 2.0).abs() < 1e-5);
+        // Disparity halfway (depth 2 near) is the cube's middle.
+        assert!(c.contract(at(1.0, 0.0, 0.0))[2].abs() < 1e-6);
+        // The frustum's right edge (x / z = 1 / 1.5) and top edge (y / z = 1 / 2).
+        let q = c.contract(at(3.0, 2.0, 1.5));
+        assert!((q[0] - 2.0 / PERSPECTIVE_MARGIN).abs() < 1e-5, "{q:?}");
+        assert!((q[1] - 2.0 / PERSPECTIVE_MARGIN).abs() < 1e-5, "{q:?}");
+        for behind in [at(0.2, 0.0, 0.0), at(-3.0, 0.0, 0.0), [f32::NAN; 3]] {
+            assert!(!CONTRACTED_CUBE.contains(c.contract(behind)), "{behind:?}");
+        }
+        assert_eq!(c.stretch(at(0.5, 0.0, 0.0)), 1.0);
+        assert!((c.stretch(at(2.0, 0.3, 0.0)) - 16.0).abs() < 1e-4);
+        let f = c.foreground();
+        assert!(f.contains(at(1.0, 0.0, 0.0)) && !f.contains(at(3.0, 0.0, 0.0)));
+        assert!(Contraction::perspective([[1.0, 0.0, 0.0]; 3], [0.0; 3], [1.0, 0.0], 1.0).is_err());
+    }
+
+    /// The perspective map's backward against central differences.
+    #[test]
+    fn perspective_backward_matches_finite_differences() {
+        let c = perspective();
+        let g = [0.3_f32, -0.7, 0.5];
+        let loss = |p: [f32; 3]| -> f64 {
+            let q = c.contract(p);
+            (0..3).map(|i| f64::from(q[i]) * f64::from(g[i])).sum()
+        };
+        for p in [[1.7, 2.1, 3.2], [4.0, 0.5, 2.0], [11.0, 5.0, -1.0]] {
+            let analytic = c.backward(p, g);
+            for k in 0..3 {
+                let h = 1e-3_f32;
+                let (mut a, mut b) = (p, p);
+                a[k] += h;
+                b[k] -= h;
+                let numeric = (loss(a) - loss(b)) / f64::from(2.0 * h);
+                assert!(
+                    (numeric - f64::from(analytic[k])).abs() < 2e-3 * (1.0 + numeric.abs()),
+                    "{p:?} axis {k}: {numeric} vs {}",
+                    analytic[k]
+                );
+            }
+        }
+        assert_eq!(c.backward([0.0, 2.0, 3.0], g), [0.0; 3]);
     }
 
     #[test]

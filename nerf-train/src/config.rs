@@ -166,6 +166,21 @@ pub struct SamplingSettings {
     /// Photos (no alpha): each training ray composites on a random colour.
     #[serde(default)]
     pub random_background: bool,
+    /// How a forward-facing scene's space is mapped into the grids' cube.
+    #[serde(default)]
+    pub forward_map: ForwardMap,
+}
+
+/// How a forward-facing capture's space is mapped into the cube of the hash and occupancy
+/// grids.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ForwardMap {
+    /// The box contraction around a shallow foreground (as unbounded scenes).
+    #[default]
+    Box,
+    /// LLFF's normalised device coordinates from the average camera (the original NeRF's).
+    Ndc,
 }
 
 /// The occupancy grid and ray marching.
@@ -430,6 +445,11 @@ pub const FIELDS: &[Field] = &[
         "Photos without alpha: each training ray composites its leftover light on a random colour instead of the fixed background, so a pixel can only be matched by opaque content (no see-through sky or walls); images with alpha keep their background.",
     ),
     f(
+        "sampling.forward_map",
+        "forward_map",
+        "How a forward-facing scene's space fills the grids' cube: \"box\" (the contraction around a shallow foreground, near to 2.5 x near) or \"ndc\" (LLFF's normalised device coordinates from the average camera, even in disparity from 0.9 x near to infinity, as the original NeRF samples LLFF scenes).",
+    ),
+    f(
         "occupancy.enabled",
         "occupancy_grid",
         "March rays through an occupancy grid over the scene box (skips empty space; no fine network) instead of stratified + hierarchical sampling.",
@@ -685,6 +705,7 @@ impl TrainConfig {
                 scene: SceneChoice::Auto,
                 distortion: 0.01,
                 random_background: false,
+                forward_map: ForwardMap::Box,
             },
             occupancy: OccupancySettings {
                 enabled: false,

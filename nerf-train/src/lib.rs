@@ -47,7 +47,7 @@ mod video;
 pub use bench::{BenchRow, BenchVariant, bench_csv, bench_markdown, bench_variants};
 pub use capture::{check_capture, view_names};
 pub use config::{
-    ComputeSettings, DirectionKind, EncodingSettings, FIELDS, Field, NetworkSettings,
+    ComputeSettings, DirectionKind, EncodingSettings, FIELDS, Field, ForwardMap, NetworkSettings,
     OccupancySettings, OptimizerSettings, PositionKind, Preset, SamplingSettings, ScheduleSettings,
     TrainConfig,
 };

@@ -10,8 +10,8 @@ use nerf_encoding::HashGridConfig;
 use nerf_mlp::{Adam, AdamConfig, ExponentialDecay};
 use nerf_model::{
     ContractionConfig, DirectionEncoding, MarchConfig, Model, ModelConfig, NetworkShape,
-    Optimizers, PoseRefinementConfig, PositionEncoding, Saved, SceneKind, scaled_pose,
-    scene_scale_for,
+    Optimizers, PerspectiveConfig, PoseRefinementConfig, PositionEncoding, Saved, SceneKind,
+    scaled_pose, scene_scale_for,
 };
 use nerf_render::{
     Aabb, CONTRACTED_CUBE, Ray, RenderConfig, StepStats, TrainWorkspace, pixel_ray, ray_rng,
@@ -19,7 +19,7 @@ use nerf_render::{
 };
 use rand::Rng;
 
-use crate::config::{DirectionKind, PositionKind};
+use crate::config::{DirectionKind, ForwardMap, PositionKind};
 use crate::{LogRow, LossWatch, ObserverError, TrainConfig, TrainError, TrainState, detect_scene};
 
 /// Steps whose rays per second the progress reports average.
@@ -248,6 +248,12 @@ pub fn model_config_for(
     } else {
         (None, far)
     };
+    let perspective =
+        if contracted && detection.kind == SceneKind::Forward && s.forward_map == ForwardMap::Ndc {
+            Some(ndc_reference(&cameras, near)?)
+        } else {
+            None
+        };
     let e = &c.encoding;
     let grid_box = |b: &Aabb| if contracted { CONTRACTED_CUBE } else { *b };
     let position_encoding = match (&aabb, hash) {
@@ -280,6 +286,7 @@ pub fn model_config_for(
                 foreground_min: b.min,
                 foreground_max: b.max,
                 cone: o.cone,
+                perspective,
             }),
         }),
         _ => None,
@@ -313,6 +320,32 @@ pub fn model_config_for(
         pose_refinement: (c.optimizer.pose_learning_rate > 0.0).then_some(PoseRefinementConfig {
             images: train_views.len(),
         }),
+    })
+}
+
+/// The reference camera of LLFF's normalised device coordinates (model units): the average
+/// of the training cameras, the first one's focal lengths over its half width and height,
+/// and 0.9 of the near bound (cameras in front of the average see a little nearer).
+fn ndc_reference(
+    cameras: &[(nerf_pose::CameraToWorld, nerf_pose::Intrinsics)],
+    near: f64,
+) -> Result<PerspectiveConfig, TrainError> {
+    let poses: Vec<_> = cameras.iter().map(|(c, _)| *c).collect();
+    let average = nerf_pose::average_pose(&poses)
+        .map_err(|e| TrainError::Data(format!("the average camera for NDC: {e}")))?;
+    let Some((_, k)) = cameras.first() else {
+        return Err(TrainError::Data("no training camera for NDC".into()));
+    };
+    let r = average.rotation_matrix();
+    let p = average.position();
+    Ok(PerspectiveConfig {
+        rotation: std::array::from_fn(|i| std::array::from_fn(|j| r[(i, j)] as f32)),
+        origin: [p.x as f32, p.y as f32, p.z as f32],
+        focal: [
+            (k.fx / (0.5 * f64::from(k.width))) as f32,
+            (k.fy / (0.5 * f64::from(k.height))) as f32,
+        ],
+        near: (0.9 * near) as f32,
     })
 }
 
@@ -601,14 +634,12 @@ impl Trainer {
         } else {
             "recorded in the checkpoint".into()
         };
-        let contracted = self
-            .model
-            .marcher()
-            .is_some_and(|m| m.contraction().is_some());
-        let space = if contracted {
-            "; space beyond the foreground box contracted"
-        } else {
-            ""
+        let space = match self.model.marcher().and_then(|m| m.contraction()) {
+            Some(c) if c.is_perspective() => {
+                "; space in normalised device coordinates (NDC) of the average camera, even in disparity out to infinity"
+            }
+            Some(_) => "; space beyond the foreground box contracted",
+            None => "",
         };
         format!("{kind} ({why}){space}")
     }
@@ -1249,6 +1280,92 @@ mod tests {
             background: [1.0; 3],
             transparent: false,
         }
+    }
+
+    /// Forward-facing cameras on a small grid, all looking down world -z.
+    fn forward_rig() -> Dataset {
+        let k = Intrinsics::pinhole(60.0, 60.0, 40.0, 30.0, 80, 60);
+        let views = (0..9)
+            .map(|i| nerf_colmap::View {
+                path: "x.jpg".into(),
+                c2w: nerf_pose::CameraToWorld::from_parts(
+                    Default::default(),
+                    nerf_pose::nalgebra::Vector3::new(
+                        0.2 * (i % 3) as f64,
+                        0.1 * (i / 3) as f64,
+                        0.0,
+                    ),
+                ),
+                intrinsics: k,
+                near: Some(2.0),
+                far: Some(20.0),
+            })
+            .collect();
+        Dataset {
+            views,
+            images: Vec::new(),
+            splits: Default::default(),
+            near: 2.0,
+            far: 20.0,
+            background: [1.0; 3],
+            transparent: false,
+        }
+    }
+
+    /// `forward_map = "ndc"` gives a forward scene the perspective map of the average
+    /// camera (its focal lengths over the half sizes, 0.9 of the near bound); the box
+    /// otherwise, and for other kinds of scene.
+    #[test]
+    fn ndc_maps_a_forward_scene_from_the_average_camera() {
+        let data = forward_rig();
+        let all: Vec<usize> = (0..9).collect();
+        let ndc = TrainConfig::fast().set("forward_map=ndc").unwrap();
+        let c = model_config_for(&ndc, &data, &all).unwrap();
+        assert_eq!(c.scene, SceneKind::Forward);
+        let p = c
+            .march
+            .as_ref()
+            .unwrap()
+            .contraction
+            .as_ref()
+            .unwrap()
+            .perspective
+            .unwrap();
+        let scale = c.scene_scale as f32;
+        assert!((p.near - 0.9 * 2.0 * scale).abs() < 1e-5, "{p:?}");
+        assert_eq!(p.focal, [1.5, 2.0]);
+        assert!(
+            (p.origin[0] - 0.2 * scale).abs() < 1e-5 && (p.origin[1] - 0.1 * scale).abs() < 1e-5
+        );
+        // The model builds its marcher from it: the average camera's axis maps to the centre
+        // line of the cube, its near plane to the front.
+        let model = Model::init(c.clone(), &network_shape(&ndc), 0).unwrap();
+        let m = model.marcher().unwrap().contraction().unwrap();
+        assert!(m.is_perspective());
+        let q = m.contract([p.origin[0], p.origin[1], -p.near]);
+        assert!(
+            q[0].abs() < 1e-5 && q[1].abs() < 1e-5 && (q[2] + 2.0).abs() < 1e-5,
+            "{q:?}"
+        );
+        let boxed = model_config_for(&TrainConfig::fast(), &data, &all).unwrap();
+        assert!(
+            boxed
+                .march
+                .unwrap()
+                .contraction
+                .unwrap()
+                .perspective
+                .is_none()
+        );
+        let ring = ring(&[None; 12]);
+        let ring_views: Vec<usize> = (0..12).collect();
+        let c = model_config_for(&ndc, &ring, &ring_views).unwrap();
+        assert_ne!(c.scene, SceneKind::Forward);
+        assert!(
+            c.march
+                .and_then(|m| m.contraction)
+                .is_none_or(|c| c.perspective.is_none())
+        );
     }
 
     #[test]
