@@ -102,6 +102,7 @@ fn the_statue_trains_in_contracted_space_and_renders() {
     assert_eq!(png, 1);
 }
 
+/// With no flag: a forward-facing capture gets NDC.
 #[test]
 fn the_fern_trains_in_ndc_space_and_renders() {
     let Some(dir) = data_dir("llff_fern") else {
@@ -125,8 +126,6 @@ fn the_fern_trains_in_ndc_space_and_renders() {
         "lanes=2",
         "--set",
         "log_every=1",
-        "--set",
-        "forward_map=ndc",
     ]);
     ok(&out);
     let stderr = String::from_utf8_lossy(&out.stderr);

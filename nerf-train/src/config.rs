@@ -166,7 +166,8 @@ pub struct SamplingSettings {
     /// Photos (no alpha): each training ray composites on a random colour.
     #[serde(default)]
     pub random_background: bool,
-    /// How a forward-facing scene's space is mapped into the grids' cube.
+    /// How a forward-facing scene's space is mapped into the grids' cube (the presets: NDC;
+    /// settings from before it: the box).
     #[serde(default)]
     pub forward_map: ForwardMap,
 }
@@ -176,10 +177,12 @@ pub struct SamplingSettings {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ForwardMap {
-    /// The box contraction around a shallow foreground (as unbounded scenes).
+    /// The box contraction around a shallow foreground (as unbounded scenes; the only map
+    /// before NDC, so settings without the key get it).
     #[default]
     Box,
-    /// LLFF's normalised device coordinates from the average camera (the original NeRF's).
+    /// LLFF's normalised device coordinates from the average camera (the original NeRF's;
+    /// the presets' choice: on fern, 24.73 dB against the box's 24.31 dB in 10 minutes).
     Ndc,
 }
 
@@ -447,7 +450,7 @@ pub const FIELDS: &[Field] = &[
     f(
         "sampling.forward_map",
         "forward_map",
-        "How a forward-facing scene's space fills the grids' cube: \"box\" (the contraction around a shallow foreground, near to 2.5 x near) or \"ndc\" (LLFF's normalised device coordinates from the average camera, even in disparity from 0.9 x near to infinity, as the original NeRF samples LLFF scenes).",
+        "How a forward-facing scene's space fills the grids' cube: \"box\" (the contraction around a shallow foreground, near to 2.5 x near) or \"ndc\" (LLFF's normalised device coordinates from the average camera, even in disparity from 0.9 x near to infinity, as the original NeRF samples LLFF scenes; the default: on fern 24.73 dB against the box's 24.31 in 10 minutes).",
     ),
     f(
         "occupancy.enabled",
@@ -705,7 +708,9 @@ impl TrainConfig {
                 scene: SceneChoice::Auto,
                 distortion: 0.01,
                 random_background: false,
-                forward_map: ForwardMap::Box,
+                // Measured on fern, 10 minutes: 24.73 dB / 0.776 against the box's 24.31 dB /
+                // 0.750, and 34 samples per ray against 46.
+                forward_map: ForwardMap::Ndc,
             },
             occupancy: OccupancySettings {
                 enabled: false,

@@ -1312,14 +1312,14 @@ mod tests {
         }
     }
 
-    /// `forward_map = "ndc"` gives a forward scene the perspective map of the average
-    /// camera (its focal lengths over the half sizes, 0.9 of the near bound); the box
-    /// otherwise, and for other kinds of scene.
+    /// The presets' `forward_map = "ndc"` gives a forward scene the perspective map of the
+    /// average camera (its focal lengths over the half sizes, 0.9 of the near bound);
+    /// `"box"` the box, and other kinds of scene the box whatever the setting.
     #[test]
     fn ndc_maps_a_forward_scene_from_the_average_camera() {
         let data = forward_rig();
         let all: Vec<usize> = (0..9).collect();
-        let ndc = TrainConfig::fast().set("forward_map=ndc").unwrap();
+        let ndc = TrainConfig::fast();
         let c = model_config_for(&ndc, &data, &all).unwrap();
         assert_eq!(c.scene, SceneKind::Forward);
         let p = c
@@ -1347,7 +1347,8 @@ mod tests {
             q[0].abs() < 1e-5 && q[1].abs() < 1e-5 && (q[2] + 2.0).abs() < 1e-5,
             "{q:?}"
         );
-        let boxed = model_config_for(&TrainConfig::fast(), &data, &all).unwrap();
+        let boxed =
+            model_config_for(&ndc.clone().set("forward_map=box").unwrap(), &data, &all).unwrap();
         assert!(
             boxed
                 .march
