@@ -55,51 +55,66 @@ fn an_objects_far_bound_follows_its_views_not_stray_points() {
     assert!((5.5..7.0).contains(&far), "the model's far {far}");
 }
 
-#[test]
-fn the_statue_trains_in_contracted_space_and_renders() {
-    let Some(dir) = data_dir("colmap_statue") else {
-        return;
-    };
+/// Trains `dir` 4 steps at `downscale` with `extra` settings (pairs for `--set`), checks
+/// that the start-of-run report contains each of `report`, that every logged loss is finite
+/// and positive and that the run renders a view; returns the saved model.
+fn train_a_few_steps_and_render(
+    dir: &std::path::Path,
+    downscale: &str,
+    extra: &[&str],
+    report: &[&str],
+) -> nerf_model::Model {
     let tmp = tempfile::tempdir().unwrap();
     let run = tmp.path().join("run");
-    let out = nerf(&[
+    let (data, run_s) = (s(dir), s(&run));
+    let mut args = vec![
         "train",
         "--data",
-        &s(&dir),
+        &data,
         "--out",
-        &s(&run),
+        &run_s,
         "--downscale",
-        "16",
+        downscale,
         "--steps",
         "4",
-        "--set",
-        "rays_per_step=128",
-        "--set",
-        "lanes=2",
-        "--set",
-        "log_every=1",
-        "--set",
-        "max_samples=64",
-    ]);
+    ];
+    for setting in ["rays_per_step=128", "lanes=2", "log_every=1"]
+        .iter()
+        .chain(extra)
+    {
+        args.extend(["--set", setting]);
+    }
+    let out = nerf(&args);
     ok(&out);
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        stderr.contains("scene: unbounded") && stderr.contains("contracted"),
-        "{stderr}"
-    );
+    for part in report {
+        assert!(stderr.contains(part), "no {part:?} in {stderr}");
+    }
     let log = nerf_train::read_log(&run.join("log.csv"));
     assert_eq!(log.len(), 4);
     assert!(
         log.iter().all(|r| r.loss.is_finite() && r.loss > 0.0),
         "{log:?}"
     );
-    let saved = nerf_model::Model::load(&run.join("checkpoint.npz")).unwrap();
+    let views = tmp.path().join("views");
+    ok(&nerf(&["render", "--run", &run_s, "--out", &s(&views)]));
+    assert_eq!(std::fs::read_dir(&views).unwrap().count(), 1);
+    nerf_model::Model::load(&run.join("checkpoint.npz")).unwrap()
+}
+
+#[test]
+fn the_statue_trains_in_contracted_space_and_renders() {
+    let Some(dir) = data_dir("colmap_statue") else {
+        return;
+    };
+    let saved = train_a_few_steps_and_render(
+        &dir,
+        "16",
+        &["max_samples=64"],
+        &["scene: unbounded", "contracted"],
+    );
     assert_eq!(saved.config().scene, SceneKind::Unbounded);
     assert!(saved.marcher().is_some_and(|m| m.contraction().is_some()));
-    let views = tmp.path().join("views");
-    ok(&nerf(&["render", "--run", &s(&run), "--out", &s(&views)]));
-    let png = std::fs::read_dir(&views).unwrap().count();
-    assert_eq!(png, 1);
 }
 
 /// With no flag: a forward-facing capture gets NDC.
@@ -108,38 +123,7 @@ fn the_fern_trains_in_ndc_space_and_renders() {
     let Some(dir) = data_dir("llff_fern") else {
         return;
     };
-    let tmp = tempfile::tempdir().unwrap();
-    let run = tmp.path().join("run");
-    let out = nerf(&[
-        "train",
-        "--data",
-        &s(&dir),
-        "--out",
-        &s(&run),
-        "--downscale",
-        "8",
-        "--steps",
-        "4",
-        "--set",
-        "rays_per_step=128",
-        "--set",
-        "lanes=2",
-        "--set",
-        "log_every=1",
-    ]);
-    ok(&out);
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        stderr.contains("scene: forward") && stderr.contains("(NDC)"),
-        "{stderr}"
-    );
-    let log = nerf_train::read_log(&run.join("log.csv"));
-    assert_eq!(log.len(), 4);
-    assert!(
-        log.iter().all(|r| r.loss.is_finite() && r.loss > 0.0),
-        "{log:?}"
-    );
-    let saved = nerf_model::Model::load(&run.join("checkpoint.npz")).unwrap();
+    let saved = train_a_few_steps_and_render(&dir, "8", &[], &["scene: forward", "(NDC)"]);
     assert_eq!(saved.config().scene, SceneKind::Forward);
     assert!(
         saved
@@ -147,7 +131,4 @@ fn the_fern_trains_in_ndc_space_and_renders() {
             .and_then(|m| m.contraction())
             .is_some_and(|c| c.is_perspective())
     );
-    let views = tmp.path().join("views");
-    ok(&nerf(&["render", "--run", &s(&run), "--out", &s(&views)]));
-    assert_eq!(std::fs::read_dir(&views).unwrap().count(), 1);
 }

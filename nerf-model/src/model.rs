@@ -396,9 +396,7 @@ impl Model {
         let Some(c) = self.pose_correction(image) else {
             return *c2w;
         };
-        let rotation = nerf_pose::nalgebra::UnitQuaternion::from_scaled_axis(c.rotation);
-        let centre = c2w.position().coords + c.translation / self.config.scene_scale;
-        CameraToWorld::from_parts(rotation * c2w.rotation(), centre)
+        c.apply_to_pose(c2w, self.config.scene_scale)
     }
 
     /// The code views are rendered with (empty without codes).

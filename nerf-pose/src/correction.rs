@@ -2,7 +2,9 @@
 //! correction moves a camera's rays, the gradient of a loss with respect to it, and the
 //! removal of the motion that all cameras can share without changing what they see.
 
-use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
+use nalgebra::{Matrix3, Rotation3, SMatrix, SVector, UnitQuaternion, Vector3};
+
+use crate::CameraToWorld;
 
 /// A camera's correction: its centre moved by `translation` and its orientation turned by
 /// `exp(rotation)` about that centre (axis times angle in radians, world axes). The zero
@@ -41,7 +43,19 @@ impl PoseCorrection {
 
     /// The rotation matrix `exp(rotation)`.
     pub fn rotation_matrix(&self) -> Matrix3<f64> {
-        *nalgebra::Rotation3::new(self.rotation).matrix()
+        *Rotation3::new(self.rotation).matrix()
+    }
+
+    /// The corrected camera: its orientation turned by `exp(rotation)` and its centre moved
+    /// by `translation / scale` (`scale`: the model's units per world unit, where the
+    /// correction was learned; 1 for a correction in world units). The rays of the result
+    /// are `apply`'s.
+    pub fn apply_to_pose(&self, c2w: &CameraToWorld, scale: f64) -> CameraToWorld {
+        let turn = UnitQuaternion::from_rotation_matrix(&Rotation3::new(self.rotation));
+        CameraToWorld::from_parts(
+            turn * c2w.rotation(),
+            c2w.position().coords + self.translation / scale,
+        )
     }
 
     /// A ray of the camera, corrected: origin `o + translation`, direction `R d`.
@@ -172,6 +186,35 @@ mod tests {
         assert_relative_eq!(norm, 2.0, epsilon = 1e-6);
         let zero = PoseCorrection::default().apply([1.0, 2.0, 3.0], [0.5, 0.0, -2.0]);
         assert_eq!(zero, ([1.0, 2.0, 3.0], [0.5, 0.0, -2.0]));
+    }
+
+    /// The corrected pose's rays are the corrected rays (at scale 1; a scale divides the
+    /// centre's move).
+    #[test]
+    fn the_corrected_pose_has_the_corrected_rays() {
+        let c = correction();
+        let pose = CameraToWorld::from_parts(
+            UnitQuaternion::from_euler_angles(0.3, -0.7, 1.2),
+            Vector3::new(1.0, 2.0, 3.0),
+        );
+        let local = Vector3::new(0.2, -0.1, -1.0);
+        let ray = |p: &CameraToWorld| {
+            let d = p.rotation_matrix() * local;
+            let o = p.position().coords;
+            (
+                [o.x as f32, o.y as f32, o.z as f32],
+                [d.x as f32, d.y as f32, d.z as f32],
+            )
+        };
+        let (o, d) = ray(&pose);
+        let (expected_o, expected_d) = c.apply(o, d);
+        let (got_o, got_d) = ray(&c.apply_to_pose(&pose, 1.0));
+        for i in 0..3 {
+            assert_relative_eq!(got_o[i], expected_o[i], epsilon = 1e-6);
+            assert_relative_eq!(got_d[i], expected_d[i], epsilon = 1e-6);
+        }
+        let half = c.apply_to_pose(&pose, 2.0).position() - pose.position();
+        assert_relative_eq!(half, c.translation / 2.0, epsilon = 1e-12);
     }
 
     /// The gradient of `L = sum a . o' + b . d'` over a few rays against central

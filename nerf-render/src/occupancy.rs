@@ -189,18 +189,133 @@ pub struct Contraction {
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Map {
-    Box {
-        centre: [f32; 3],
-        half: [f32; 3],
-    },
-    Perspective {
-        /// World-to-camera rotation rows (OpenGL camera axes: looking down -z).
-        rotation: [[f32; 3]; 3],
-        origin: [f32; 3],
-        /// `2 sx / m`, `2 sy / m`.
-        scale: [f32; 2],
-        near: f32,
-    },
+    Box(BoxMap),
+    Perspective(Frustum),
+}
+
+/// The box contraction's foreground box.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct BoxMap {
+    centre: [f32; 3],
+    half: [f32; 3],
+}
+
+/// The perspective map's reference camera.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Frustum {
+    /// World-to-camera rotation rows (OpenGL camera axes: looking down -z).
+    rotation: [[f32; 3]; 3],
+    origin: [f32; 3],
+    /// `2 sx / m`, `2 sy / m`.
+    scale: [f32; 2],
+    near: f32,
+}
+
+impl BoxMap {
+    fn foreground(&self) -> Aabb {
+        Aabb {
+            min: std::array::from_fn(|i| self.centre[i] - self.half[i]),
+            max: std::array::from_fn(|i| self.centre[i] + self.half[i]),
+        }
+    }
+
+    /// `p` relative to the foreground box and its max norm (1 on the box's surface).
+    fn relative(&self, p: [f32; 3]) -> ([f32; 3], f32) {
+        let x: [f32; 3] = std::array::from_fn(|i| (p[i] - self.centre[i]) / self.half[i]);
+        let n = x.iter().fold(0.0_f32, |m, v| m.max(v.abs()));
+        (x, n)
+    }
+
+    fn contract_and_stretch(&self, p: [f32; 3]) -> ([f32; 3], f32) {
+        let (x, n) = self.relative(p);
+        if n <= 1.0 {
+            return (x, 1.0);
+        }
+        let s = (2.0 - 1.0 / n) / n;
+        (x.map(|v| v * s), n * n)
+    }
+
+    fn backward(&self, p: [f32; 3], g: [f32; 3]) -> [f32; 3] {
+        let (x, n) = self.relative(p);
+        let mut gx = g;
+        if n > 1.0 {
+            let s = (2.0 - 1.0 / n) / n;
+            let ds = 2.0 * (1.0 - n) / (n * n * n);
+            let m = (0..3).fold(0, |m, i| if x[i].abs() > x[m].abs() { i } else { m });
+            let dot: f32 = (0..3).map(|i| x[i] * g[i]).sum();
+            gx = g.map(|v| v * s);
+            gx[m] += x[m].signum() * ds * dot;
+        }
+        std::array::from_fn(|i| gx[i] / self.half[i])
+    }
+
+    fn min_half(&self) -> f32 {
+        self.half.iter().copied().fold(f32::INFINITY, f32::min)
+    }
+}
+
+impl Frustum {
+    /// The box around the frustum from `near` to `4 near` (the cube's front three quarters).
+    fn foreground(&self) -> Aabb {
+        let mut lo = [f32::INFINITY; 3];
+        let mut hi = [f32::NEG_INFINITY; 3];
+        for z in [self.near, 4.0 * self.near] {
+            for (sx, sy) in [(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)] {
+                // Camera coordinates of the corner of q = (2 sx, 2 sy) at depth z.
+                let c = [
+                    2.0 * sx * z / self.scale[0],
+                    2.0 * sy * z / self.scale[1],
+                    -z,
+                ];
+                for i in 0..3 {
+                    // World = R^T c + origin (rotation holds world-to-camera rows).
+                    let w =
+                        (0..3).map(|k| self.rotation[k][i] * c[k]).sum::<f32>() + self.origin[i];
+                    lo[i] = lo[i].min(w);
+                    hi[i] = hi[i].max(w);
+                }
+            }
+        }
+        Aabb { min: lo, max: hi }
+    }
+
+    /// `p` in the reference camera's coordinates and its depth in front of the camera, or
+    /// `None` behind the near plane (or NaN).
+    fn camera(&self, p: [f32; 3]) -> Option<([f32; 3], f32)> {
+        let d: [f32; 3] = std::array::from_fn(|i| p[i] - self.origin[i]);
+        let c: [f32; 3] = std::array::from_fn(|r| (0..3).map(|k| self.rotation[r][k] * d[k]).sum());
+        let z = -c[2];
+        (z >= self.near).then_some((c, z))
+    }
+
+    fn contract_and_stretch(&self, p: [f32; 3]) -> ([f32; 3], f32) {
+        let Some((c, z)) = self.camera(p) else {
+            // Behind the near plane (or NaN): outside the cube, no stretch.
+            return ([0.0, 0.0, -4.0], 1.0);
+        };
+        let q = [
+            self.scale[0] * c[0] / z,
+            self.scale[1] * c[1] / z,
+            2.0 - 4.0 * self.near / z,
+        ];
+        let r = z / self.near;
+        (q, r * r)
+    }
+
+    fn backward(&self, p: [f32; 3], g: [f32; 3]) -> [f32; 3] {
+        let Some((c, z)) = self.camera(p) else {
+            return [0.0; 3];
+        };
+        let (a, b) = (self.scale[0] * g[0], self.scale[1] * g[1]);
+        // With respect to the camera coordinates (depth z = -c[2]).
+        let gc = [
+            a / z,
+            b / z,
+            (a * c[0] + b * c[1] - 4.0 * self.near * g[2]) / (z * z),
+        ];
+        // World = R^T: the gradient goes back through R's transpose.
+        std::array::from_fn(|i| (0..3).map(|k| self.rotation[k][i] * gc[k]).sum())
+    }
 }
 
 /// The cube contracted points lie in.
@@ -217,10 +332,10 @@ impl Contraction {
     /// The box contraction around the foreground box `foreground`.
     pub fn new(foreground: Aabb) -> Self {
         Self {
-            map: Map::Box {
+            map: Map::Box(BoxMap {
                 centre: std::array::from_fn(|i| 0.5 * (foreground.min[i] + foreground.max[i])),
                 half: std::array::from_fn(|i| 0.5 * (foreground.max[i] - foreground.min[i])),
-            },
+            }),
         }
     }
 
@@ -255,65 +370,27 @@ impl Contraction {
         // World to camera: the transpose.
         let rotation = std::array::from_fn(|r| std::array::from_fn(|c| c2w_rotation[c][r]));
         Ok(Self {
-            map: Map::Perspective {
+            map: Map::Perspective(Frustum {
                 rotation,
                 origin,
                 scale: focal.map(|f| 2.0 * f / PERSPECTIVE_MARGIN),
                 near,
-            },
+            }),
         })
     }
 
     /// Whether this is the perspective (NDC) map.
     pub fn is_perspective(&self) -> bool {
-        matches!(self.map, Map::Perspective { .. })
+        matches!(self.map, Map::Perspective(_))
     }
 
     /// The foreground: the box kept as is; for the perspective map, the box around the
     /// reference frustum from `near` to `4 near` (the cube's front three quarters).
     pub fn foreground(&self) -> Aabb {
-        match self.map {
-            Map::Box { centre, half } => Aabb {
-                min: std::array::from_fn(|i| centre[i] - half[i]),
-                max: std::array::from_fn(|i| centre[i] + half[i]),
-            },
-            Map::Perspective {
-                rotation,
-                origin,
-                scale,
-                near,
-            } => {
-                let mut lo = [f32::INFINITY; 3];
-                let mut hi = [f32::NEG_INFINITY; 3];
-                for z in [near, 4.0 * near] {
-                    for (sx, sy) in [(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)] {
-                        // Camera coordinates of the corner of q = (2 sx, 2 sy) at depth z.
-                        let c = [2.0 * sx * z / scale[0], 2.0 * sy * z / scale[1], -z];
-                        for i in 0..3 {
-                            // World = R^T c + origin (rotation holds world-to-camera rows).
-                            let w = (0..3).map(|k| rotation[k][i] * c[k]).sum::<f32>() + origin[i];
-                            lo[i] = lo[i].min(w);
-                            hi[i] = hi[i].max(w);
-                        }
-                    }
-                }
-                Aabb { min: lo, max: hi }
-            }
+        match &self.map {
+            Map::Box(m) => m.foreground(),
+            Map::Perspective(m) => m.foreground(),
         }
-    }
-
-    /// `p` relative to the foreground box and its max norm (1 on the box's surface).
-    fn relative(centre: &[f32; 3], half: &[f32; 3], p: [f32; 3]) -> ([f32; 3], f32) {
-        let x: [f32; 3] = std::array::from_fn(|i| (p[i] - centre[i]) / half[i]);
-        let n = x.iter().fold(0.0_f32, |m, v| m.max(v.abs()));
-        (x, n)
-    }
-
-    /// `p` in the reference camera's coordinates and its depth in front of the camera.
-    fn camera(rotation: &[[f32; 3]; 3], origin: &[f32; 3], p: [f32; 3]) -> ([f32; 3], f32) {
-        let d: [f32; 3] = std::array::from_fn(|i| p[i] - origin[i]);
-        let c: [f32; 3] = std::array::from_fn(|r| (0..3).map(|k| rotation[r][k] * d[k]).sum());
-        (c, -c[2])
     }
 
     /// The contracted point, in [`CONTRACTED_CUBE`] (non-finite input gives the cube's
@@ -326,33 +403,8 @@ impl Contraction {
     /// [`Contraction::contract`] and [`Contraction::stretch`] of `p` in one pass.
     pub fn contract_and_stretch(&self, p: [f32; 3]) -> ([f32; 3], f32) {
         match &self.map {
-            Map::Box { centre, half } => {
-                let (x, n) = Self::relative(centre, half, p);
-                if n <= 1.0 {
-                    return (x, 1.0);
-                }
-                let s = (2.0 - 1.0 / n) / n;
-                (x.map(|v| v * s), n * n)
-            }
-            Map::Perspective {
-                rotation,
-                origin,
-                scale,
-                near,
-            } => {
-                let (c, z) = Self::camera(rotation, origin, p);
-                if z.is_nan() || z < *near {
-                    // Behind the near plane (or NaN): outside the cube, no stretch.
-                    return ([0.0, 0.0, -4.0], 1.0);
-                }
-                let q = [
-                    scale[0] * c[0] / z,
-                    scale[1] * c[1] / z,
-                    2.0 - 4.0 * near / z,
-                ];
-                let r = z / near;
-                (q, r * r)
-            }
+            Map::Box(m) => m.contract_and_stretch(p),
+            Map::Perspective(m) => m.contract_and_stretch(p),
         }
     }
 
@@ -362,39 +414,8 @@ impl Contraction {
     /// perspective map's near plane).
     pub fn backward(&self, p: [f32; 3], g: [f32; 3]) -> [f32; 3] {
         match &self.map {
-            Map::Box { centre, half } => {
-                let (x, n) = Self::relative(centre, half, p);
-                let mut gx = g;
-                if n > 1.0 {
-                    let s = (2.0 - 1.0 / n) / n;
-                    let ds = 2.0 * (1.0 - n) / (n * n * n);
-                    let m = (0..3).fold(0, |m, i| if x[i].abs() > x[m].abs() { i } else { m });
-                    let dot: f32 = (0..3).map(|i| x[i] * g[i]).sum();
-                    gx = g.map(|v| v * s);
-                    gx[m] += x[m].signum() * ds * dot;
-                }
-                std::array::from_fn(|i| gx[i] / half[i])
-            }
-            Map::Perspective {
-                rotation,
-                origin,
-                scale,
-                near,
-            } => {
-                let (c, z) = Self::camera(rotation, origin, p);
-                if z.is_nan() || z < *near {
-                    return [0.0; 3];
-                }
-                let (a, b) = (scale[0] * g[0], scale[1] * g[1]);
-                // With respect to the camera coordinates (depth z = -c[2]).
-                let gc = [
-                    a / z,
-                    b / z,
-                    (a * c[0] + b * c[1] - 4.0 * near * g[2]) / (z * z),
-                ];
-                // World = R^T: the gradient goes back through R's transpose.
-                std::array::from_fn(|i| (0..3).map(|k| rotation[k][i] * gc[k]).sum())
-            }
+            Map::Box(m) => m.backward(p, g),
+            Map::Perspective(m) => m.backward(p, g),
         }
     }
 
@@ -410,8 +431,8 @@ impl Contraction {
     /// length of a contracted unit in depth at `near` (`near / 4`).
     fn min_half(&self) -> f32 {
         match &self.map {
-            Map::Box { half, .. } => half.iter().copied().fold(f32::INFINITY, f32::min),
-            Map::Perspective { near, .. } => 0.25 * near,
+            Map::Box(m) => m.min_half(),
+            Map::Perspective(m) => 0.25 * m.near,
         }
     }
 }

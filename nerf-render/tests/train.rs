@@ -240,37 +240,55 @@ fn adam_fits_a_constant_colour() {
 /// A hash grid and spherical harmonics field, marched through an occupancy grid: the hash
 /// table's gradient (a scatter-add per lane) against central differences, and against a
 /// single lane.
-#[test]
-fn marched_hash_grid_gradients() {
-    use nerf_encoding::{HashGrid, HashGridConfig, SphericalHarmonics};
-    use nerf_render::{Aabb, Marcher, OccupancyGrid};
-    use std::sync::Arc;
-    let s = setup();
-    let mut grid = HashGrid::<f32>::new(
-        HashGridConfig {
+/// A 4-level hash grid (2 features, 2^10 entries) from `resolutions` (coarsest, finest) over
+/// the cube of half side `half`, its parameters uniform in `[-amplitude, amplitude)` from
+/// `seed`; and the generator, to draw on.
+fn random_hash_grid(
+    resolutions: (u32, u32),
+    half: f64,
+    seed: u64,
+    amplitude: f32,
+) -> (nerf_encoding::HashGrid<f32>, ChaCha8Rng) {
+    let mut grid = nerf_encoding::HashGrid::<f32>::new(
+        nerf_encoding::HashGridConfig {
             levels: 4,
             features: 2,
             log2_table_size: 10,
-            base_resolution: 4,
-            finest_resolution: 16,
-            aabb_min: [-1.5; 3],
-            aabb_max: [1.5; 3],
+            base_resolution: resolutions.0,
+            finest_resolution: resolutions.1,
+            aabb_min: [-half; 3],
+            aabb_max: [half; 3],
         },
         1,
     )
     .unwrap();
-    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
     for p in grid.params_mut() {
-        *p = rng.random_range(-0.5..0.5);
+        *p = rng.random_range(-amplitude..amplitude);
     }
-    let sh = SphericalHarmonics::new(4).unwrap();
+    (grid, rng)
+}
+
+/// The small network a [`random_hash_grid`] (8 features) and spherical harmonics feed.
+fn hash_grid_mlp() -> Mlp<f32> {
     let config = MlpConfig {
         width: 16,
         depth: 1,
         colour_width: 16,
         ..MlpConfig::small(8, 16)
     };
-    let mut mlp = Mlp::<f32>::new(config, 2).unwrap();
+    Mlp::<f32>::new(config, 2).unwrap()
+}
+
+#[test]
+fn marched_hash_grid_gradients() {
+    use nerf_encoding::SphericalHarmonics;
+    use nerf_render::{Aabb, Marcher, OccupancyGrid};
+    use std::sync::Arc;
+    let s = setup();
+    let (mut grid, mut rng) = random_hash_grid((4, 16), 1.5, 5, 0.5);
+    let sh = SphericalHarmonics::new(4).unwrap();
+    let mut mlp = hash_grid_mlp();
     let alpha = mlp.layers().iter().position(|l| l.name == "alpha").unwrap();
     mlp.layer_params_mut(alpha).1.fill(1.0);
     let aabb = Aabb {
@@ -479,36 +497,11 @@ fn cfg_plain() -> RenderConfig {
 /// (perpendicular to each ray for the direction), so a gradient on the wrong ray shows.
 #[test]
 fn ray_gradients_match_central_differences() {
-    use nerf_encoding::{HashGrid, HashGridConfig, SphericalHarmonics};
+    use nerf_encoding::SphericalHarmonics;
     let s = setup();
-    let mut grid = HashGrid::<f32>::new(
-        HashGridConfig {
-            levels: 4,
-            features: 2,
-            log2_table_size: 10,
-            base_resolution: 2,
-            finest_resolution: 8,
-            aabb_min: [-2.5; 3],
-            aabb_max: [2.5; 3],
-        },
-        1,
-    )
-    .unwrap();
-    let mut rng = ChaCha8Rng::seed_from_u64(21);
-    for p in grid.params_mut() {
-        *p = rng.random_range(-1.0..1.0);
-    }
+    let (grid, _) = random_hash_grid((2, 8), 2.5, 21, 1.0);
     let sh = SphericalHarmonics::new(4).unwrap();
-    let hashed = Mlp::<f32>::new(
-        MlpConfig {
-            width: 16,
-            depth: 1,
-            colour_width: 16,
-            ..MlpConfig::small(8, 16)
-        },
-        2,
-    )
-    .unwrap();
+    let hashed = hash_grid_mlp();
     let cfg = RenderConfig {
         near: 2.0,
         far: 6.0,
