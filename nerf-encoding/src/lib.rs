@@ -39,8 +39,18 @@ pub use spherical::SphericalHarmonics;
 
 use ndarray::{Array2, ArrayView2, ArrayViewMut2};
 
-/// The floating-point types encodings run in (`f32`, `f64`).
-pub trait Float: num_traits::Float + Send + Sync + std::fmt::Debug + 'static {
+mod sealed {
+    /// Only this crate's two types implement [`super::Float`]: the SIMD paths trust
+    /// `as_f32` to return the very values they were given, which a type elsewhere need not.
+    pub trait Sealed {}
+    impl Sealed for f32 {}
+    impl Sealed for f64 {}
+}
+
+/// The floating-point types encodings run in (`f32`, `f64`); sealed.
+pub trait Float:
+    num_traits::Float + Send + Sync + std::fmt::Debug + 'static + sealed::Sealed
+{
     /// The slice as `f32`, when `Self` is `f32` (for the SIMD paths, which run in `f32`).
     fn as_f32(values: &[Self]) -> Option<&[f32]>;
     /// [`Float::as_f32`] of a writable slice.
