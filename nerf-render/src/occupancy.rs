@@ -252,6 +252,16 @@ impl BoxMap {
     fn min_half(&self) -> f32 {
         self.half.iter().copied().fold(f32::INFINITY, f32::min)
     }
+
+    /// The stretch at the point that contracts to `q`: `|x|_inf = 1 / (2 - |q|_inf)` outside.
+    fn stretch_of_contracted(q: [f32; 3]) -> f32 {
+        let m = q.iter().fold(0.0_f32, |m, v| m.max(v.abs()));
+        if m <= 1.0 {
+            return 1.0;
+        }
+        let n = 1.0 / (2.0 - m).max(MIN_DEPTH_LEFT);
+        n * n
+    }
 }
 
 impl Frustum {
@@ -302,6 +312,15 @@ impl Frustum {
         (q, r * r)
     }
 
+    /// The stretch at the point that contracts to `q`: depth `z / near = 4 / (2 - q_z)`.
+    fn stretch_of_contracted(q: [f32; 3]) -> f32 {
+        if q[2] <= -2.0 {
+            return 1.0;
+        }
+        let r = 4.0 / (2.0 - q[2]).max(MIN_DEPTH_LEFT);
+        r * r
+    }
+
     fn backward(&self, p: [f32; 3], g: [f32; 3]) -> [f32; 3] {
         let Some((c, z)) = self.camera(p) else {
             return [0.0; 3];
@@ -317,6 +336,10 @@ impl Frustum {
         std::array::from_fn(|i| (0..3).map(|k| self.rotation[k][i] * gc[k]).sum())
     }
 }
+
+/// How close to the cube's surface (infinity) [`Contraction::stretch_of_contracted`] goes
+/// before it stops growing.
+const MIN_DEPTH_LEFT: f32 = 1e-6;
 
 /// The cube contracted points lie in.
 pub const CONTRACTED_CUBE: Aabb = Aabb {
@@ -425,6 +448,17 @@ impl Contraction {
     /// `4 near / z^2`).
     pub fn stretch(&self, p: [f32; 3]) -> f32 {
         self.contract_and_stretch(p).1
+    }
+
+    /// [`Contraction::stretch`] at the point that contracts to `q` (a point of
+    /// [`CONTRACTED_CUBE`]; 1 outside the map's range), bounded near the cube's surface.
+    /// A density times it is the density per foreground length: what a march step of the
+    /// same contracted length sees, wherever it is.
+    pub fn stretch_of_contracted(&self, q: [f32; 3]) -> f32 {
+        match &self.map {
+            Map::Box(_) => BoxMap::stretch_of_contracted(q),
+            Map::Perspective(_) => Frustum::stretch_of_contracted(q),
+        }
     }
 
     /// The smallest half side of the foreground box; for the perspective map, the world
@@ -1024,6 +1058,22 @@ mod tests {
         assert!((along(3.0) - (2.0 - 1.0 / 3.0)).abs() < 1e-6);
         assert!((c.stretch([10.0, 0.0, 2.0]) - 100.0).abs() < 1e-3);
         assert_eq!(c.stretch([0.0, 0.0, 2.0]), 1.0);
+        stretch_of_contracted_is_the_stretch(
+            &c,
+            &[[0.5, 1.0, 2.0], [10.0, 0.0, 2.0], [-3.0, 7.0, 40.0]],
+        );
+    }
+
+    /// `stretch_of_contracted(contract(p))` is `stretch(p)` at each of `points`.
+    fn stretch_of_contracted_is_the_stretch(c: &Contraction, points: &[[f32; 3]]) {
+        for &p in points {
+            let (q, stretch) = c.contract_and_stretch(p);
+            let back = c.stretch_of_contracted(q);
+            assert!(
+                (back - stretch).abs() <= 1e-3 * stretch,
+                "{p:?}: {back} against {stretch}"
+            );
+        }
     }
 
     /// The contraction's backward against central differences, inside the box and out
@@ -1093,6 +1143,10 @@ mod tests {
         }
         assert_eq!(c.stretch(at(0.5, 0.0, 0.0)), 1.0);
         assert!((c.stretch(at(2.0, 0.3, 0.0)) - 16.0).abs() < 1e-4);
+        stretch_of_contracted_is_the_stretch(
+            &c,
+            &[at(0.5, 0.0, 0.0), at(2.0, 0.3, 0.0), at(40.0, -9.0, 5.0)],
+        );
         let f = c.foreground();
         assert!(f.contains(at(1.0, 0.0, 0.0)) && !f.contains(at(3.0, 0.0, 0.0)));
         assert!(Contraction::perspective([[1.0, 0.0, 0.0]; 3], [0.0; 3], [1.0, 0.0], 1.0).is_err());
@@ -1159,6 +1213,25 @@ mod tests {
         for i in 1..t.len() {
             assert!((t[i] - t[i - 1] - dt[i - 1]).abs() <= 1e-3 * t[i], "{i}");
         }
+        // Outside the foreground every step is its foreground length (cone x distance, at
+        // least the step 0.01, at most a cell: 4 / 16 of the half side 1) times the stretch at
+        // its sample: so a density times `stretch_of_contracted` is what a step sees, the
+        // occupancy grid's measure in contracted space.
+        let c = Contraction::new(fg);
+        let mut far = 0;
+        for (&t, &dt) in t.iter().zip(&dt) {
+            let q = c.contract(ray.at(t));
+            if q.iter().fold(0.0_f32, |m, v| m.max(v.abs())) > 1.2 {
+                let foreground_length = dt * 2.0 / c.stretch_of_contracted(q);
+                let expected = (0.02 * t * 2.0).clamp(0.01, 0.25);
+                assert!(
+                    (foreground_length - expected).abs() < 1e-3 * expected,
+                    "{t}: {foreground_length} against {expected}"
+                );
+                far += 1;
+            }
+        }
+        assert!(far > 10, "{far}");
     }
 
     /// Marching a few samples at a time (inference) gives exactly the samples of one whole

@@ -395,7 +395,7 @@ pub const FIELDS: &[Field] = &[
     f(
         "encoding.hash_finest_resolution",
         "hash_finest_resolution",
-        "Finest hash grid resolution.",
+        "Finest hash grid resolution. Forward scenes in NDC (forward_map = \"ndc\") get at least twice the images' larger side, to a power of two (1024 for fern at 504x378): NDC spreads the frustum over the cube, and 512 left it under a cell per pixel.",
     ),
     f(
         "sampling.coarse_samples",

@@ -262,7 +262,12 @@ pub fn model_config_for(
             features: e.hash_features,
             log2_table_size: e.hash_log2_table_size,
             base_resolution: e.hash_base_resolution,
-            finest_resolution: e.hash_finest_resolution,
+            finest_resolution: match &perspective {
+                Some(_) => e
+                    .hash_finest_resolution
+                    .max(ndc_finest_resolution(&cameras)),
+                None => e.hash_finest_resolution,
+            },
             aabb_min: grid_box(b).min.map(f64::from),
             aabb_max: grid_box(b).max.map(f64::from),
         }),
@@ -348,6 +353,25 @@ fn ndc_reference(
         near: (0.9 * near) as f32,
     })
 }
+
+/// The finest hash grid level NDC needs: twice the training images' larger side, to a power
+/// of two (at most [`MAX_NDC_FINEST`]). NDC spreads the reference frustum over `2 / m` of the
+/// cube's half side (m = 1.25): this gives it about 1.6 cells per pixel. Fern at 504x378
+/// gets 1024, where the presets' 512 gave 0.8 cells per pixel.
+fn ndc_finest_resolution(cameras: &[(nerf_pose::CameraToWorld, nerf_pose::Intrinsics)]) -> u32 {
+    let side = cameras
+        .iter()
+        .map(|(_, k)| k.width.max(k.height))
+        .max()
+        .unwrap_or(0);
+    side.saturating_mul(2)
+        .checked_next_power_of_two()
+        .unwrap_or(MAX_NDC_FINEST)
+        .min(MAX_NDC_FINEST)
+}
+
+/// The largest finest level [`ndc_finest_resolution`] gives.
+const MAX_NDC_FINEST: u32 = 8192;
 
 /// The far bound of an object scene: the 90th percentile of the training views' own far
 /// bounds where the format gives them (COLMAP's, from the points each image sees), else the
@@ -634,12 +658,16 @@ impl Trainer {
         } else {
             "recorded in the checkpoint".into()
         };
+        let finest = match &self.model.config().position_encoding {
+            PositionEncoding::HashGrid(h) => h.finest_resolution,
+            PositionEncoding::Frequency { .. } => 0,
+        };
         let space = match self.model.marcher().and_then(|m| m.contraction()) {
-            Some(c) if c.is_perspective() => {
-                "; space in normalised device coordinates (NDC) of the average camera, even in disparity out to infinity"
-            }
-            Some(_) => "; space beyond the foreground box contracted",
-            None => "",
+            Some(c) if c.is_perspective() => format!(
+                "; space in normalised device coordinates (NDC) of the average camera, even in disparity out to infinity, hash grid levels up to {finest}"
+            ),
+            Some(_) => "; space beyond the foreground box contracted".into(),
+            None => String::new(),
         };
         format!("{kind} ({why}){space}")
     }
@@ -1056,14 +1084,27 @@ impl Trainer {
     }
 
     /// Re-estimates the occupancy grid from the network's density at one random point per
-    /// cell (seeded by the step).
+    /// cell (seeded by the step). In NDC the grid holds the density per foreground length
+    /// (times the map's stretch): a far cell's march steps are that much longer, so a far
+    /// wall is opaque at a density that would be culled as empty near the cameras. Without
+    /// it the first update emptied fern's background (the loss jumped from 0.020 to 0.109 at
+    /// step 17 without appearance codes, and the run was stopped as diverging); with it fern
+    /// scored 24.98 dB in 10 minutes against 24.73. The box contraction keeps the plain
+    /// density: there the shell's stretch, up to 10^12 at the cube's surface, dominated the
+    /// mean the cut falls back to early on, and the cut then emptied the foreground (lab360:
+    /// 13 samples per ray and 13 dB held-out at step 500, against 34 and 24 dB).
     fn update_occupancy(&mut self) -> Result<(), TrainError> {
         let Some(marcher) = self.model.marcher() else {
             return Ok(());
         };
         let mut rng = ray_rng(self.state.seed() ^ 0x0cc0_9a4c, self.state.step);
         let points = marcher.grid().sample_points(&mut rng);
-        let sigma = self.model.field_densities(&points)?;
+        let mut sigma = self.model.field_densities(&points)?;
+        if let Some(c) = marcher.contraction().filter(|c| c.is_perspective()) {
+            for (s, q) in sigma.iter_mut().zip(&points) {
+                *s *= c.stretch_of_contracted(*q);
+            }
+        }
         let decay = self.state.config.occupancy.decay;
         let updated = match self.model.marcher_mut() {
             Some(m) => m.grid_mut().update(&sigma, decay),
@@ -1347,8 +1388,27 @@ mod tests {
             q[0].abs() < 1e-5 && q[1].abs() < 1e-5 && (q[2] + 2.0).abs() < 1e-5,
             "{q:?}"
         );
+        // NDC's finest grid level: twice the larger side (80), to a power of two.
+        let finest = |c: &ModelConfig| match &c.position_encoding {
+            PositionEncoding::HashGrid(h) => h.finest_resolution,
+            PositionEncoding::Frequency { .. } => 0,
+        };
+        assert_eq!(finest(&c), 512);
+        let mut coarse = ndc.clone();
+        coarse.encoding.hash_finest_resolution = 64;
+        assert_eq!(
+            finest(&model_config_for(&coarse, &data, &all).unwrap()),
+            256
+        );
         let boxed =
             model_config_for(&ndc.clone().set("forward_map=box").unwrap(), &data, &all).unwrap();
+        assert_eq!(finest(&boxed), 512);
+        let mut boxed_coarse = coarse.clone().set("forward_map=box").unwrap();
+        boxed_coarse.encoding.hash_finest_resolution = 64;
+        assert_eq!(
+            finest(&model_config_for(&boxed_coarse, &data, &all).unwrap()),
+            64
+        );
         assert!(
             boxed
                 .march
