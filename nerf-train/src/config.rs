@@ -135,7 +135,7 @@ pub struct EncodingSettings {
     pub hash_log2_table_size: u32,
     /// Coarsest hash grid resolution.
     pub hash_base_resolution: u32,
-    /// Finest hash grid resolution.
+    /// Finest hash grid resolution (in NDC at least twice the images' larger side).
     pub hash_finest_resolution: u32,
 }
 
