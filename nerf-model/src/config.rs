@@ -25,6 +25,16 @@ pub enum PositionEncoding {
     HashGrid(HashGridConfig),
 }
 
+impl PositionEncoding {
+    /// The hash grid's finest level (cells per side), `None` for the frequency encoding.
+    pub fn finest_resolution(&self) -> Option<u32> {
+        match self {
+            Self::HashGrid(h) => Some(h.finest_resolution),
+            Self::Frequency { .. } => None,
+        }
+    }
+}
+
 /// How view directions are encoded (for networks that take them).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]

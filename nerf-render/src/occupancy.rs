@@ -747,6 +747,50 @@ impl Marcher {
         &self.grid
     }
 
+    /// Folds the field's densities at `points` (the grid's [`OccupancyGrid::sample_points`])
+    /// into the grid in the march's measure, and returns the occupied fraction. In NDC a
+    /// density is scaled by [`Contraction::stretch_of_contracted`]: a march step of the same
+    /// contracted length covers that much more of the world far away, so a far wall is
+    /// opaque at a density a near one is not. Without it fern's first update emptied its
+    /// background (the loss jumped from 0.020 to 0.109 at step 17 without appearance codes);
+    /// with it fern scored 24.98 dB in 10 minutes against 24.73.
+    ///
+    /// The box contraction keeps the plain density, as measured: scaled, its shell (whose
+    /// stretch reaches 10^12 at the cube's surface) dominated the mean the cut falls back
+    /// to and the cut emptied the foreground (lab360: 13 dB held-out at step 500); scaled
+    /// with the fallback over the foreground's cells only, lab360's early loss jump went
+    /// but the held-out scores at equal steps moved +0.14 dB (lab360), -0.80 dB (statue)
+    /// and -0.33 dB (clubroom), with 15-20% more samples per ray.
+    ///
+    /// # Errors
+    /// As [`OccupancyGrid::update`]; [`RenderError::Invalid`] when `points` and `densities`
+    /// differ in length.
+    pub fn update_grid(
+        &mut self,
+        points: &[[f32; 3]],
+        densities: &[f32],
+        decay: f32,
+    ) -> Result<f32, RenderError> {
+        if points.len() != densities.len() {
+            return Err(RenderError::Invalid(format!(
+                "{} densities for {} points",
+                densities.len(),
+                points.len()
+            )));
+        }
+        match self.contraction.filter(Contraction::is_perspective) {
+            Some(c) => {
+                let scaled: Vec<f32> = points
+                    .iter()
+                    .zip(densities)
+                    .map(|(&q, &d)| d * c.stretch_of_contracted(q))
+                    .collect();
+                self.grid.update(&scaled, decay)
+            }
+            None => self.grid.update(densities, decay),
+        }
+    }
+
     /// The grid, to update it.
     pub fn grid_mut(&mut self) -> &mut OccupancyGrid {
         &mut self.grid
@@ -1008,6 +1052,39 @@ mod tests {
         }
         assert!(grid.density.iter().all(|&d| d < 1.0));
         assert!(grid.update(&[0.0; 3], 0.9).is_err());
+    }
+
+    #[test]
+    fn ndc_grids_hold_density_per_foreground_length_and_boxes_the_density() {
+        let fg = Aabb::new([-1.0; 3], [1.0; 3]).unwrap();
+        let grid = OccupancyGrid::new(CONTRACTED_CUBE, 4, 0.01).unwrap();
+        let points = grid.sample_points(&mut ChaCha8Rng::seed_from_u64(3));
+        // 0.002 everywhere but 0.03 in the 16 cells of the nearest layer.
+        let raw: Vec<f32> = points
+            .iter()
+            .map(|q| if q[2] < -1.0 { 0.03 } else { 0.002 })
+            .collect();
+        let mut ndc = Marcher::contracted(grid.clone(), perspective(), 0.01, 0.02, 64).unwrap();
+        assert!(ndc.update_grid(&points[1..], &raw, 0.5).is_err());
+        ndc.update_grid(&points, &raw, 0.5).unwrap();
+        // Depth z / near = 4 / (2 - q_z): a step there covers (z / near)^2 times its length
+        // at the near plane. The mean is far above the threshold, so the cut is 0.01.
+        for (i, q) in points.iter().enumerate() {
+            let per_length = raw[i] * (4.0 / (2.0 - q[2])).powi(2);
+            assert_eq!(ndc.grid().occupied()[i], per_length > 0.01, "{q:?}");
+        }
+        // At the lower density the second layer (stretch under 4) is empty, the last layer
+        // (over 7) occupied.
+        for (q, &o) in points.iter().zip(ndc.grid().occupied()) {
+            assert!(!(-1.0..0.0).contains(&q[2]) || !o, "{q:?}");
+            assert!(q[2] < 1.0 || o, "{q:?}");
+        }
+        // The box contraction compares the density itself: only the nearest layer.
+        let mut boxed = Marcher::contracted(grid, Contraction::new(fg), 0.01, 0.02, 64).unwrap();
+        boxed.update_grid(&points, &raw, 0.5).unwrap();
+        for (q, &o) in points.iter().zip(boxed.grid().occupied()) {
+            assert_eq!(o, q[2] < -1.0, "{q:?}");
+        }
     }
 
     #[test]

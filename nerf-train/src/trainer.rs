@@ -658,13 +658,13 @@ impl Trainer {
         } else {
             "recorded in the checkpoint".into()
         };
-        let finest = match &self.model.config().position_encoding {
-            PositionEncoding::HashGrid(h) => h.finest_resolution,
-            PositionEncoding::Frequency { .. } => 0,
+        let levels = match self.model.config().position_encoding.finest_resolution() {
+            Some(f) => format!(", hash grid levels up to {f}"),
+            None => String::new(),
         };
         let space = match self.model.marcher().and_then(|m| m.contraction()) {
             Some(c) if c.is_perspective() => format!(
-                "; space in normalised device coordinates (NDC) of the average camera, even in disparity out to infinity, hash grid levels up to {finest}"
+                "; space in normalised device coordinates (NDC) of the average camera, even in disparity out to infinity{levels}"
             ),
             Some(_) => "; space beyond the foreground box contracted".into(),
             None => String::new(),
@@ -1084,30 +1084,18 @@ impl Trainer {
     }
 
     /// Re-estimates the occupancy grid from the network's density at one random point per
-    /// cell (seeded by the step). In NDC the grid holds the density per foreground length
-    /// (times the map's stretch): a far cell's march steps are that much longer, so a far
-    /// wall is opaque at a density that would be culled as empty near the cameras. Without
-    /// it the first update emptied fern's background (the loss jumped from 0.020 to 0.109 at
-    /// step 17 without appearance codes, and the run was stopped as diverging); with it fern
-    /// scored 24.98 dB in 10 minutes against 24.73. The box contraction keeps the plain
-    /// density: there the shell's stretch, up to 10^12 at the cube's surface, dominated the
-    /// mean the cut falls back to early on, and the cut then emptied the foreground (lab360:
-    /// 13 samples per ray and 13 dB held-out at step 500, against 34 and 24 dB).
+    /// cell (seeded by the step), folded in by [`nerf_render::Marcher::update_grid`] in the march's
+    /// measure (density times the contraction's stretch).
     fn update_occupancy(&mut self) -> Result<(), TrainError> {
         let Some(marcher) = self.model.marcher() else {
             return Ok(());
         };
         let mut rng = ray_rng(self.state.seed() ^ 0x0cc0_9a4c, self.state.step);
         let points = marcher.grid().sample_points(&mut rng);
-        let mut sigma = self.model.field_densities(&points)?;
-        if let Some(c) = marcher.contraction().filter(|c| c.is_perspective()) {
-            for (s, q) in sigma.iter_mut().zip(&points) {
-                *s *= c.stretch_of_contracted(*q);
-            }
-        }
+        let sigma = self.model.field_densities(&points)?;
         let decay = self.state.config.occupancy.decay;
         let updated = match self.model.marcher_mut() {
-            Some(m) => m.grid_mut().update(&sigma, decay),
+            Some(m) => m.update_grid(&points, &sigma, decay),
             None => return Ok(()),
         };
         let occupancy = updated.map_err(|e| self.diverged(&e.to_string()))?;
@@ -1389,10 +1377,7 @@ mod tests {
             "{q:?}"
         );
         // NDC's finest grid level: twice the larger side (80), to a power of two.
-        let finest = |c: &ModelConfig| match &c.position_encoding {
-            PositionEncoding::HashGrid(h) => h.finest_resolution,
-            PositionEncoding::Frequency { .. } => 0,
-        };
+        let finest = |c: &ModelConfig| c.position_encoding.finest_resolution().unwrap_or(0);
         assert_eq!(finest(&c), 512);
         let mut coarse = ndc.clone();
         coarse.encoding.hash_finest_resolution = 64;
