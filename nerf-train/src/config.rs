@@ -385,7 +385,7 @@ pub const FIELDS: &[Field] = &[
     f(
         "encoding.hash_log2_table_size",
         "hash_log2_table_size",
-        "Hash grid table size per level, log2 (T). Box-contracted scenes (unbounded, walk) get at least 19: their grid spans the whole world, and at 17 every level finer than 64 shares entries (lab360, 1,500 steps: 26.85 dB against 26.32).",
+        "Hash grid table size per level, log2 (T).",
     ),
     f(
         "encoding.hash_base_resolution",

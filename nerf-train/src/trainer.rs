@@ -260,11 +260,7 @@ pub fn model_config_for(
         (Some(b), true) => PositionEncoding::HashGrid(HashGridConfig {
             levels: e.hash_levels,
             features: e.hash_features,
-            log2_table_size: if contracted && perspective.is_none() {
-                e.hash_log2_table_size.max(CONTRACTED_LOG2_TABLE_SIZE)
-            } else {
-                e.hash_log2_table_size
-            },
+            log2_table_size: e.hash_log2_table_size,
             base_resolution: e.hash_base_resolution,
             finest_resolution: match &perspective {
                 Some(_) => e
@@ -373,13 +369,6 @@ fn ndc_finest_resolution(cameras: &[(nerf_pose::CameraToWorld, nerf_pose::Intrin
         .unwrap_or(MAX_NDC_FINEST)
         .min(MAX_NDC_FINEST)
 }
-
-/// The smallest hash table (log2 entries per level) of a box-contracted scene. Its grid spans
-/// the cube `[-2, 2]^3`, the whole world, where an object's spans its box: at 2^17 entries
-/// every level finer than 64 hashes several cells to one entry. Measured at equal steps
-/// against 2^17 (`nerf eval --limit 6`): lab360 (1,500 steps) 26.85 dB against 26.32, in 150 s
-/// against 171 (fewer samples per ray); the clubroom (1,000 steps) 18.43 against 18.31.
-const CONTRACTED_LOG2_TABLE_SIZE: u32 = 19;
 
 /// The largest finest level [`ndc_finest_resolution`] gives.
 const MAX_NDC_FINEST: u32 = 8192;
@@ -677,15 +666,7 @@ impl Trainer {
             Some(c) if c.is_perspective() => format!(
                 "; space in normalised device coordinates (NDC) of the average camera, even in disparity out to infinity{levels}"
             ),
-            Some(_) => match &self.model.config().position_encoding {
-                PositionEncoding::HashGrid(h) => format!(
-                    "; space beyond the foreground box contracted, hash tables of 2^{} entries per level",
-                    h.log2_table_size
-                ),
-                PositionEncoding::Frequency { .. } => {
-                    "; space beyond the foreground box contracted".into()
-                }
-            },
+            Some(_) => "; space beyond the foreground box contracted".into(),
             None => String::new(),
         };
         format!("{kind} ({why}){space}")
@@ -1358,33 +1339,6 @@ mod tests {
             background: [1.0; 3],
             transparent: false,
         }
-    }
-
-    /// A box-contracted scene's hash tables hold at least 2^19 entries per level; an object
-    /// and NDC keep the preset's 2^17, and a larger setting is kept.
-    #[test]
-    fn box_contracted_scenes_get_larger_hash_tables() {
-        let table = |c: &ModelConfig| match &c.position_encoding {
-            PositionEncoding::HashGrid(h) => h.log2_table_size,
-            PositionEncoding::Frequency { .. } => 0,
-        };
-        let fast = TrainConfig::fast();
-        assert_eq!(fast.encoding.hash_log2_table_size, 17);
-        let (ring, views) = (ring(&[None; 12]), (0..12).collect::<Vec<_>>());
-        let unbounded = model_config_for(&fast, &ring, &views).unwrap();
-        assert_eq!(unbounded.scene, SceneKind::Unbounded);
-        assert_eq!(table(&unbounded), 19);
-        let object = fast.clone().set("scene=object").unwrap();
-        assert_eq!(
-            table(&model_config_for(&object, &ring, &views).unwrap()),
-            17
-        );
-        let large = fast.clone().set("hash_log2_table_size=21").unwrap();
-        assert_eq!(table(&model_config_for(&large, &ring, &views).unwrap()), 21);
-        let (rig, views) = (forward_rig(), (0..9).collect::<Vec<_>>());
-        assert_eq!(table(&model_config_for(&fast, &rig, &views).unwrap()), 17);
-        let boxed = fast.set("forward_map=box").unwrap();
-        assert_eq!(table(&model_config_for(&boxed, &rig, &views).unwrap()), 19);
     }
 
     /// The presets' `forward_map = "ndc"` gives a forward scene the perspective map of the
