@@ -5,8 +5,12 @@
 //!
 //! The CI runs compare the first 20 steps of each log (the full 60 were compared when the
 //! fixtures were made; see the closing note of issue 14). The comparison is bit for bit
-//! where this machine runs the fixtures' matrix kernels (`info.txt`), else within 1e-4.
-//! The `fast` logs are compared within 1e-4 everywhere since issue 16: the hash grid's
+//! where this machine runs the fixtures' matrix kernels (`info.txt`), else within 1e-3: the
+//! kernels' sums run in another order, and training carries the difference from step to step
+//! (measured on an AVX2 machine against the fixtures' AVX-512 kernels: the tiny lego's rows
+//! differ by up to 2.0e-4 relative in 20 steps, 1.7e-4 at step 16; with `--seed 1` they differ
+//! by 5e-3 or more at every step, 7e-2 at the first).
+//! The `fast` logs are compared within 1e-4 on the fixtures' kernels since issue 16: the hash grid's
 //! parameter gradient now sums every lane's samples in ray order in one pass, where the
 //! build before summed each lane's samples and then the lanes (the losses differ from the
 //! seventh significant digit). The checkpoints' metrics are compared to 1e-3 dB / 1e-5
@@ -67,7 +71,9 @@ fn compare(name: &str, data: &str, extra: &[&str], steps: usize) {
     let want = rows(&fixtures().join(format!("{name}.log.csv")), steps);
     let got = rows(&run.join("log.csv"), steps);
     assert_eq!(got.len(), steps, "{name}");
-    if same_kernels() && !name.ends_with("fast") {
+    let same = same_kernels();
+    let tolerance = if same { 1e-4 } else { 1e-3 };
+    if same && !name.ends_with("fast") {
         assert_eq!(
             got, want,
             "{name}: the losses differ from the build before the move"
@@ -77,7 +83,7 @@ fn compare(name: &str, data: &str, extra: &[&str], steps: usize) {
             for (a, b) in g.iter().zip(w) {
                 let (a, b): (f64, f64) = (a.parse().unwrap_or(0.0), b.parse().unwrap_or(0.0));
                 assert!(
-                    (a - b).abs() <= 1e-4 * b.abs().max(1.0),
+                    (a - b).abs() <= tolerance * b.abs().max(1.0),
                     "{name}: {g:?} vs {w:?}"
                 );
             }
