@@ -1085,7 +1085,7 @@ impl Trainer {
 
     /// Re-estimates the occupancy grid from the network's density at one random point per
     /// cell (seeded by the step), folded in by [`nerf_render::Marcher::update_grid`] in the march's
-    /// measure (density times the contraction's stretch).
+    /// measure (in NDC the density times the map's stretch; with the box the plain density).
     fn update_occupancy(&mut self) -> Result<(), TrainError> {
         let Some(marcher) = self.model.marcher() else {
             return Ok(());
