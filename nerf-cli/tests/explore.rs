@@ -159,7 +159,12 @@ fn the_window_reacts_to_keys_under_xvfb() {
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    std::thread::sleep(Duration::from_millis(1500));
+    // Xvfb answers once it is up; under load that takes longer than a fixed pause.
+    let up = (0..300).any(|_| {
+        std::thread::sleep(Duration::from_millis(100));
+        xdotool(&display, &["getdisplaygeometry"]).status.success()
+    });
+    assert!(up, "Xvfb did not start on {display} within 30 s");
     let shots = tmp.path().join("shots");
     let mut app = Command::new(env!("CARGO_BIN_EXE_nerf"))
         .args([
@@ -177,7 +182,7 @@ fn the_window_reacts_to_keys_under_xvfb() {
         .spawn()
         .unwrap();
     let mut window = String::new();
-    for _ in 0..100 {
+    for _ in 0..300 {
         let out = xdotool(&display, &["search", "--name", "nerf explore"]);
         window = String::from_utf8_lossy(&out.stdout)
             .lines()
@@ -220,7 +225,12 @@ fn the_window_reacts_to_keys_under_xvfb() {
     let out = app.wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr).into_owned();
     if let Err(e) = result {
-        std::panic::resume_unwind(e);
+        let what = e
+            .downcast_ref::<String>()
+            .cloned()
+            .or_else(|| e.downcast_ref::<&str>().map(|m| (*m).to_owned()))
+            .unwrap_or_default();
+        panic!("{what}; nerf explore wrote: {err}");
     }
     assert!(exited, "Escape did not close the window: {err}");
     let a = std::fs::read(shots.join("snapshot_000.png")).unwrap_or_else(|e| panic!("{e}: {err}"));

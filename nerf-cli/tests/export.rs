@@ -78,6 +78,9 @@ fn meshes_points_videos_and_recorded_flights_of_a_fast_run() {
         "fast",
         "--steps",
         "300",
+        // A quarter of the preset's rays: as good a field at 32x32 in a third of the time.
+        "--set",
+        "rays_per_step=1024",
     ]));
 
     // A coloured mesh, PLY and OBJ; trimesh reads what we say we wrote.

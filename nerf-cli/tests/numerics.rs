@@ -78,22 +78,23 @@ fn losses(run: &Path) -> Vec<f64> {
         .collect()
 }
 
+/// The tiny preset made smaller (it is the slow one); the fast preset is used as it is.
+const TINY_SMALL: [&str; 10] = [
+    "--set",
+    "width=64",
+    "--set",
+    "colour_width=32",
+    "--set",
+    "coarse_samples=32",
+    "--set",
+    "fine_samples=32",
+    "--set",
+    "rays_per_step=512",
+];
+
 #[test]
 fn a_scene_in_millimetres_or_kilometres_trains_to_the_same_psnr() {
     let tmp = tempfile::tempdir().unwrap();
-    // The tiny preset made smaller (it is the slow one); the fast preset as it is.
-    let tiny_small = [
-        "--set",
-        "width=64",
-        "--set",
-        "colour_width=32",
-        "--set",
-        "coarse_samples=32",
-        "--set",
-        "fine_samples=32",
-        "--set",
-        "rays_per_step=512",
-    ];
     let scenes: Vec<(f64, String)> = [1.0, 1e-3, 1e3]
         .into_iter()
         .map(|scale| {
@@ -101,7 +102,7 @@ fn a_scene_in_millimetres_or_kilometres_trains_to_the_same_psnr() {
             (scale, common::scene_at(&dir, 24, 40, 2, scale))
         })
         .collect();
-    for (preset, steps, extra) in [("tiny", 150, &tiny_small[..]), ("fast", 100, &[][..])] {
+    for (preset, steps, extra) in [("tiny", 150, &TINY_SMALL[..]), ("fast", 100, &[][..])] {
         let mut psnr = Vec::new();
         for (scale, scene) in &scenes {
             let scale = *scale;
@@ -147,7 +148,13 @@ fn all_white_and_all_black_images_train_without_nan() {
         paint(&scene, value);
         for preset in ["tiny", "fast"] {
             let run = tmp.path().join(name).join(preset);
-            ok(&train(&s(&scene), &run, preset, 60, &[]));
+            // The tiny preset narrowed, as above (its 60 steps took 33 s each at full width).
+            let extra = if preset == "tiny" {
+                &TINY_SMALL[..]
+            } else {
+                &[]
+            };
+            ok(&train(&s(&scene), &run, preset, 60, extra));
             let l = losses(&run);
             assert_eq!(l.len(), 60, "{name} {preset}");
             assert!(l.iter().all(|v| v.is_finite()), "{name} {preset}: {l:?}");

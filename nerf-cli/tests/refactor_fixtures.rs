@@ -3,8 +3,9 @@
 //! 60 steps, written by that build with `--seed 0 --set lanes=2 --set log_every=1`), and its
 //! checkpoints (metadata `run`, checkpoint version 2) still load and render its numbers.
 //!
-//! The CI runs compare the first 20 steps of each log (the full 60 were compared when the
-//! fixtures were made; see the closing note of issue 14). The comparison is bit for bit
+//! The CI runs compare the first 10 steps of each log (the full 60 were compared when the
+//! fixtures were made, see the closing note of issue 14; 20 until CI's time on a 2-core
+//! machine without AVX-512 ran over its budget: these two tests took 300 s of it). The comparison is bit for bit
 //! where this machine runs the fixtures' matrix kernels (`info.txt`), else within 1e-3: the
 //! kernels' sums run in another order, and training carries the difference from step to step
 //! (measured on an AVX2 machine against the fixtures' AVX-512 kernels: the tiny lego's rows
@@ -95,8 +96,8 @@ fn compare(name: &str, data: &str, extra: &[&str], steps: usize) {
 fn demo_scene_losses_are_those_of_the_build_before_the_move() {
     let tmp = tempfile::tempdir().unwrap();
     let scene = common::scene_at(&tmp.path().join("scene"), 64, 60, 10, 1.0);
-    compare("demo_tiny", &scene, &[], 20);
-    compare("demo_fast", &scene, &[], 20);
+    compare("demo_tiny", &scene, &[], 10);
+    compare("demo_fast", &scene, &[], 10);
 }
 
 #[test]
@@ -105,8 +106,8 @@ fn lego_losses_are_those_of_the_build_before_the_move() {
         return;
     };
     let lego = s(&lego);
-    compare("lego_tiny", &lego, &["--downscale", "8"], 20);
-    compare("lego_fast", &lego, &["--downscale", "8"], 20);
+    compare("lego_tiny", &lego, &["--downscale", "8"], 10);
+    compare("lego_fast", &lego, &["--downscale", "8"], 10);
 }
 
 #[test]

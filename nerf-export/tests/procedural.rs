@@ -23,12 +23,9 @@ fn scene() -> SceneConfig {
 
 fn trained(steps: u64) -> Trainer {
     let scene = scene();
-    let mut trainer = Trainer::new(
-        Preset::Fast.config(),
-        nerf_scene::dataset(&scene),
-        "procedural",
-    )
-    .unwrap();
+    // Half the preset's rays per step: enough at 48x48, in half the time.
+    let config = Preset::Fast.config().set("rays_per_step=2048").unwrap();
+    let mut trainer = Trainer::new(config, nerf_scene::dataset(&scene), "procedural").unwrap();
     for _ in 0..steps {
         trainer.step().unwrap();
     }

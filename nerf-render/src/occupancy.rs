@@ -768,7 +768,7 @@ impl Marcher {
     pub fn update_grid(
         &mut self,
         points: &[[f32; 3]],
-        densities: &[f32],
+        mut densities: Vec<f32>,
         decay: f32,
     ) -> Result<f32, RenderError> {
         if points.len() != densities.len() {
@@ -778,17 +778,12 @@ impl Marcher {
                 points.len()
             )));
         }
-        match self.contraction.filter(Contraction::is_perspective) {
-            Some(c) => {
-                let scaled: Vec<f32> = points
-                    .iter()
-                    .zip(densities)
-                    .map(|(&q, &d)| d * c.stretch_of_contracted(q))
-                    .collect();
-                self.grid.update(&scaled, decay)
+        if let Some(c) = self.contraction.filter(Contraction::is_perspective) {
+            for (d, &q) in densities.iter_mut().zip(points) {
+                *d *= c.stretch_of_contracted(q);
             }
-            None => self.grid.update(densities, decay),
         }
+        self.grid.update(&densities, decay)
     }
 
     /// The grid, to update it.
@@ -1065,8 +1060,8 @@ mod tests {
             .map(|q| if q[2] < -1.0 { 0.03 } else { 0.002 })
             .collect();
         let mut ndc = Marcher::contracted(grid.clone(), perspective(), 0.01, 0.02, 64).unwrap();
-        assert!(ndc.update_grid(&points[1..], &raw, 0.5).is_err());
-        ndc.update_grid(&points, &raw, 0.5).unwrap();
+        assert!(ndc.update_grid(&points[1..], raw.clone(), 0.5).is_err());
+        ndc.update_grid(&points, raw.clone(), 0.5).unwrap();
         // Depth z / near = 4 / (2 - q_z): a step there covers (z / near)^2 times its length
         // at the near plane. The mean is far above the threshold, so the cut is 0.01.
         for (i, q) in points.iter().enumerate() {
@@ -1081,7 +1076,7 @@ mod tests {
         }
         // The box contraction compares the density itself: only the nearest layer.
         let mut boxed = Marcher::contracted(grid, Contraction::new(fg), 0.01, 0.02, 64).unwrap();
-        boxed.update_grid(&points, &raw, 0.5).unwrap();
+        boxed.update_grid(&points, raw, 0.5).unwrap();
         for (q, &o) in points.iter().zip(boxed.grid().occupied()) {
             assert_eq!(o, q[2] < -1.0, "{q:?}");
         }

@@ -1095,7 +1095,7 @@ impl Trainer {
         let sigma = self.model.field_densities(&points)?;
         let decay = self.state.config.occupancy.decay;
         let updated = match self.model.marcher_mut() {
-            Some(m) => m.update_grid(&points, &sigma, decay),
+            Some(m) => m.update_grid(&points, sigma, decay),
             None => return Ok(()),
         };
         let occupancy = updated.map_err(|e| self.diverged(&e.to_string()))?;
