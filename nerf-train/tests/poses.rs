@@ -1,7 +1,7 @@
 //! Pose refinement: a training camera turned off its true pose is turned back by the
 //! corrections learned with the scene, and the corrections survive a checkpoint and resume
 //! exactly.
-#![allow(clippy::unwrap_used)]
+#![allow(clippy::unwrap_used, clippy::print_stderr)]
 
 use nerf_pose::CameraToWorld;
 use nerf_pose::nalgebra::{UnitQuaternion, Vector3};
@@ -69,6 +69,9 @@ fn a_turned_camera_is_turned_back_and_resumes_exactly() {
         .fold(0.0, f64::max);
     // A pixel here spans 1.29 degrees: both within two thirds of one.
     let pixel = (1.0 / data.views[turned].intrinsics.fx).atan().to_degrees();
+    eprintln!(
+        "the turned camera: {before:.2} -> {after:.2} degrees off; the others moved at most {others:.2} (a pixel: {pixel:.2})"
+    );
     assert!(
         after < 0.66 * pixel && others < 0.66 * pixel,
         "the turned camera: {before:.2} -> {after:.2} degrees off; the others moved at most {others:.2} (a pixel: {pixel:.2})"
