@@ -66,7 +66,10 @@ fn compare(name: &str, data: &str, extra: &[&str], steps: usize) {
     let run_s = s(&run);
     args.push(&run_s);
     args.extend_from_slice(&["--preset", preset, "--steps", &n, "--seed", "0"]);
+    // One held-out view for the final evaluation, which lands after the compared rows (two
+    // cost the tiny lego 13 s).
     args.extend_from_slice(&["--set", "lanes=2", "--set", "log_every=1"]);
+    args.extend_from_slice(&["--set", "eval_views=1"]);
     args.extend_from_slice(extra);
     ok(&nerf(&args));
     let want = rows(&fixtures().join(format!("{name}.log.csv")), steps);

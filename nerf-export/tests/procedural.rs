@@ -23,7 +23,9 @@ fn scene() -> SceneConfig {
 
 fn trained(steps: u64) -> Trainer {
     let scene = scene();
-    // Half the preset's rays per step: enough at 48x48, in half the time.
+    // Half the preset's rays per step and 300 steps (4096 and 400 until CI ran over its
+    // time): at 48x48 the points come within 1.8% of the diagonal of the surface, the mesh
+    // within 2.2% (mean), in under half the time.
     let config = Preset::Fast.config().set("rays_per_step=2048").unwrap();
     let mut trainer = Trainer::new(config, nerf_scene::dataset(&scene), "procedural").unwrap();
     for _ in 0..steps {
@@ -52,7 +54,7 @@ fn chamfer(mesh: &Mesh, scene: &SceneConfig) -> (Chamfer, f64) {
 
 #[test]
 fn a_short_fast_run_meshes_close_to_the_true_surface_and_its_points_agree() {
-    let trainer = trained(400);
+    let trainer = trained(300);
     let model = trainer.model();
     let data = trainer.data();
     let views: Vec<_> = trainer.split().train[..8]
@@ -99,6 +101,11 @@ fn a_short_fast_run_meshes_close_to_the_true_surface_and_its_points_agree() {
     let cloud = point_cloud(model, &views, 1, &options, &|_, _| {}).unwrap();
     assert!(cloud.positions.len() > 2_000 && cloud.positions.len() <= 20_000);
     let (points_to_truth, _) = chamfer(&cloud, &scene());
+    eprintln!(
+        "{} points, to the truth {:.4} of the diagonal on average",
+        cloud.positions.len(),
+        points_to_truth.to_truth.mean / diagonal
+    );
     assert!(
         points_to_truth.to_truth.mean / diagonal < 0.02,
         "{points_to_truth:?}"
