@@ -5,14 +5,15 @@
 //!
 //! The CI runs compare the first 10 steps of each log (the full 60 were compared when the
 //! fixtures were made, see the closing note of issue 14; 20 until CI's time on a 2-core
-//! machine without AVX-512 ran over its budget: these two tests took 300 s of it). The comparison is bit for bit
-//! where this machine runs the fixtures' matrix kernels (`info.txt`), else within 1e-3: the
+//! machine without AVX-512 ran over its budget: these two tests took 300 s of it). The
+//! comparison is bit for bit where this machine runs the fixtures' matrix kernels
+//! (`info.txt`), else within 1e-3: the
 //! kernels' sums run in another order, and training carries the difference from step to step
 //! (measured on an AVX2 machine against the fixtures' AVX-512 kernels: the tiny lego's rows
 //! differ by up to 2.0e-4 relative in 20 steps, 1.7e-4 at step 16; with `--seed 1` they differ
 //! by 5e-3 or more at every step, 7e-2 at the first).
-//! The `fast` logs are compared within 1e-4 on the fixtures' kernels since issue 16: the hash grid's
-//! parameter gradient now sums every lane's samples in ray order in one pass, where the
+//! The `fast` logs are compared within 1e-4 on the fixtures' kernels since issue 16: the hash
+//! grid's parameter gradient now sums every lane's samples in ray order in one pass, where the
 //! build before summed each lane's samples and then the lanes (the losses differ from the
 //! seventh significant digit). The checkpoints' metrics are compared to 1e-3 dB / 1e-5
 //! SSIM since issue 15's colour only where seen (inference leaves out the colour of samples

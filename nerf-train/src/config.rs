@@ -220,7 +220,8 @@ pub struct OptimizerSettings {
     pub learning_rate: f64,
     /// Learning rate factor per `lr_decay_steps`.
     pub lr_decay_rate: f64,
-    /// Steps over which `lr_decay_rate` applies once.
+    /// Steps over which `lr_decay_rate` applies once; 0: over the run's budget (`steps` or
+    /// `minutes`), so that the rate is reached at its end.
     pub lr_decay_steps: f64,
     /// Adam's second-moment decay.
     pub adam_beta2: f64,
@@ -510,7 +511,7 @@ pub const FIELDS: &[Field] = &[
     f(
         "optimizer.lr_decay_steps",
         "lr_decay_steps",
-        "Steps over which lr_decay_rate applies once.",
+        "Steps over which lr_decay_rate applies once; 0: over the run's budget (--steps or --minutes, whichever ends it first), so that lr_decay_rate is reached at its end.",
     ),
     f(
         "optimizer.adam_beta2",
@@ -919,6 +920,18 @@ impl TrainConfig {
             return bad(format!(
                 "learning_rate {} must be positive",
                 o.learning_rate
+            ));
+        }
+        if !(o.lr_decay_rate.is_finite() && o.lr_decay_rate > 0.0) {
+            return bad(format!(
+                "lr_decay_rate {} must be positive",
+                o.lr_decay_rate
+            ));
+        }
+        if !(o.lr_decay_steps.is_finite() && o.lr_decay_steps >= 0.0) {
+            return bad(format!(
+                "lr_decay_steps {} must be >= 0 (0: decay over the budget)",
+                o.lr_decay_steps
             ));
         }
         if !(o.pose_learning_rate.is_finite() && o.pose_learning_rate >= 0.0) {

@@ -14,9 +14,7 @@ pub enum TrainError {
     #[error("{0}")]
     Data(String),
     /// The loss or a gradient went non-finite or blew up; training stopped at `step`.
-    #[error(
-        "training diverged at step {step} (restart {restart}): {cause}; {kept}; try a lower learning_rate (now {learning_rate})"
-    )]
+    #[error("training diverged at step {step} (restart {restart}): {cause}; {kept}; {advice}")]
     Diverged {
         /// The step under way.
         step: u64,
@@ -26,8 +24,9 @@ pub enum TrainError {
         cause: String,
         /// Which checkpoint is kept.
         kept: String,
-        /// The configured learning rate.
-        learning_rate: f64,
+        /// What to try: a lower learning rate, or the occupancy grid's settings when its
+        /// update had just emptied much of it.
+        advice: String,
     },
     /// The model or its file.
     #[error(transparent)]

@@ -156,6 +156,21 @@ impl Budget {
             seconds: config.schedule.minutes * 60.0,
         }
     }
+
+    /// How much of the budget `step` steps and `seconds` training seconds have spent, in
+    /// [0, 1]: the larger of the two fractions (whichever limit ends the run first); 0 for a
+    /// budget with neither limit.
+    pub fn progress(&self, step: u64, seconds: f64) -> f64 {
+        let by_steps = match self.steps {
+            0 => 0.0,
+            n => step as f64 / n as f64,
+        };
+        let by_seconds = match self.seconds {
+            s if s > 0.0 && seconds.is_finite() => seconds / s,
+            _ => 0.0,
+        };
+        by_steps.max(by_seconds).clamp(0.0, 1.0)
+    }
 }
 
 /// How a run ended.
@@ -507,6 +522,40 @@ pub struct Trainer {
     checkpoint: Option<PathBuf>,
     /// The (restart, step) of the last checkpoint written or resumed from.
     saved: Option<(u32, u64)>,
+    /// The budget the learning rate decays over when `lr_decay_steps` is 0: the
+    /// configuration's, then that of [`Trainer::run`].
+    budget: Budget,
+    /// The last occupancy update that at least halved the occupied cells while the loss was
+    /// healthy: what a blow-up soon after it is more likely due to than the learning rate.
+    last_cut: Option<OccupancyCut>,
+}
+
+/// An occupancy update that emptied much of the grid.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct OccupancyCut {
+    /// The step it came after.
+    step: u64,
+    /// The occupied fractions before and after.
+    before: f32,
+    after: f32,
+}
+
+impl OccupancyCut {
+    /// What to try after a blow-up at `step`: the grid's settings if this cut came within
+    /// two updates (`every` steps apart) before it, else a lower learning rate.
+    fn advice(cut: Option<Self>, step: u64, every: u64, learning_rate: f64) -> String {
+        let lower = format!("a lower learning_rate (now {learning_rate})");
+        match cut {
+            Some(c) if step <= c.step + 2 * every.max(1) => format!(
+                "the occupancy grid's update at step {} had just cut the occupied cells from {:.1}% to {:.1}% while the loss was falling, so it may have emptied space the scene needs: try a later first update (--set occupancy.every={}) or none (--set occupancy.enabled=false) before {lower}",
+                c.step,
+                100.0 * c.before,
+                100.0 * c.after,
+                4 * every.max(1)
+            ),
+            _ => format!("try {lower}"),
+        }
+    }
 }
 
 impl std::fmt::Debug for Trainer {
@@ -543,9 +592,11 @@ impl Trainer {
         let model = Model::init(model_config, &network_shape(&config), config.schedule.seed)?;
         let optimizers = fresh_optimizers(&config, &model)?;
         let workspace = workspace_for(&model, lanes);
+        let budget = Budget::of(&config);
         Ok(Self {
             model,
             optimizers,
+            budget,
             state: TrainState {
                 config,
                 step: 0,
@@ -561,6 +612,7 @@ impl Trainer {
             workspace,
             checkpoint: None,
             saved: None,
+            last_cut: None,
         })
     }
 
@@ -603,12 +655,14 @@ impl Trainer {
         Ok(Self {
             model: saved.model,
             optimizers: saved.optimizers,
+            budget: Budget::of(&state.config),
             state,
             data,
             split,
             workspace,
             checkpoint: None,
             saved: Some(resumed),
+            last_cut: None,
         })
     }
 
@@ -777,9 +831,15 @@ impl Trainer {
         })
     }
 
-    /// The learning rate of the current step.
+    /// The learning rate of the current step: `learning_rate * lr_decay_rate^(step /
+    /// lr_decay_steps)`, or with `lr_decay_steps = 0` the rate reached at the end of the
+    /// budget (`learning_rate * lr_decay_rate^progress`, [`Budget::progress`]).
     pub fn learning_rate(&self) -> f64 {
         let o = &self.state.config.optimizer;
+        if o.lr_decay_steps == 0.0 {
+            let progress = self.budget.progress(self.state.step, self.state.seconds);
+            return o.learning_rate * o.lr_decay_rate.powf(progress);
+        }
         ExponentialDecay {
             initial: o.learning_rate,
             rate: o.lr_decay_rate,
@@ -882,12 +942,18 @@ impl Trainer {
             (Some(p), _) if p.is_file() => format!("the checkpoint {} is kept", p.display()),
             _ => "no checkpoint had been written yet".into(),
         };
+        let advice = OccupancyCut::advice(
+            self.last_cut,
+            step,
+            self.state.config.occupancy.every,
+            self.state.config.optimizer.learning_rate,
+        );
         TrainError::Diverged {
             step,
             restart: self.state.restarts,
             cause: cause.to_owned(),
             kept,
-            learning_rate: self.state.config.optimizer.learning_rate,
+            advice,
         }
     }
 
@@ -1091,6 +1157,7 @@ impl Trainer {
             return Ok(());
         };
         let mut rng = ray_rng(self.state.seed() ^ 0x0cc0_9a4c, self.state.step);
+        let before = marcher.grid().occupancy();
         let points = marcher.grid().sample_points(&mut rng);
         let sigma = self.model.field_densities(&points)?;
         let decay = self.state.config.occupancy.decay;
@@ -1099,6 +1166,13 @@ impl Trainer {
             None => return Ok(()),
         };
         let occupancy = updated.map_err(|e| self.diverged(&e.to_string()))?;
+        if occupancy < 0.5 * before && self.state.watch.healthy() {
+            self.last_cut = Some(OccupancyCut {
+                step: self.state.step,
+                before,
+                after: occupancy,
+            });
+        }
         // An empty grid leaves no sample to train: final, unless the images are all
         // background and the loss says so.
         let loss = self.state.watch.smoothed.unwrap_or(1.0);
@@ -1145,6 +1219,7 @@ impl Trainer {
         self.state.restarts += 1;
         self.state.step = 0;
         self.state.watch = LossWatch::default();
+        self.last_cut = None;
         let seed = self.state.seed();
         self.model = Model::init(
             self.model.config().clone(),
@@ -1173,6 +1248,7 @@ impl Trainer {
                 "nothing to do: give --steps or --minutes".into(),
             ));
         }
+        self.budget = budget;
         let c = self.state.config.clone();
         let rays_per_step = c.optimizer.rays_per_step;
         let obs = |r: Result<(), ObserverError>| r.map_err(TrainError::Observer);
@@ -1344,6 +1420,57 @@ mod tests {
     /// The presets' `forward_map = "ndc"` gives a forward scene the perspective map of the
     /// average camera (its focal lengths over the half sizes, 0.9 of the near bound);
     /// `"box"` the box, and other kinds of scene the box whatever the setting.
+    #[test]
+    fn a_blow_up_soon_after_the_grid_emptied_points_at_the_grid() {
+        let cut = OccupancyCut {
+            step: 16,
+            before: 1.0,
+            after: 0.2,
+        };
+        let soon = OccupancyCut::advice(Some(cut), 29, 16, 0.01);
+        assert!(
+            soon.contains("update at step 16")
+                && soon.contains("from 100.0% to 20.0%")
+                && soon.contains("occupancy.every=64")
+                && soon.contains("learning_rate (now 0.01)"),
+            "{soon}"
+        );
+        for (cut, step) in [(Some(cut), 49), (None, 17)] {
+            let advice = OccupancyCut::advice(cut, step, 16, 0.01);
+            assert_eq!(
+                advice, "try a lower learning_rate (now 0.01)",
+                "step {step}"
+            );
+        }
+    }
+
+    #[test]
+    fn progress_is_the_larger_spent_fraction_of_the_budget() {
+        let both = Budget {
+            steps: 100,
+            seconds: 60.0,
+        };
+        assert_eq!(both.progress(25, 30.0), 0.5);
+        assert_eq!(both.progress(75, 30.0), 0.75);
+        assert_eq!(both.progress(500, 0.0), 1.0);
+        let steps = Budget {
+            steps: 100,
+            seconds: 0.0,
+        };
+        assert_eq!(steps.progress(10, 1e9), 0.1);
+        let seconds = Budget {
+            steps: 0,
+            seconds: 60.0,
+        };
+        assert_eq!(seconds.progress(1000, 15.0), 0.25);
+        assert_eq!(seconds.progress(1000, f64::NAN), 0.0);
+        let none = Budget {
+            steps: 0,
+            seconds: 0.0,
+        };
+        assert_eq!(none.progress(1000, 1000.0), 0.0);
+    }
+
     #[test]
     fn ndc_maps_a_forward_scene_from_the_average_camera() {
         let data = forward_rig();

@@ -69,13 +69,11 @@ fn a_turned_camera_is_turned_back_and_resumes_exactly() {
         .fold(0.0, f64::max);
     // A pixel here spans 1.29 degrees: both within two thirds of one.
     let pixel = (1.0 / data.views[turned].intrinsics.fx).atan().to_degrees();
-    eprintln!(
+    let angles = format!(
         "the turned camera: {before:.2} -> {after:.2} degrees off; the others moved at most {others:.2} (a pixel: {pixel:.2})"
     );
-    assert!(
-        after < 0.66 * pixel && others < 0.66 * pixel,
-        "the turned camera: {before:.2} -> {after:.2} degrees off; the others moved at most {others:.2} (a pixel: {pixel:.2})"
-    );
+    eprintln!("{angles}");
+    assert!(after < 0.66 * pixel && others < 0.66 * pixel, "{angles}");
 
     // The refined cameras, for export: the training views' paths and refined poses.
     let cameras = trainer.refined_cameras().unwrap();

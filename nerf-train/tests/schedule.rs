@@ -1,0 +1,111 @@
+//! The learning rate decays over the run's budget when `lr_decay_steps = 0`: from
+//! `learning_rate` at the first step to `lr_decay_rate` times it at the end, following the
+//! budget given to `Trainer::run` (not the preset's `minutes`).
+#![allow(clippy::unwrap_used)]
+
+use nerf_train::{Budget, LogRow, Observer, ObserverError, Preset, TrainConfig, Trainer};
+
+#[derive(Default)]
+struct Rates(Vec<(u64, f64)>);
+
+impl Observer for Rates {
+    fn on_log(&mut self, row: &LogRow) -> Result<(), ObserverError> {
+        self.0.push((row.step, row.learning_rate));
+        Ok(())
+    }
+}
+
+fn config(decay_steps: f64) -> TrainConfig {
+    Preset::Fast
+        .config()
+        .set("rays_per_step=64")
+        .unwrap()
+        .set("lanes=1")
+        .unwrap()
+        .set("log_every=1")
+        .unwrap()
+        .set("eval_every=0")
+        .unwrap()
+        .set("lr_decay_rate=0.1")
+        .unwrap()
+        .set(&format!("lr_decay_steps={decay_steps}"))
+        .unwrap()
+}
+
+fn rates(config: TrainConfig, budget: Budget) -> Vec<(u64, f64)> {
+    let scene = nerf_scene::SceneConfig {
+        width: 8,
+        height: 8,
+        train_views: 4,
+        test_views: 1,
+        supersample: 1,
+        ..Default::default()
+    };
+    let mut trainer = Trainer::new(config, nerf_scene::dataset(&scene), "procedural").unwrap();
+    let mut rates = Rates::default();
+    trainer.run(budget, &mut rates).unwrap();
+    rates.0
+}
+
+fn steps(n: u64) -> Budget {
+    Budget {
+        steps: n,
+        seconds: 0.0,
+    }
+}
+
+#[test]
+fn the_rate_reaches_the_decay_rate_at_the_end_of_a_step_budget() {
+    let lr = Preset::Fast.config().optimizer.learning_rate;
+    for n in [10, 20] {
+        let got = rates(config(0.0), steps(n));
+        assert_eq!(got.len(), n as usize, "one row per step");
+        for &(step, rate) in &got {
+            // The rate of the step that led to `step`: (step - 1) of n spent.
+            let want = lr * 0.1_f64.powf((step - 1) as f64 / n as f64);
+            approx::assert_relative_eq!(rate, want, max_relative = 1e-6);
+        }
+        let last = got.last().unwrap().1;
+        assert!(
+            last < 0.13 * lr && last > 0.1 * lr,
+            "{n} steps end at {last}"
+        );
+    }
+}
+
+#[test]
+fn a_step_count_for_the_decay_ignores_the_budget() {
+    let lr = Preset::Fast.config().optimizer.learning_rate;
+    for n in [10, 20] {
+        let got = rates(config(100.0), steps(n));
+        let (step, rate) = got[9];
+        approx::assert_relative_eq!(rate, lr * 0.1_f64.powf((step - 1) as f64 / 100.0));
+    }
+}
+
+#[test]
+fn a_time_budget_decays_with_the_seconds_spent() {
+    let lr = Preset::Fast.config().optimizer.learning_rate;
+    let got = rates(
+        config(0.0),
+        Budget {
+            steps: 0,
+            seconds: 2.0,
+        },
+    );
+    assert!(got.len() >= 2, "{got:?}");
+    assert!(
+        got.windows(2).all(|w| w[1].1 <= w[0].1),
+        "not decreasing: {got:?}"
+    );
+    let last = got.last().unwrap().1;
+    assert!((0.1 * lr..lr).contains(&last), "{last}");
+}
+
+#[test]
+fn a_negative_or_infinite_decay_is_refused() {
+    for bad in ["lr_decay_steps=-1", "lr_decay_rate=0", "lr_decay_steps=inf"] {
+        let e = Preset::Fast.config().set(bad).unwrap_err().to_string();
+        assert!(e.contains("lr_decay"), "{bad}: {e}");
+    }
+}
