@@ -196,7 +196,7 @@ pub struct OccupancySettings {
     pub resolution: usize,
     /// Update the grid every this many steps.
     pub every: u64,
-    /// Decay of a cell's estimate per update; 0: by the scene ([`OccupancySettings::decay_for`]).
+    /// Decay of a cell's estimate per update.
     pub decay: f32,
     /// Steps across the box's diagonal; 0 = one pixel's footprint.
     pub march_steps: usize,
@@ -471,7 +471,7 @@ pub const FIELDS: &[Field] = &[
     f(
         "occupancy.decay",
         "occupancy_decay",
-        "Decay of a cell's density estimate per update; 0: by the scene (0.8 in an object's box, where it was measured to win at 1 to 5 minutes, 0.95 as instant-ngp where space is contracted or in NDC).",
+        "Decay of a cell's density estimate per update.",
     ),
     f(
         "occupancy.march_steps",
@@ -610,33 +610,6 @@ fn default_cone() -> f32 {
     1.0 / 256.0
 }
 
-impl OccupancySettings {
-    /// The decay `decay = 0` stands for in an object's box: the untrained network's early
-    /// densities leave the grid sooner, so rays stop marching ~100 samples sooner. Measured
-    /// against 0.95 on the 2-core EPYC (`--minutes`, held out, lego 25 views): lego 100x100
-    /// 1 minute 27.42 dB against 26.18 (476 steps against 270), 2 minutes 28.90 against
-    /// 28.68; 200x200 5 minutes 29.05 against 28.91. At equal steps (1,000, 100x100) it is
-    /// 0.15 dB behind.
-    pub const OBJECT_DECAY: f32 = 0.8;
-    /// The decay `decay = 0` stands for where space is contracted or in NDC (instant-ngp's):
-    /// 0.8 lost there (lab360, 5 minutes, 6 views: 26.13 dB against 26.49) or did not
-    /// measurably win (fern, 5 minutes: 23.76 against 23.71).
-    pub const CONTRACTED_DECAY: f32 = 0.95;
-
-    /// The decay of a cell's estimate per update: `decay`, or for 0 the scene's
-    /// ([`Self::OBJECT_DECAY`] in a bounded box, [`Self::CONTRACTED_DECAY`] where space is
-    /// contracted).
-    pub fn decay_for(&self, contracted: bool) -> f32 {
-        if self.decay != 0.0 {
-            self.decay
-        } else if contracted {
-            Self::CONTRACTED_DECAY
-        } else {
-            Self::OBJECT_DECAY
-        }
-    }
-}
-
 /// The field a key names: `section.key`, or a flat key (`width`, `occupancy_grid`).
 fn field_of(key: &str) -> Option<&'static Field> {
     FIELDS.iter().find(|f| f.path == key || f.flat == key)
@@ -744,7 +717,7 @@ impl TrainConfig {
                 enabled: false,
                 resolution: 64,
                 every: 16,
-                decay: 0.0,
+                decay: 0.95,
                 march_steps: 0,
                 max_samples: 512,
                 // Measured on the statue (5 minutes): 1/256 19.67 dB, 2.9 s per view; 1/128
@@ -991,11 +964,8 @@ impl TrainConfig {
                 p.distortion
             ));
         }
-        if !(oc.decay.is_finite() && (0.0..=1.0).contains(&oc.decay)) {
-            return bad(format!(
-                "decay {}: need 0 <= decay <= 1 (0: by the scene)",
-                oc.decay
-            ));
+        if !(oc.decay.is_finite() && oc.decay > 0.0 && oc.decay <= 1.0) {
+            return bad(format!("decay {}: need 0 < decay <= 1", oc.decay));
         }
         if !(oc.cone.is_finite() && oc.cone > 0.0 && oc.cone <= 1.0) {
             return bad(format!("cone {}: need 0 < cone <= 1", oc.cone));
@@ -1085,21 +1055,9 @@ mod tests {
     }
 
     #[test]
-    fn the_occupancy_decay_is_the_scenes_unless_set() {
-        let fast = Preset::Fast.config();
-        assert_eq!(fast.occupancy.decay, 0.0);
-        assert_eq!(
-            fast.occupancy.decay_for(false),
-            OccupancySettings::OBJECT_DECAY
-        );
-        assert_eq!(
-            fast.occupancy.decay_for(true),
-            OccupancySettings::CONTRACTED_DECAY
-        );
-        let set = fast.set("occupancy.decay=0.9").unwrap();
-        assert_eq!(set.occupancy.decay_for(false), 0.9);
-        assert_eq!(set.occupancy.decay_for(true), 0.9);
-        for bad in ["-0.1", "1.5", "nan"] {
+    fn an_occupancy_decay_outside_0_to_1_is_refused() {
+        assert!(Preset::Fast.config().set("occupancy.decay=0.8").is_ok());
+        for bad in ["0", "-0.1", "1.5", "nan"] {
             let e = Preset::Fast
                 .config()
                 .set(&format!("occupancy.decay={bad}"))

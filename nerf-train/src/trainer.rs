@@ -1160,11 +1160,7 @@ impl Trainer {
         let before = marcher.grid().occupancy();
         let points = marcher.grid().sample_points(&mut rng);
         let sigma = self.model.field_densities(&points)?;
-        let decay = self
-            .state
-            .config
-            .occupancy
-            .decay_for(marcher.contraction().is_some());
+        let decay = self.state.config.occupancy.decay;
         let updated = match self.model.marcher_mut() {
             Some(m) => m.update_grid(&points, sigma, decay),
             None => return Ok(()),
