@@ -1417,9 +1417,6 @@ mod tests {
         }
     }
 
-    /// The presets' `forward_map = "ndc"` gives a forward scene the perspective map of the
-    /// average camera (its focal lengths over the half sizes, 0.9 of the near bound);
-    /// `"box"` the box, and other kinds of scene the box whatever the setting.
     #[test]
     fn a_blow_up_soon_after_the_grid_emptied_points_at_the_grid() {
         let cut = OccupancyCut {
@@ -1471,6 +1468,9 @@ mod tests {
         assert_eq!(none.progress(1000, 1000.0), 0.0);
     }
 
+    /// The presets' `forward_map = "ndc"` gives a forward scene the perspective map of the
+    /// average camera (its focal lengths over the half sizes, 0.9 of the near bound);
+    /// `"box"` the box, and other kinds of scene the box whatever the setting.
     #[test]
     fn ndc_maps_a_forward_scene_from_the_average_camera() {
         let data = forward_rig();
