@@ -330,13 +330,15 @@ pub fn model_config_for(
         march,
         scene_scale: scale,
         scene: detection.kind,
-        // Measured on real photos only: objects (rendered, one exposure) train without codes.
-        appearance: (c.network.appearance > 0 && detection.kind != SceneKind::Object).then_some(
-            nerf_model::AppearanceConfig {
-                dim: c.network.appearance,
-                images: train_views.len(),
-            },
-        ),
+        // Codes where photos differ: objects (rendered, one exposure) and forward-facing
+        // captures (one short sweep under one light; fern at 3,626 steps: 25.17 dB without,
+        // 24.95 and 24.93 with, over two seeds, and 3-4% faster per step) train without them.
+        appearance: (c.network.appearance > 0
+            && matches!(detection.kind, SceneKind::Unbounded | SceneKind::Walk))
+        .then_some(nerf_model::AppearanceConfig {
+            dim: c.network.appearance,
+            images: train_views.len(),
+        }),
         pose_refinement: (c.optimizer.pose_learning_rate > 0.0).then_some(PoseRefinementConfig {
             images: train_views.len(),
         }),
@@ -1478,6 +1480,8 @@ mod tests {
         let ndc = TrainConfig::fast();
         let c = model_config_for(&ndc, &data, &all).unwrap();
         assert_eq!(c.scene, SceneKind::Forward);
+        // The preset has codes, but a forward-facing sweep trains without them.
+        assert!(ndc.network.appearance > 0 && c.appearance.is_none());
         let p = c
             .march
             .as_ref()
@@ -1533,7 +1537,9 @@ mod tests {
         let ring = ring(&[None; 12]);
         let ring_views: Vec<usize> = (0..12).collect();
         let c = model_config_for(&ndc, &ring, &ring_views).unwrap();
-        assert_ne!(c.scene, SceneKind::Forward);
+        assert_eq!(c.scene, SceneKind::Unbounded);
+        // A 360-degree capture of photos keeps its codes.
+        assert_eq!(c.appearance.map(|a| a.dim), Some(ndc.network.appearance));
         assert!(
             c.march
                 .and_then(|m| m.contraction)
