@@ -684,9 +684,15 @@ impl Trainer {
         } else {
             format!(" (world units x {scale} in the model)")
         };
-        let codes = self.model.config().appearance.map_or(String::new(), |a| {
-            format!(", an appearance code of {} per training image", a.dim)
-        });
+        // A setting the scene's kind overrides is said, not dropped silently.
+        let codes = match self.model.config().appearance {
+            Some(a) => format!(", an appearance code of {} per training image", a.dim),
+            None if self.state.config.network.appearance > 0 => format!(
+                ", no appearance codes ({} scenes train without them)",
+                self.model.config().scene.name()
+            ),
+            None => String::new(),
+        };
         let poses = if self.model.pose_corrections().is_empty() {
             ""
         } else {
