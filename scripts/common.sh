@@ -60,5 +60,8 @@ ensure_trimesh() {
 BUILD_PACKAGES=(gcc libc6-dev)
 # The font the plots' labels are drawn with.
 PLOT_PACKAGES=(fonts-dejavu-core)
+# What `nerf explore`'s window opens at run time (minifb loads them with dlopen, so the build
+# does not need them and a missing one only shows when the window opens).
+WINDOW_PACKAGES=(libx11-6 libxcursor1)
 
 cd "$(dirname "${BASH_SOURCE[0]}")/.."

@@ -4,7 +4,8 @@
 source "$(dirname "$0")/common.sh"
 # xvfb and xdotool: the real-window test of `nerf explore`; ffmpeg: the MP4 test; python3 with
 # trimesh: the independent reader of our PLY/OBJ files (each skips without them outside CI).
-ensure_packages "${BUILD_PACKAGES[@]}" "${PLOT_PACKAGES[@]}" xvfb xdotool ffmpeg
+# The window itself loads libX11 and libXcursor at run time (WINDOW_PACKAGES).
+ensure_packages "${BUILD_PACKAGES[@]}" "${PLOT_PACKAGES[@]}" xvfb xdotool ffmpeg "${WINDOW_PACKAGES[@]}"
 ensure_trimesh
 ensure_rust rustfmt clippy
 set -x

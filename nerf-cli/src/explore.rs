@@ -214,8 +214,15 @@ fn window(args: &ExploreArgs, s: &mut Setup, rec: &mut Recorder) -> Result<()> {
     let scale = (640 / w.max(1)).clamp(1, 8);
     let (ww, wh) = (w * scale, h * scale);
     let mut win = Window::new("nerf explore", ww, wh, WindowOptions::default()).map_err(|e| {
+        // minifb's Display drops the reason (a library that would not load, no display...).
+        let why = match &e {
+            minifb::Error::WindowCreate(why) => format!("{e}: {why}"),
+            _ => e.to_string(),
+        };
         anyhow::anyhow!(
-            "cannot open a window ({e}); without a display use --keys for the headless mode"
+            "cannot open a window ({why}); the window needs an X display and the X11 client \
+             libraries libX11.so.6 and libXcursor.so.1 (Debian: apt-get install libx11-6 \
+             libxcursor1); without a display use --keys for the headless mode"
         )
     })?;
     win.set_target_fps(60);

@@ -146,6 +146,10 @@ fn the_window_reacts_to_keys_under_xvfb() {
     let tmp = tempfile::tempdir().unwrap();
     let run = trained(tmp.path());
     let display = format!(":{}", 90 + std::process::id() % 500);
+    // -noreset: by default Xvfb resets when its last client leaves, and a client that connects
+    // during the reset gets no display. The xdotool polls below connect and leave over and over,
+    // so without it `nerf explore`'s XOpenDisplay failed now and then (47 of 400 connections
+    // under two polling loops, none with it).
     let mut xvfb = Command::new("Xvfb")
         .args([
             display.as_str(),
@@ -154,6 +158,7 @@ fn the_window_reacts_to_keys_under_xvfb() {
             "800x600x24",
             "-nolisten",
             "tcp",
+            "-noreset",
         ])
         .stdout(Stdio::null())
         .stderr(Stdio::null())
