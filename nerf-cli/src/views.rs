@@ -61,6 +61,27 @@ pub struct EvalArgs {
     /// with a code fitted to its left half in STEPS steps (NeRF-W's protocol).
     #[arg(long, value_name = "STEPS")]
     pub(crate) fit_appearance: Option<usize>,
+    /// Runs with appearance codes: the code each view renders with: a blend of the codes of
+    /// the 3 training cameras nearest the view (in position and direction; no pixel of the
+    /// view is used), or the mean of the training images' codes (one look for all).
+    #[arg(long, value_enum, default_value_t = AppearanceArg::Nearest)]
+    pub(crate) appearance: AppearanceArg,
+}
+
+/// `--appearance`: [`nerf_train::ViewAppearance`] on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum AppearanceArg {
+    Mean,
+    Nearest,
+}
+
+impl From<AppearanceArg> for nerf_train::ViewAppearance {
+    fn from(a: AppearanceArg) -> Self {
+        match a {
+            AppearanceArg::Mean => Self::Mean,
+            AppearanceArg::Nearest => Self::Nearest,
+        }
+    }
 }
 
 pub fn eval(args: &EvalArgs) -> Result<()> {
@@ -87,15 +108,23 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     let out = args.out.clone().unwrap_or_else(|| args.run.join("eval"));
     crate::files::create_dir(&out)?;
     let bar = crate::progress::bar(views.len() as u64, "evaluating");
-    let report = nerf_train::evaluate_with(&lr.model, &data, &views, downscale, |v, r, gt| {
-        write_png(
-            &out.join(format!("{}_{:03}.png", args.split, v.view)),
-            &side_by_side(&r.rgb, gt).context("the render and its truth differ in size")?,
-        )?;
-        bar.inc(1);
-        bar.set_message(format!("view {}: PSNR {:.2} dB", v.view, v.psnr));
-        Ok(())
-    })?;
+    let appearance = nerf_train::ViewAppearance::from(args.appearance);
+    let report = nerf_train::evaluate_appearance(
+        &lr.model,
+        &data,
+        &views,
+        downscale,
+        appearance,
+        |v, r, gt| {
+            write_png(
+                &out.join(format!("{}_{:03}.png", args.split, v.view)),
+                &side_by_side(&r.rgb, gt).context("the render and its truth differ in size")?,
+            )?;
+            bar.inc(1);
+            bar.set_message(format!("view {}: PSNR {:.2} dB", v.view, v.psnr));
+            Ok(())
+        },
+    )?;
     bar.finish_and_clear();
     let halves = match args.fit_appearance {
         Some(s) => Some(nerf_train::evaluate_halves(
@@ -116,6 +145,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
         "steps": lr.steps(),
         "downscale": downscale,
         "occupancy_grid": lr.model.marcher().map(|m| !m.dense()),
+        "appearance": lr.model.config().appearance.map(|_| appearance.name()),
         "width": k.width,
         "height": k.height,
     }));
@@ -169,6 +199,11 @@ pub struct RenderArgs {
     /// Render the dataset's views of this split (test, train, or a split name).
     #[arg(long, default_value = "test")]
     pub(crate) split: String,
+    /// Runs with appearance codes: the code each view or frame renders with: a blend of the
+    /// codes of the 3 training cameras nearest it (a path then changes look as the photos
+    /// did), or the mean of the training images' codes (one look for all).
+    #[arg(long, value_enum, default_value_t = AppearanceArg::Nearest)]
+    pub(crate) appearance: AppearanceArg,
     /// How many views of the split.
     #[arg(long, default_value_t = 1)]
     pub(crate) views: usize,
@@ -337,8 +372,18 @@ pub fn render(args: &RenderArgs) -> Result<()> {
     let train = data.train_test_split().train;
     let base_k = data.views[*train.first().context("the dataset has no views")?].intrinsics;
     let (near, far) = lr.model.depth_range();
+    let cameras: Vec<CameraToWorld> = match (args.appearance, lr.model.config().appearance) {
+        (AppearanceArg::Nearest, Some(_)) => train.iter().map(|&i| data.views[i].c2w).collect(),
+        _ => Vec::new(),
+    };
     let write_view = |dir: &Path, name: &str, c2w: &CameraToWorld, k: &Intrinsics| {
-        let r = lr.model.render_view(c2w, k, downscale)?;
+        let code = match cameras.is_empty() {
+            true => None,
+            false => nerf_train::nearest_code(&lr.model, &cameras, c2w)?,
+        };
+        let r = lr
+            .model
+            .render_view_with_code(c2w, k, downscale, code.as_deref())?;
         write_png(&dir.join(format!("{name}.png")), &r.rgb)?;
         if args.depth {
             write_png(

@@ -311,6 +311,15 @@ impl Model {
         self.field_with(mlp, AppearanceRows::PerRay(images))
     }
 
+    /// The field of `mlp` with every ray on appearance code `code` (the model's length).
+    fn field_with_code<'a>(&'a self, mlp: &'a Mlp<f32>, code: &'a [f32]) -> Field<'a> {
+        let mut field = self.field_with(mlp, AppearanceRows::All(0));
+        if let Some(a) = field.appearance.as_mut() {
+            a.codes = code;
+        }
+        field
+    }
+
     fn field_with<'a>(&'a self, mlp: &'a Mlp<f32>, rows: AppearanceRows<'a>) -> Field<'a> {
         Field {
             mlp,
@@ -476,12 +485,46 @@ impl Model {
         k: &Intrinsics,
         downscale: u32,
     ) -> Result<Rendered, ModelError> {
+        self.render_view_with_code(c2w, k, downscale, None)
+    }
+
+    /// [`Model::render_view`] with the appearance code `code` (e.g. one chosen for the view
+    /// from the nearest training cameras) instead of the model's rendering code; `None`, or a
+    /// model without codes, renders as [`Model::render_view`].
+    ///
+    /// # Errors
+    /// As [`Model::render_view`]; [`ModelError::Invalid`] for a code of the wrong length or
+    /// with non-finite values.
+    pub fn render_view_with_code(
+        &self,
+        c2w: &CameraToWorld,
+        k: &Intrinsics,
+        downscale: u32,
+        code: Option<&[f32]>,
+    ) -> Result<Rendered, ModelError> {
         let start = Instant::now();
+        let code = match (code, self.config.appearance) {
+            (Some(c), Some(a)) => {
+                if c.len() != a.dim || !c.iter().all(|v| v.is_finite()) {
+                    return Err(ModelError::Invalid(format!(
+                        "an appearance code of {} values (finite) is needed, got {} values",
+                        a.dim,
+                        c.len()
+                    )));
+                }
+                Some(c)
+            }
+            _ => None,
+        };
+        let field = |mlp| match code {
+            Some(c) => self.field_with_code(mlp, c),
+            None => self.field(mlp),
+        };
         let offset = self.ray_offset(downscale);
         let rays = camera_rays(&self.to_model(c2w), k, offset);
         let to_world = (1.0 / self.config.scene_scale) as f32;
-        let coarse = self.field(&self.coarse);
-        let fine = self.fine.as_ref().map(|f| self.field(f));
+        let coarse = field(&self.coarse);
+        let fine = self.fine.as_ref().map(field);
         let config = self.render_config();
         let (w, h) = (k.width as usize, k.height as usize);
         let mut rgb = Array3::<f32>::zeros((h, w, 3));

@@ -104,8 +104,144 @@ pub fn evaluate_with(
     data: &Dataset,
     views: &[usize],
     downscale: u32,
+    each: impl FnMut(&ViewScore, &Rendered, &Array3<f32>) -> Result<(), ObserverError>,
+) -> Result<EvalReport, TrainError> {
+    evaluate_appearance(model, data, views, downscale, ViewAppearance::Mean, each)
+}
+
+/// The code a held-out or novel view renders with, in a run with appearance codes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ViewAppearance {
+    /// The mean of the training images' codes: one look for every view.
+    #[default]
+    Mean,
+    /// A blend of the codes of the training cameras nearest the view (in position and
+    /// direction, [`nearest_code`]): a camera's exposure follows where it stands and looks,
+    /// so a view between two photos gets their look. Uses no pixel of the view.
+    Nearest,
+}
+
+impl ViewAppearance {
+    /// Its name on the command line and in `metrics.json`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Mean => "mean",
+            Self::Nearest => "nearest",
+        }
+    }
+}
+
+/// Training cameras whose codes [`nearest_code`] blends.
+pub const NEAREST_CODES: usize = 3;
+/// The turn between two views that counts as much as one camera spacing, radians (about
+/// 29 degrees).
+const NEAREST_TURN: f64 = 0.5;
+
+/// The appearance code for a view at `c2w`: the codes of the [`NEAREST_CODES`] training
+/// cameras `train` (in the order of the codes) nearest it, weighted by the inverse of their
+/// distance less that of the next nearest (so the weights fall to zero as a camera leaves the
+/// few, and the code moves continuously along a path), where a distance is the gap between the centres in units of the training cameras'
+/// median spacing (each one's gap to its nearest neighbour) plus the turn between the view
+/// directions in units of [`NEAREST_TURN`]. A training camera's own pose gives its own code.
+/// `None` for a model without codes.
+///
+/// # Errors
+/// [`TrainError::Data`] when `train` does not hold one pose per code.
+pub fn nearest_code(
+    model: &Model,
+    train: &[nerf_pose::CameraToWorld],
+    c2w: &nerf_pose::CameraToWorld,
+) -> Result<Option<Vec<f32>>, TrainError> {
+    let Some(a) = model.config().appearance else {
+        return Ok(None);
+    };
+    if train.len() != a.images {
+        return Err(TrainError::Data(format!(
+            "{} training cameras for {} appearance codes: not the views the run was trained on (render with the mean code instead)",
+            train.len(),
+            a.images
+        )));
+    }
+    let mut gaps: Vec<f64> = train
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            train
+                .iter()
+                .enumerate()
+                .filter(|&(j, _)| j != i)
+                .map(|(_, q)| (p.position() - q.position()).norm())
+                .fold(f64::INFINITY, f64::min)
+        })
+        .filter(|g| g.is_finite() && *g > 0.0)
+        .collect();
+    gaps.sort_by(f64::total_cmp);
+    let spacing = gaps.get(gaps.len() / 2).copied().unwrap_or(1.0);
+    let mut near: Vec<(f64, usize)> = train
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let turn = c2w.forward().dot(&p.forward()).clamp(-1.0, 1.0).acos();
+            let d = (c2w.position() - p.position()).norm() / spacing + turn / NEAREST_TURN;
+            (d, i)
+        })
+        .collect();
+    near.sort_by(|x, y| x.0.total_cmp(&y.0));
+    // Shepard's weights cut off at the next camera's distance, so that the code changes
+    // continuously along a path as cameras enter and leave the nearest few.
+    let cut = near
+        .get(NEAREST_CODES)
+        .map_or(0.0, |&(d, _)| 1.0 / d.max(1e-9));
+    near.truncate(NEAREST_CODES);
+    let codes = model.appearance_codes();
+    let mut weights: Vec<f64> = near
+        .iter()
+        .map(|&(d, _)| (1.0 / d.max(1e-9) - cut).max(0.0))
+        .collect();
+    let mut total: f64 = weights.iter().sum();
+    if !(total > 0.0 && total.is_finite()) {
+        weights = vec![1.0; near.len()];
+        total = near.len() as f64;
+    }
+    Ok(Some(
+        (0..a.dim)
+            .map(|k| {
+                let sum: f64 = near
+                    .iter()
+                    .zip(&weights)
+                    .map(|(&(_, i), w)| w * f64::from(codes[i * a.dim + k]))
+                    .sum();
+                (sum / total) as f32
+            })
+            .collect(),
+    ))
+}
+
+/// [`evaluate_with`] with each view's appearance code chosen by `appearance`: the model's
+/// rendering code ([`ViewAppearance::Mean`], the mean unless set), or a blend of the codes of
+/// the training cameras (`data`'s training split) nearest the view. Models without codes
+/// render alike either way.
+///
+/// # Errors
+/// As [`evaluate`] and [`nearest_code`].
+pub fn evaluate_appearance(
+    model: &Model,
+    data: &Dataset,
+    views: &[usize],
+    downscale: u32,
+    appearance: ViewAppearance,
     mut each: impl FnMut(&ViewScore, &Rendered, &Array3<f32>) -> Result<(), ObserverError>,
 ) -> Result<EvalReport, TrainError> {
+    let train: Vec<nerf_pose::CameraToWorld> = match appearance {
+        ViewAppearance::Nearest if model.config().appearance.is_some() => data
+            .train_test_split()
+            .train
+            .iter()
+            .map(|&i| data.views[i].c2w)
+            .collect(),
+        _ => Vec::new(),
+    };
     let mut report = EvalReport::default();
     for &i in views {
         let v = data.views.get(i).ok_or_else(|| {
@@ -114,7 +250,11 @@ pub fn evaluate_with(
                 data.views.len()
             ))
         })?;
-        let r = model.render_view(&v.c2w, &v.intrinsics, downscale)?;
+        let code = match train.is_empty() {
+            true => None,
+            false => nearest_code(model, &train, &v.c2w)?,
+        };
+        let r = model.render_view_with_code(&v.c2w, &v.intrinsics, downscale, code.as_deref())?;
         let gt = ground_truth(data, i, downscale, model.config().background)?;
         let score = ViewScore {
             view: i,

@@ -53,8 +53,9 @@ pub use config::{
 };
 pub use error::{ObserverError, TrainError};
 pub use eval::{
-    EvalReport, HalfReport, ViewScore, evaluate, evaluate_halves, evaluate_with, fit_appearance,
-    ground_truth,
+    EvalReport, HalfReport, NEAREST_CODES, ViewAppearance, ViewScore, evaluate,
+    evaluate_appearance, evaluate_halves, evaluate_with, fit_appearance, ground_truth,
+    nearest_code,
 };
 pub use kind::{SceneChoice, SceneDetection, detect_scene};
 pub use run::{

@@ -12,24 +12,20 @@ fn distance(a: &[f32], b: &[f32]) -> f32 {
         .sqrt()
 }
 
-#[test]
-fn codes_separate_exposures_and_survive_a_checkpoint() {
-    let scene = nerf_scene::SceneConfig {
+/// The procedural scene at 16x16 with `train` training and `test` held-out views.
+fn scene(train: usize, test: usize) -> nerf_colmap::Dataset {
+    nerf_scene::dataset(&nerf_scene::SceneConfig {
         width: 16,
         height: 16,
-        train_views: 12,
-        test_views: 2,
+        train_views: train,
+        test_views: test,
         supersample: 1,
         ..Default::default()
-    };
-    let mut data = nerf_scene::dataset(&scene);
-    let train = data.train_test_split().train;
-    // Every other training image two stops darker.
-    for (k, &v) in train.iter().enumerate() {
-        if k % 2 == 1 {
-            data.images[v].mapv_inplace(|x| x * 0.25);
-        }
-    }
+    })
+}
+
+/// `fast` with codes of 4 trained `steps` steps on `data`.
+fn trained_with_codes(data: nerf_colmap::Dataset, steps: u64) -> Trainer {
     let config = Preset::Fast
         .config()
         .set("rays_per_step=512")
@@ -45,12 +41,26 @@ fn codes_separate_exposures_and_survive_a_checkpoint() {
     trainer
         .run(
             Budget {
-                steps: 60,
+                steps,
                 seconds: 0.0,
             },
             &mut (),
         )
         .unwrap();
+    trainer
+}
+
+#[test]
+fn codes_separate_exposures_and_survive_a_checkpoint() {
+    let mut data = scene(12, 2);
+    let train = data.train_test_split().train;
+    // Every other training image two stops darker.
+    for (k, &v) in train.iter().enumerate() {
+        if k % 2 == 1 {
+            data.images[v].mapv_inplace(|x| x * 0.25);
+        }
+    }
+    let mut trainer = trained_with_codes(data, 60);
     let model = trainer.model();
     let codes = model.appearance_codes().to_vec();
     let render = model.render_appearance().to_vec();
@@ -118,18 +128,75 @@ fn appearance_needs_view_directions() {
 
 #[test]
 fn objects_train_without_codes() {
-    let scene = nerf_scene::SceneConfig {
-        width: 16,
-        height: 16,
-        train_views: 6,
-        test_views: 1,
-        supersample: 1,
-        ..Default::default()
-    };
     // The fast preset has codes, but this scene has alpha: an object, one exposure.
     let config = Preset::Fast.config();
     assert!(config.network.appearance > 0);
-    let trainer = Trainer::new(config, nerf_scene::dataset(&scene), "procedural").unwrap();
+    let trainer = Trainer::new(config, scene(6, 1), "procedural").unwrap();
     assert!(trainer.model().config().appearance.is_none());
     assert!(trainer.model().appearance_codes().is_empty());
+}
+
+/// Exposure that follows where the camera stands (as an auto-exposure follows what it sees):
+/// brightness from 0.3 on one side of the scene to 1 on the other.
+fn exposure(c2w: &nerf_pose::CameraToWorld) -> f32 {
+    let p = c2w.position();
+    let x = (p.x / p.coords.norm().max(1e-9)) as f32;
+    0.3 + 0.35 * (x + 1.0)
+}
+
+#[test]
+fn held_out_views_take_the_codes_of_their_nearest_training_cameras() {
+    let mut data = scene(24, 4);
+    for (v, img) in data.views.iter().zip(data.images.iter_mut()) {
+        let e = exposure(&v.c2w);
+        img.mapv_inplace(|x| x * e);
+    }
+    let split = data.train_test_split();
+    let mut trainer = trained_with_codes(data, 120);
+    let data = trainer.data().clone();
+    let model = trainer.model_mut();
+    let train: Vec<_> = split.train.iter().map(|&i| data.views[i].c2w).collect();
+    let codes = model.appearance_codes().to_vec();
+    // A training camera's own pose gives its own code.
+    for (k, c2w) in train.iter().enumerate() {
+        let own = nerf_train::nearest_code(model, &train, c2w)
+            .unwrap()
+            .unwrap();
+        assert!(
+            distance(&own, &codes[k * 4..(k + 1) * 4]) < 1e-4,
+            "camera {k}"
+        );
+    }
+    // The code moves continuously as a view moves between the cameras.
+    let (a, b) = (train[0], train[1]);
+    let mut last: Option<Vec<f32>> = None;
+    for t in 0..=200 {
+        let f = f64::from(t) / 200.0;
+        let p = a.position() + (b.position() - a.position()) * f;
+        let code = nerf_train::nearest_code(model, &train, &a.with_position(p))
+            .unwrap()
+            .unwrap();
+        if let Some(l) = &last {
+            let spread = distance(&codes[..4], &codes[4..8]).max(1e-3);
+            assert!(distance(l, &code) < 0.2 * spread, "a jump at t = {f}");
+        }
+        last = Some(code);
+    }
+    assert!(nerf_train::nearest_code(model, &train[1..], &a).is_err());
+    // Held-out views, exposed as their neighbours are, render closer with the nearest codes
+    // than with the mean code.
+    let score = |m: &mut nerf_model::Model, how| {
+        nerf_train::evaluate_appearance(m, &data, &split.test, 1, how, |_, _, _| Ok(()))
+            .unwrap()
+            .mean_psnr()
+            .unwrap()
+    };
+    let mean = score(model, nerf_train::ViewAppearance::Mean);
+    let nearest = score(model, nerf_train::ViewAppearance::Nearest);
+    assert!(nearest > mean + 1.0, "nearest {nearest} dB, mean {mean} dB");
+    // And the model renders with the mean code again afterwards.
+    let m: Vec<f32> = (0..4)
+        .map(|c| (0..24).map(|k| codes[k * 4 + c]).sum::<f32>() / 24.0)
+        .collect();
+    assert!(distance(model.render_appearance(), &m) < 1e-5);
 }
