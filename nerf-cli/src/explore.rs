@@ -12,7 +12,7 @@ use nerf_pose::{Action, CameraToWorld, Flight, Intrinsics, Move, Turn};
 
 use crate::files::write_png;
 use nerf_colmap::{CameraPathFile, PoseFile};
-use nerf_model::Model;
+use nerf_model::{Model, Rendered};
 
 #[derive(Debug, clap::Args)]
 pub struct ExploreArgs {
@@ -107,9 +107,24 @@ impl Recorder {
 
 struct Setup {
     model: Model,
+    /// The training cameras, for a model with appearance codes (each frame renders with the
+    /// blend of its nearest cameras' codes, as `nerf render` does); empty otherwise.
+    cameras: Vec<CameraToWorld>,
     flight: Flight,
     k: Intrinsics,
     downscale: u32,
+}
+
+impl Setup {
+    fn render(&self, pose: &CameraToWorld, k: &Intrinsics, downscale: u32) -> Result<Rendered> {
+        let code = match self.cameras.is_empty() {
+            true => None,
+            false => nerf_train::nearest_code(&self.model, &self.cameras, pose)?,
+        };
+        Ok(self
+            .model
+            .render_view_with_code(pose, k, downscale, code.as_deref())?)
+    }
 }
 
 fn setup(args: &ExploreArgs) -> Result<Setup> {
@@ -120,8 +135,13 @@ fn setup(args: &ExploreArgs) -> Result<Setup> {
     let model = loaded.model;
     let train_views = data.train_test_split().train;
     let first = &data.views[*train_views.first().context("the dataset has no views")?];
+    let cameras = match model.config().appearance {
+        Some(_) => train_views.iter().map(|&i| data.views[i].c2w).collect(),
+        None => Vec::new(),
+    };
     Ok(Setup {
         model,
+        cameras,
         flight: Flight::new(first.c2w, args.step, args.turn),
         k: first.intrinsics,
         downscale,
@@ -155,7 +175,7 @@ fn headless(args: &ExploreArgs, s: &mut Setup, keys: &str, rec: &mut Recorder) -
         };
         s.flight.apply(action);
         rec.moved(&s.flight.pose);
-        let r = s.model.render_view(&s.flight.pose, &s.k, s.downscale)?;
+        let r = s.render(&s.flight.pose, &s.k, s.downscale)?;
         let name = format!("frame_{i:03}");
         write_png(&args.out.join(format!("{name}.png")), &r.rgb)?;
         PoseFile::new(&s.flight.pose, &s.k).write(&args.out.join(format!("{name}.json")))?;
@@ -279,7 +299,7 @@ fn window(args: &ExploreArgs, s: &mut Setup, rec: &mut Recorder) -> Result<()> {
         let start = Instant::now();
         if changed {
             // Preview while moving.
-            let r = s.model.render_view(
+            let r = s.render(
                 &s.flight.pose,
                 &preview_k,
                 s.downscale * args.preview.max(1),
@@ -290,7 +310,7 @@ fn window(args: &ExploreArgs, s: &mut Setup, rec: &mut Recorder) -> Result<()> {
         } else if !refined {
             // Idle: refine to full resolution, abandoned if a key goes down meanwhile.
             let pose = s.flight.pose;
-            let r = s.model.render_view(&pose, &s.k, s.downscale)?;
+            let r = s.render(&pose, &s.k, s.downscale)?;
             win.update();
             let interrupted = bindings.iter().any(|(k, _)| win.is_key_down(*k));
             if !interrupted {
@@ -300,7 +320,7 @@ fn window(args: &ExploreArgs, s: &mut Setup, rec: &mut Recorder) -> Result<()> {
         }
         if win.is_key_pressed(Key::P, KeyRepeat::No) {
             crate::files::create_dir(&args.out)?;
-            let r = s.model.render_view(&s.flight.pose, &s.k, s.downscale)?;
+            let r = s.render(&s.flight.pose, &s.k, s.downscale)?;
             let path = args.out.join(format!("snapshot_{saved:03}.png"));
             write_png(&path, &r.rgb)?;
             PoseFile::new(&s.flight.pose, &s.k).write(&path.with_extension("json"))?;
