@@ -57,7 +57,8 @@ fn an_objects_far_bound_follows_its_views_not_stray_points() {
 
 /// Trains `dir` 4 steps at `downscale` with `extra` settings (pairs for `--set`), checks
 /// that the start-of-run report contains each of `report`, that every logged loss is finite
-/// and positive and that the run renders a view; returns the saved model.
+/// and positive, that the run renders a view and, with appearance codes, evaluates with
+/// either code; returns the saved model.
 fn train_a_few_steps_and_render(
     dir: &std::path::Path,
     downscale: &str,
@@ -99,7 +100,26 @@ fn train_a_few_steps_and_render(
     let views = tmp.path().join("views");
     ok(&nerf(&["render", "--run", &run_s, "--out", &s(&views)]));
     assert_eq!(std::fs::read_dir(&views).unwrap().count(), 1);
-    nerf_model::Model::load(&run.join("checkpoint.npz")).unwrap()
+    let saved = nerf_model::Model::load(&run.join("checkpoint.npz")).unwrap();
+    // Photos with appearance codes: held-out views with their nearest cameras' codes (the
+    // default) or the mean code, the protocol in metrics.json.
+    if saved.config().appearance.is_some() {
+        for (how, args) in [
+            ("nearest", &[][..]),
+            ("mean", &["--appearance", "mean"][..]),
+        ] {
+            let out = tmp.path().join(format!("eval_{how}"));
+            let (out_s, mut eval) = (s(&out), vec!["eval", "--run", &run_s, "--limit", "1"]);
+            eval.extend(["--out", &out_s]);
+            eval.extend(args);
+            ok(&nerf(&eval));
+            let m: serde_json::Value =
+                serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap()).unwrap();
+            assert_eq!(m["appearance"], how, "{m}");
+            assert!(m["mean_psnr"].as_f64().is_some_and(f64::is_finite), "{m}");
+        }
+    }
+    saved
 }
 
 #[test]
