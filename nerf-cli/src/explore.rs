@@ -107,9 +107,9 @@ impl Recorder {
 
 struct Setup {
     model: Model,
-    /// The training cameras, for a model with appearance codes (each frame renders with the
-    /// blend of its nearest cameras' codes, as `nerf render` does); empty otherwise.
-    cameras: Vec<CameraToWorld>,
+    /// For a model with appearance codes, the codes of views (each frame renders with one
+    /// from its nearest training cameras', as `nerf render` does).
+    codes: Option<nerf_train::ViewCodes>,
     flight: Flight,
     k: Intrinsics,
     downscale: u32,
@@ -117,10 +117,7 @@ struct Setup {
 
 impl Setup {
     fn render(&self, pose: &CameraToWorld, k: &Intrinsics, downscale: u32) -> Result<Rendered> {
-        let code = match self.cameras.is_empty() {
-            true => None,
-            false => nerf_train::nearest_code(&self.model, &self.cameras, pose)?,
-        };
+        let code = self.codes.as_ref().map(|c| c.code(pose));
         Ok(self
             .model
             .render_view_with_code(pose, k, downscale, code.as_deref())?)
@@ -135,13 +132,11 @@ fn setup(args: &ExploreArgs) -> Result<Setup> {
     let model = loaded.model;
     let train_views = data.train_test_split().train;
     let first = &data.views[*train_views.first().context("the dataset has no views")?];
-    let cameras = match model.config().appearance {
-        Some(_) => train_views.iter().map(|&i| data.views[i].c2w).collect(),
-        None => Vec::new(),
-    };
+    let cameras = train_views.iter().map(|&i| data.views[i].c2w).collect();
+    let codes = nerf_train::ViewCodes::new(&model, cameras, nerf_train::ViewAppearance::Auto)?;
     Ok(Setup {
         model,
-        cameras,
+        codes,
         flight: Flight::new(first.c2w, args.step, args.turn),
         k: first.intrinsics,
         downscale,

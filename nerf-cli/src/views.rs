@@ -61,25 +61,29 @@ pub struct EvalArgs {
     /// with a code fitted to its left half in STEPS steps (NeRF-W's protocol).
     #[arg(long, value_name = "STEPS")]
     pub(crate) fit_appearance: Option<usize>,
-    /// Runs with appearance codes: the code each view renders with: a blend of the codes of
-    /// the 3 training cameras nearest the view (in position and direction; no pixel of the
-    /// view is used), or the mean of the training images' codes (one look for all).
-    #[arg(long, value_enum, default_value_t = AppearanceArg::Nearest)]
+    /// Runs with appearance codes: the code each view renders with: nearest, a blend of the
+    /// codes of the 3 training cameras nearest the view (in position and direction; no pixel
+    /// of the view is used); mean, the mean of the training images' codes (one look for all);
+    /// auto, between the two as far as the training cameras' own codes are predicted by their
+    /// neighbours' (leave-one-out; the weight is printed).
+    #[arg(long, value_enum, default_value_t = AppearanceArg::Auto)]
     pub(crate) appearance: AppearanceArg,
 }
 
 /// `--appearance`: [`nerf_train::ViewAppearance`] on the command line.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub(crate) enum AppearanceArg {
-    Mean,
+    Auto,
     Nearest,
+    Mean,
 }
 
 impl From<AppearanceArg> for nerf_train::ViewAppearance {
     fn from(a: AppearanceArg) -> Self {
         match a {
-            AppearanceArg::Mean => Self::Mean,
+            AppearanceArg::Auto => Self::Auto,
             AppearanceArg::Nearest => Self::Nearest,
+            AppearanceArg::Mean => Self::Mean,
         }
     }
 }
@@ -109,6 +113,19 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     crate::files::create_dir(&out)?;
     let bar = crate::progress::bar(views.len() as u64, "evaluating");
     let appearance = nerf_train::ViewAppearance::from(args.appearance);
+    let cameras = data
+        .train_test_split()
+        .train
+        .iter()
+        .map(|&i| data.views[i].c2w)
+        .collect();
+    let weight = nerf_train::ViewCodes::new(&lr.model, cameras, appearance)?.map(|c| c.weight());
+    if let Some(w) = weight {
+        println!(
+            "appearance codes ({}): each view's code {w:.2} of the way from the mean code to its nearest training cameras' blend",
+            appearance.name()
+        );
+    }
     let report = nerf_train::evaluate_appearance(
         &lr.model,
         &data,
@@ -146,6 +163,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
         "downscale": downscale,
         "occupancy_grid": lr.model.marcher().map(|m| !m.dense()),
         "appearance": lr.model.config().appearance.map(|_| appearance.name()),
+        "appearance_weight": lr.model.config().appearance.map(|_| weight.unwrap_or(0.0)),
         "width": k.width,
         "height": k.height,
     }));
@@ -199,10 +217,10 @@ pub struct RenderArgs {
     /// Render the dataset's views of this split (test, train, or a split name).
     #[arg(long, default_value = "test")]
     pub(crate) split: String,
-    /// Runs with appearance codes: the code each view or frame renders with: a blend of the
-    /// codes of the 3 training cameras nearest it (a path then changes look as the photos
-    /// did), or the mean of the training images' codes (one look for all).
-    #[arg(long, value_enum, default_value_t = AppearanceArg::Nearest)]
+    /// Runs with appearance codes: the code each view or frame renders with, as `nerf eval
+    /// --appearance` (auto, nearest or mean; with nearest a path changes look as the photos
+    /// did).
+    #[arg(long, value_enum, default_value_t = AppearanceArg::Auto)]
     pub(crate) appearance: AppearanceArg,
     /// How many views of the split.
     #[arg(long, default_value_t = 1)]
@@ -372,15 +390,10 @@ pub fn render(args: &RenderArgs) -> Result<()> {
     let train = data.train_test_split().train;
     let base_k = data.views[*train.first().context("the dataset has no views")?].intrinsics;
     let (near, far) = lr.model.depth_range();
-    let cameras: Vec<CameraToWorld> = match (args.appearance, lr.model.config().appearance) {
-        (AppearanceArg::Nearest, Some(_)) => train.iter().map(|&i| data.views[i].c2w).collect(),
-        _ => Vec::new(),
-    };
+    let cameras = train.iter().map(|&i| data.views[i].c2w).collect();
+    let codes = nerf_train::ViewCodes::new(&lr.model, cameras, args.appearance.into())?;
     let write_view = |dir: &Path, name: &str, c2w: &CameraToWorld, k: &Intrinsics| {
-        let code = match cameras.is_empty() {
-            true => None,
-            false => nerf_train::nearest_code(&lr.model, &cameras, c2w)?,
-        };
+        let code = codes.as_ref().map(|c| c.code(c2w));
         let r = lr
             .model
             .render_view_with_code(c2w, k, downscale, code.as_deref())?;

@@ -101,11 +101,12 @@ fn train_a_few_steps_and_render(
     ok(&nerf(&["render", "--run", &run_s, "--out", &s(&views)]));
     assert_eq!(std::fs::read_dir(&views).unwrap().count(), 1);
     let saved = nerf_model::Model::load(&run.join("checkpoint.npz")).unwrap();
-    // Photos with appearance codes: held-out views with their nearest cameras' codes (the
-    // default) or the mean code, the protocol in metrics.json.
+    // Photos with appearance codes: held-out views with codes from their nearest cameras'
+    // (auto, the default; nearest) or the mean code, the protocol in metrics.json.
     if saved.config().appearance.is_some() {
         for (how, args) in [
-            ("nearest", &[][..]),
+            ("auto", &[][..]),
+            ("nearest", &["--appearance", "nearest"][..]),
             ("mean", &["--appearance", "mean"][..]),
         ] {
             let out = tmp.path().join(format!("eval_{how}"));
@@ -117,6 +118,10 @@ fn train_a_few_steps_and_render(
                 serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap()).unwrap();
             assert_eq!(m["appearance"], how, "{m}");
             assert!(m["mean_psnr"].as_f64().is_some_and(f64::is_finite), "{m}");
+            let weight = m["appearance_weight"].as_f64().unwrap();
+            assert!((0.0..=1.0).contains(&weight), "{m}");
+            assert!(how != "nearest" || weight == 1.0, "{m}");
+            assert!(how != "mean" || weight == 0.0, "{m}");
         }
     }
     saved

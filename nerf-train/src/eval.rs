@@ -109,122 +109,208 @@ pub fn evaluate_with(
     evaluate_appearance(model, data, views, downscale, ViewAppearance::Mean, each)
 }
 
-/// The code a held-out or novel view renders with, in a run with appearance codes.
+/// The code a held-out or novel view renders with, in a run with appearance codes
+/// ([`ViewCodes`]).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ViewAppearance {
-    /// The mean of the training images' codes: one look for every view.
+    /// Between the mean and the nearest cameras' blend, as far toward the blend as the
+    /// training cameras' own codes show it predicts them ([`ViewCodes::weight`]): the
+    /// blend where exposure follows the camera (a walk through rooms), the mean where the
+    /// codes only hold each photo's noise (one light all round).
     #[default]
-    Mean,
+    Auto,
     /// A blend of the codes of the training cameras nearest the view (in position and
-    /// direction, [`nearest_code`]): a camera's exposure follows where it stands and looks,
-    /// so a view between two photos gets their look. Uses no pixel of the view.
+    /// direction): a camera's exposure follows where it stands and looks, so a view between
+    /// two photos gets their look.
     Nearest,
+    /// The mean of the training images' codes (the model's rendering code): one look for
+    /// every view.
+    Mean,
 }
 
 impl ViewAppearance {
     /// Its name on the command line and in `metrics.json`.
     pub fn name(self) -> &'static str {
         match self {
-            Self::Mean => "mean",
+            Self::Auto => "auto",
             Self::Nearest => "nearest",
+            Self::Mean => "mean",
         }
     }
 }
 
-/// Training cameras whose codes [`nearest_code`] blends.
+/// Training cameras whose codes a view's blend takes ([`ViewCodes`]).
 pub const NEAREST_CODES: usize = 3;
 /// The turn between two views that counts as much as one camera spacing, radians (about
 /// 29 degrees).
 const NEAREST_TURN: f64 = 0.5;
 
-/// The appearance code for a view at `c2w`: the codes of the [`NEAREST_CODES`] training
-/// cameras `train` (in the order of the codes) nearest it, weighted by the inverse of their
-/// distance less that of the next nearest (so the weights fall to zero as a camera leaves the
-/// few, and the code moves continuously along a path), where a distance is the gap between the centres in units of the training cameras'
-/// median spacing (each one's gap to its nearest neighbour) plus the turn between the view
-/// directions in units of [`NEAREST_TURN`]. A training camera's own pose gives its own code.
-/// `None` for a model without codes.
-///
-/// # Errors
-/// [`TrainError::Data`] when `train` does not hold one pose per code.
-pub fn nearest_code(
-    model: &Model,
-    train: &[nerf_pose::CameraToWorld],
-    c2w: &nerf_pose::CameraToWorld,
-) -> Result<Option<Vec<f32>>, TrainError> {
-    let Some(a) = model.config().appearance else {
-        return Ok(None);
-    };
-    if train.len() != a.images {
-        return Err(TrainError::Data(format!(
-            "{} training cameras for {} appearance codes: not the views the run was trained on (render with the mean code instead)",
-            train.len(),
-            a.images
-        )));
-    }
-    let mut gaps: Vec<f64> = train
-        .iter()
-        .enumerate()
-        .map(|(i, p)| {
-            train
-                .iter()
-                .enumerate()
-                .filter(|&(j, _)| j != i)
-                .map(|(_, q)| (p.position() - q.position()).norm())
-                .fold(f64::INFINITY, f64::min)
-        })
-        .filter(|g| g.is_finite() && *g > 0.0)
-        .collect();
-    gaps.sort_by(f64::total_cmp);
-    let spacing = gaps.get(gaps.len() / 2).copied().unwrap_or(1.0);
-    let mut near: Vec<(f64, usize)> = train
-        .iter()
-        .enumerate()
-        .map(|(i, p)| {
-            let turn = c2w.forward().dot(&p.forward()).clamp(-1.0, 1.0).acos();
-            let d = (c2w.position() - p.position()).norm() / spacing + turn / NEAREST_TURN;
-            (d, i)
-        })
-        .collect();
-    near.sort_by(|x, y| x.0.total_cmp(&y.0));
-    // Shepard's weights cut off at the next camera's distance, so that the code changes
-    // continuously along a path as cameras enter and leave the nearest few.
-    let cut = near
-        .get(NEAREST_CODES)
-        .map_or(0.0, |&(d, _)| 1.0 / d.max(1e-9));
-    near.truncate(NEAREST_CODES);
-    let codes = model.appearance_codes();
-    let mut weights: Vec<f64> = near
-        .iter()
-        .map(|&(d, _)| (1.0 / d.max(1e-9) - cut).max(0.0))
-        .collect();
-    let mut total: f64 = weights.iter().sum();
-    if !(total > 0.0 && total.is_finite()) {
-        weights = vec![1.0; near.len()];
-        total = near.len() as f64;
-    }
-    Ok(Some(
-        (0..a.dim)
+/// Appearance codes for views that are not training images, from the training cameras' own:
+/// `mean + weight * (blend - mean)`, where `blend` mixes the codes of the [`NEAREST_CODES`]
+/// training cameras nearest the view, each weighted by the inverse of its distance less that
+/// of the next nearest (so a camera's weight falls to zero as it leaves the few and the code
+/// moves continuously along a path). A distance is the gap between the centres in units of
+/// the training cameras' median spacing (each one's gap to its nearest neighbour) plus the
+/// turn between the view directions in units of [`NEAREST_TURN`]. No pixel of the view is
+/// used.
+#[derive(Debug, Clone)]
+pub struct ViewCodes {
+    cameras: Vec<nerf_pose::CameraToWorld>,
+    codes: Vec<f32>,
+    mean: Vec<f64>,
+    dim: usize,
+    spacing: f64,
+    weight: f64,
+}
+
+impl ViewCodes {
+    /// The codes of `model`'s training cameras `cameras` (in the order of its codes), for
+    /// `appearance`; `None` for a model without codes or for [`ViewAppearance::Mean`] (render
+    /// with the model's rendering code).
+    ///
+    /// # Errors
+    /// [`TrainError::Data`] when `cameras` does not hold one pose per code.
+    pub fn new(
+        model: &Model,
+        cameras: Vec<nerf_pose::CameraToWorld>,
+        appearance: ViewAppearance,
+    ) -> Result<Option<Self>, TrainError> {
+        let Some(a) = model.config().appearance else {
+            return Ok(None);
+        };
+        if appearance == ViewAppearance::Mean {
+            return Ok(None);
+        }
+        if cameras.len() != a.images {
+            return Err(TrainError::Data(format!(
+                "{} training cameras for {} appearance codes: not the views the run was trained on (render with the mean code instead)",
+                cameras.len(),
+                a.images
+            )));
+        }
+        let codes = model.appearance_codes().to_vec();
+        let mean = (0..a.dim)
             .map(|k| {
-                let sum: f64 = near
-                    .iter()
-                    .zip(&weights)
-                    .map(|(&(_, i), w)| w * f64::from(codes[i * a.dim + k]))
-                    .sum();
-                (sum / total) as f32
+                (0..a.images)
+                    .map(|i| f64::from(codes[i * a.dim + k]))
+                    .sum::<f64>()
             })
-            .collect(),
-    ))
+            .map(|sum| sum / a.images as f64)
+            .collect();
+        let mut gaps: Vec<f64> = cameras
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                cameras
+                    .iter()
+                    .enumerate()
+                    .filter(|&(j, _)| j != i)
+                    .map(|(_, q)| (p.position() - q.position()).norm())
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .filter(|g| g.is_finite() && *g > 0.0)
+            .collect();
+        gaps.sort_by(f64::total_cmp);
+        let mut chooser = Self {
+            spacing: gaps.get(gaps.len() / 2).copied().unwrap_or(1.0),
+            cameras,
+            codes,
+            mean,
+            dim: a.dim,
+            weight: 1.0,
+        };
+        if appearance == ViewAppearance::Auto {
+            chooser.weight = chooser.left_out_weight();
+        }
+        Ok(Some(chooser))
+    }
+
+    /// How far a view's code moves from the mean toward its neighbours' blend: 1 for
+    /// [`ViewAppearance::Nearest`]; for [`ViewAppearance::Auto`], the least-squares fit,
+    /// clamped to `[0, 1]`, of each training camera's code from the blend of the others
+    /// nearest it (leave-one-out, each measured from the mean of the others).
+    pub fn weight(&self) -> f64 {
+        self.weight
+    }
+
+    /// The code for a view at `c2w`.
+    pub fn code(&self, c2w: &nerf_pose::CameraToWorld) -> Vec<f32> {
+        let blend = self.blend(c2w, None);
+        (0..self.dim)
+            .map(|k| (self.mean[k] + self.weight * (blend[k] - self.mean[k])) as f32)
+            .collect()
+    }
+
+    fn left_out_weight(&self) -> f64 {
+        let n = self.cameras.len();
+        if n < 2 {
+            return 0.0;
+        }
+        let (mut along, mut norm) = (0.0, 0.0);
+        for (i, c2w) in self.cameras.iter().enumerate() {
+            let blend = self.blend(c2w, Some(i));
+            for (k, &blended) in blend.iter().enumerate() {
+                let own = f64::from(self.codes[i * self.dim + k]);
+                // The mean of the other codes.
+                let mean = (self.mean[k] * n as f64 - own) / (n - 1) as f64;
+                along += (own - mean) * (blended - mean);
+                norm += (blended - mean).powi(2);
+            }
+        }
+        match norm > 0.0 && along.is_finite() {
+            true => (along / norm).clamp(0.0, 1.0),
+            false => 0.0,
+        }
+    }
+
+    /// The blend of the nearest training cameras' codes at `c2w`, leaving out camera `skip`.
+    fn blend(&self, c2w: &nerf_pose::CameraToWorld, skip: Option<usize>) -> Vec<f64> {
+        let mut near: Vec<(f64, usize)> = self
+            .cameras
+            .iter()
+            .enumerate()
+            .filter(|&(i, _)| Some(i) != skip)
+            .map(|(i, p)| {
+                let turn = c2w.forward().dot(&p.forward()).clamp(-1.0, 1.0).acos();
+                let gap = (c2w.position() - p.position()).norm();
+                (gap / self.spacing + turn / NEAREST_TURN, i)
+            })
+            .collect();
+        near.sort_by(|x, y| x.0.total_cmp(&y.0));
+        // Shepard's weights cut off at the next camera's distance.
+        let cut = near
+            .get(NEAREST_CODES)
+            .map_or(0.0, |&(d, _)| 1.0 / d.max(1e-9));
+        near.truncate(NEAREST_CODES);
+        let mut weights: Vec<f64> = near
+            .iter()
+            .map(|&(d, _)| (1.0 / d.max(1e-9) - cut).max(0.0))
+            .collect();
+        let mut total: f64 = weights.iter().sum();
+        if !(total > 0.0 && total.is_finite()) {
+            weights = vec![1.0; near.len()];
+            total = near.len().max(1) as f64;
+        }
+        (0..self.dim)
+            .map(|k| {
+                near.iter()
+                    .zip(&weights)
+                    .map(|(&(_, i), w)| w * f64::from(self.codes[i * self.dim + k]))
+                    .sum::<f64>()
+                    / total
+            })
+            .collect()
+    }
 }
 
 /// [`evaluate_with`] with each view's appearance code chosen by `appearance`: the model's
-/// rendering code ([`ViewAppearance::Mean`], the mean unless set), or a blend of the codes of
-/// the training cameras (`data`'s training split) nearest the view. Models without codes
-/// render alike either way.
+/// rendering code ([`ViewAppearance::Mean`], the mean unless set), or one from the codes of
+/// the training cameras (`data`'s training split) nearest the view ([`ViewCodes`]). Models
+/// without codes render alike either way.
 ///
 /// # Errors
-/// As [`evaluate`] and [`nearest_code`].
+/// As [`evaluate`] and [`ViewCodes::new`].
 pub fn evaluate_appearance(
     model: &Model,
     data: &Dataset,
@@ -233,15 +319,13 @@ pub fn evaluate_appearance(
     appearance: ViewAppearance,
     mut each: impl FnMut(&ViewScore, &Rendered, &Array3<f32>) -> Result<(), ObserverError>,
 ) -> Result<EvalReport, TrainError> {
-    let train: Vec<nerf_pose::CameraToWorld> = match appearance {
-        ViewAppearance::Nearest if model.config().appearance.is_some() => data
-            .train_test_split()
-            .train
-            .iter()
-            .map(|&i| data.views[i].c2w)
-            .collect(),
-        _ => Vec::new(),
-    };
+    let cameras = data
+        .train_test_split()
+        .train
+        .iter()
+        .map(|&i| data.views[i].c2w)
+        .collect();
+    let chooser = ViewCodes::new(model, cameras, appearance)?;
     let mut report = EvalReport::default();
     for &i in views {
         let v = data.views.get(i).ok_or_else(|| {
@@ -250,10 +334,7 @@ pub fn evaluate_appearance(
                 data.views.len()
             ))
         })?;
-        let code = match train.is_empty() {
-            true => None,
-            false => nearest_code(model, &train, &v.c2w)?,
-        };
+        let code = chooser.as_ref().map(|c| c.code(&v.c2w));
         let r = model.render_view_with_code(&v.c2w, &v.intrinsics, downscale, code.as_deref())?;
         let gt = ground_truth(data, i, downscale, model.config().background)?;
         let score = ViewScore {

@@ -53,9 +53,8 @@ pub use config::{
 };
 pub use error::{ObserverError, TrainError};
 pub use eval::{
-    EvalReport, HalfReport, NEAREST_CODES, ViewAppearance, ViewScore, evaluate,
+    EvalReport, HalfReport, NEAREST_CODES, ViewAppearance, ViewCodes, ViewScore, evaluate,
     evaluate_appearance, evaluate_halves, evaluate_with, fit_appearance, ground_truth,
-    nearest_code,
 };
 pub use kind::{SceneChoice, SceneDetection, detect_scene};
 pub use run::{

@@ -915,8 +915,8 @@ impl Trainer {
         (rays, targets, images)
     }
 
-    /// Mean PSNR of the first `eval_views` held-out views (with codes: each with the blend of
-    /// its nearest training cameras' codes, [`crate::nearest_code`]).
+    /// Mean PSNR of the first `eval_views` held-out views (with codes: each with the code
+    /// [`crate::ViewCodes`] gives it, [`crate::ViewAppearance::Auto`]).
     ///
     /// # Errors
     /// Rendering and metric errors.
@@ -928,23 +928,18 @@ impl Trainer {
             .take(self.state.config.schedule.eval_views.max(1))
             .copied()
             .collect();
-        // Each view with the codes of its nearest training cameras, as `nerf eval` scores it.
-        let train: Vec<nerf_pose::CameraToWorld> = match self.model.config().appearance {
-            Some(_) => self
-                .split
-                .train
-                .iter()
-                .map(|&i| self.data.views[i].c2w)
-                .collect(),
-            None => Vec::new(),
-        };
+        // Each view with a code from its nearest training cameras', as `nerf eval` scores it.
+        let cameras = self
+            .split
+            .train
+            .iter()
+            .map(|&i| self.data.views[i].c2w)
+            .collect();
+        let chooser = crate::ViewCodes::new(&self.model, cameras, crate::ViewAppearance::Auto)?;
         let mut sum = 0.0;
         for &i in &views {
             let v = &self.data.views[i];
-            let code = match train.is_empty() {
-                true => None,
-                false => crate::nearest_code(&self.model, &train, &v.c2w)?,
-            };
+            let code = chooser.as_ref().map(|c| c.code(&v.c2w));
             let r = self
                 .model
                 .render_view_with_code(&v.c2w, &v.intrinsics, 1, code.as_deref())?;

@@ -2,7 +2,7 @@
 //! procedural scene are darkened, and the codes of the dark and the bright ones part.
 #![allow(clippy::unwrap_used)]
 
-use nerf_train::{Budget, Preset, Trainer};
+use nerf_train::{Budget, Preset, Trainer, ViewAppearance};
 
 fn distance(a: &[f32], b: &[f32]) -> f32 {
     a.iter()
@@ -88,6 +88,13 @@ fn codes_separate_exposures_and_survive_a_checkpoint() {
         .map(|c| (0..12).map(|k| code(k)[c]).sum::<f32>() / 12.0)
         .collect();
     assert!(distance(&render, &mean) < 1e-5);
+    // Exposure does not follow the camera here (every other image, wherever it stands), so
+    // neighbours do not predict a camera's code and auto stays near the mean.
+    let cameras: Vec<_> = train.iter().map(|&v| trainer.data().views[v].c2w).collect();
+    let auto = nerf_train::ViewCodes::new(model, cameras, ViewAppearance::Auto)
+        .unwrap()
+        .unwrap();
+    assert!(auto.weight() < 0.3, "auto weight {}", auto.weight());
     // The codes and their optimizer state are in the checkpoint.
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("checkpoint.npz");
@@ -152,16 +159,17 @@ fn held_out_views_take_the_codes_of_their_nearest_training_cameras() {
         img.mapv_inplace(|x| x * e);
     }
     let split = data.train_test_split();
-    let mut trainer = trained_with_codes(data, 120);
-    let data = trainer.data().clone();
-    let model = trainer.model_mut();
+    let trainer = trained_with_codes(data, 120);
+    let (data, model) = (trainer.data(), trainer.model());
     let train: Vec<_> = split.train.iter().map(|&i| data.views[i].c2w).collect();
     let codes = model.appearance_codes().to_vec();
+    let nearest = nerf_train::ViewCodes::new(model, train.clone(), ViewAppearance::Nearest)
+        .unwrap()
+        .unwrap();
+    assert_eq!(nearest.weight(), 1.0);
     // A training camera's own pose gives its own code.
     for (k, c2w) in train.iter().enumerate() {
-        let own = nerf_train::nearest_code(model, &train, c2w)
-            .unwrap()
-            .unwrap();
+        let own = nearest.code(c2w);
         assert!(
             distance(&own, &codes[k * 4..(k + 1) * 4]) < 1e-4,
             "camera {k}"
@@ -172,28 +180,37 @@ fn held_out_views_take_the_codes_of_their_nearest_training_cameras() {
     let mut last: Option<Vec<f32>> = None;
     for t in 0..=200 {
         let f = f64::from(t) / 200.0;
-        let p = a.position() + (b.position() - a.position()) * f;
-        let code = nerf_train::nearest_code(model, &train, &a.with_position(p))
-            .unwrap()
-            .unwrap();
+        let code = nearest.code(&a.with_position(a.position() + (b.position() - a.position()) * f));
         if let Some(l) = &last {
             let spread = distance(&codes[..4], &codes[4..8]).max(1e-3);
             assert!(distance(l, &code) < 0.2 * spread, "a jump at t = {f}");
         }
         last = Some(code);
     }
-    assert!(nerf_train::nearest_code(model, &train[1..], &a).is_err());
+    assert!(nerf_train::ViewCodes::new(model, train[1..].to_vec(), ViewAppearance::Auto).is_err());
+    assert!(
+        nerf_train::ViewCodes::new(model, train.clone(), ViewAppearance::Mean)
+            .unwrap()
+            .is_none()
+    );
+    // Exposure follows the camera here, so each training camera's code is predicted by its
+    // neighbours': auto moves most of the way to them.
+    let auto = nerf_train::ViewCodes::new(model, train, ViewAppearance::Auto)
+        .unwrap()
+        .unwrap();
+    assert!(auto.weight() > 0.5, "auto weight {}", auto.weight());
     // Held-out views, exposed as their neighbours are, render closer with the nearest codes
-    // than with the mean code.
-    let score = |m: &mut nerf_model::Model, how| {
-        nerf_train::evaluate_appearance(m, &data, &split.test, 1, how, |_, _, _| Ok(()))
+    // (and with auto's) than with the mean code.
+    let score = |how| {
+        nerf_train::evaluate_appearance(model, data, &split.test, 1, how, |_, _, _| Ok(()))
             .unwrap()
             .mean_psnr()
             .unwrap()
     };
-    let mean = score(model, nerf_train::ViewAppearance::Mean);
-    let nearest = score(model, nerf_train::ViewAppearance::Nearest);
-    assert!(nearest > mean + 1.0, "nearest {nearest} dB, mean {mean} dB");
+    let mean = score(ViewAppearance::Mean);
+    let near = score(ViewAppearance::Nearest);
+    assert!(near > mean + 1.0, "nearest {near} dB, mean {mean} dB");
+    assert!(score(ViewAppearance::Auto) > mean + 0.5);
     // And the model renders with the mean code again afterwards.
     let m: Vec<f32> = (0..4)
         .map(|c| (0..24).map(|k| codes[k * 4 + c]).sum::<f32>() / 24.0)
