@@ -132,8 +132,8 @@ fn setup(args: &ExploreArgs) -> Result<Setup> {
     let model = loaded.model;
     let train_views = data.train_test_split().train;
     let first = &data.views[*train_views.first().context("the dataset has no views")?];
-    let cameras = train_views.iter().map(|&i| data.views[i].c2w).collect();
-    let codes = nerf_train::ViewCodes::new(&model, cameras, nerf_train::ViewAppearance::Auto)?;
+    let codes =
+        nerf_train::ViewCodes::of_training_views(&model, &data, nerf_train::ViewAppearance::Auto)?;
     Ok(Setup {
         model,
         codes,

@@ -113,13 +113,8 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     crate::files::create_dir(&out)?;
     let bar = crate::progress::bar(views.len() as u64, "evaluating");
     let appearance = nerf_train::ViewAppearance::from(args.appearance);
-    let cameras = data
-        .train_test_split()
-        .train
-        .iter()
-        .map(|&i| data.views[i].c2w)
-        .collect();
-    let weight = nerf_train::ViewCodes::new(&lr.model, cameras, appearance)?.map(|c| c.weight());
+    let weight =
+        nerf_train::ViewCodes::of_training_views(&lr.model, &data, appearance)?.map(|c| c.weight());
     if let Some(w) = weight {
         println!(
             "appearance codes ({}): each view's code {w:.2} of the way from the mean code to its nearest training cameras' blend",
@@ -390,8 +385,7 @@ pub fn render(args: &RenderArgs) -> Result<()> {
     let train = data.train_test_split().train;
     let base_k = data.views[*train.first().context("the dataset has no views")?].intrinsics;
     let (near, far) = lr.model.depth_range();
-    let cameras = train.iter().map(|&i| data.views[i].c2w).collect();
-    let codes = nerf_train::ViewCodes::new(&lr.model, cameras, args.appearance.into())?;
+    let codes = nerf_train::ViewCodes::of_training_views(&lr.model, &data, args.appearance.into())?;
     let write_view = |dir: &Path, name: &str, c2w: &CameraToWorld, k: &Intrinsics| {
         let code = codes.as_ref().map(|c| c.code(c2w));
         let r = lr

@@ -226,6 +226,25 @@ impl ViewCodes {
         Ok(Some(chooser))
     }
 
+    /// [`ViewCodes::new`] with the cameras of `data`'s training split (the views the model
+    /// was trained on, in the order of its codes).
+    ///
+    /// # Errors
+    /// As [`ViewCodes::new`].
+    pub fn of_training_views(
+        model: &Model,
+        data: &Dataset,
+        appearance: ViewAppearance,
+    ) -> Result<Option<Self>, TrainError> {
+        let cameras = data
+            .train_test_split()
+            .train
+            .iter()
+            .map(|&i| data.views[i].c2w)
+            .collect();
+        Self::new(model, cameras, appearance)
+    }
+
     /// How far a view's code moves from the mean toward its neighbours' blend: 1 for
     /// [`ViewAppearance::Nearest`]; for [`ViewAppearance::Auto`], the least-squares fit,
     /// clamped to `[0, 1]`, of each training camera's code from the blend of the others
@@ -319,13 +338,7 @@ pub fn evaluate_appearance(
     appearance: ViewAppearance,
     mut each: impl FnMut(&ViewScore, &Rendered, &Array3<f32>) -> Result<(), ObserverError>,
 ) -> Result<EvalReport, TrainError> {
-    let cameras = data
-        .train_test_split()
-        .train
-        .iter()
-        .map(|&i| data.views[i].c2w)
-        .collect();
-    let chooser = ViewCodes::new(model, cameras, appearance)?;
+    let chooser = ViewCodes::of_training_views(model, data, appearance)?;
     let mut report = EvalReport::default();
     for &i in views {
         let v = data.views.get(i).ok_or_else(|| {

@@ -929,13 +929,11 @@ impl Trainer {
             .copied()
             .collect();
         // Each view with a code from its nearest training cameras', as `nerf eval` scores it.
-        let cameras = self
-            .split
-            .train
-            .iter()
-            .map(|&i| self.data.views[i].c2w)
-            .collect();
-        let chooser = crate::ViewCodes::new(&self.model, cameras, crate::ViewAppearance::Auto)?;
+        let chooser = crate::ViewCodes::of_training_views(
+            &self.model,
+            &self.data,
+            crate::ViewAppearance::Auto,
+        )?;
         let mut sum = 0.0;
         for &i in &views {
             let v = &self.data.views[i];
