@@ -152,8 +152,8 @@ const NEAREST_TURN: f64 = 0.5;
 /// of the next nearest (so a camera's weight falls to zero as it leaves the few and the code
 /// moves continuously along a path). A distance is the gap between the centres in units of
 /// the training cameras' median spacing (each one's gap to its nearest neighbour) plus the
-/// turn between the view directions in units of [`NEAREST_TURN`]. No pixel of the view is
-/// used.
+/// turn between the view directions in units of 0.5 radians (about 29 degrees). No pixel of
+/// the view is used.
 #[derive(Debug, Clone)]
 pub struct ViewCodes {
     cameras: Vec<nerf_pose::CameraToWorld>,
