@@ -113,8 +113,8 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     crate::files::create_dir(&out)?;
     let bar = crate::progress::bar(views.len() as u64, "evaluating");
     let appearance = nerf_train::ViewAppearance::from(args.appearance);
-    let weight =
-        nerf_train::ViewCodes::of_training_views(&lr.model, &data, appearance)?.map(|c| c.weight());
+    let codes = nerf_train::ViewCodes::of_training_views(&lr.model, &data, appearance)?;
+    let weight = codes.as_ref().map(nerf_train::ViewCodes::weight);
     if let Some(w) = weight {
         println!(
             "appearance codes ({}): each view's code {w:.2} of the way from the mean code to its nearest training cameras' blend",
@@ -126,7 +126,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
         &data,
         &views,
         downscale,
-        appearance,
+        codes.as_ref(),
         |v, r, gt| {
             write_png(
                 &out.join(format!("{}_{:03}.png", args.split, v.view)),

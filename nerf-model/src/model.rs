@@ -359,23 +359,37 @@ impl Model {
         let Some(a) = self.config.appearance else {
             return Ok(());
         };
-        let mean: Vec<f32> = (0..a.dim)
+        let mean = self.mean_appearance();
+        let code = code.unwrap_or(&mean);
+        self.check_code(code)?;
+        self.appearance[a.images * a.dim..].copy_from_slice(code);
+        Ok(())
+    }
+
+    /// The mean of the training images' appearance codes (empty without codes).
+    pub fn mean_appearance(&self) -> Vec<f32> {
+        let Some(a) = self.config.appearance else {
+            return Vec::new();
+        };
+        (0..a.dim)
             .map(|k| {
                 let sum: f64 = (0..a.images)
                     .map(|i| f64::from(self.appearance[i * a.dim + k]))
                     .sum();
                 (sum / a.images as f64) as f32
             })
-            .collect();
-        let code = code.unwrap_or(&mean);
-        if code.len() != a.dim || !code.iter().all(|c| c.is_finite()) {
+            .collect()
+    }
+
+    /// [`ModelError::Invalid`] unless `code` is one of this model's codes: its length, finite.
+    fn check_code(&self, code: &[f32]) -> Result<(), ModelError> {
+        let dim = self.config.appearance.map_or(0, |a| a.dim);
+        if code.len() != dim || !code.iter().all(|c| c.is_finite()) {
             return Err(ModelError::Invalid(format!(
-                "an appearance code of {} values (finite) is needed, got {} values",
-                a.dim,
+                "an appearance code of {dim} values (finite) is needed, got {} values",
                 code.len()
             )));
         }
-        self.appearance[a.images * a.dim..].copy_from_slice(code);
         Ok(())
     }
 
@@ -504,14 +518,8 @@ impl Model {
     ) -> Result<Rendered, ModelError> {
         let start = Instant::now();
         let code = match (code, self.config.appearance) {
-            (Some(c), Some(a)) => {
-                if c.len() != a.dim || !c.iter().all(|v| v.is_finite()) {
-                    return Err(ModelError::Invalid(format!(
-                        "an appearance code of {} values (finite) is needed, got {} values",
-                        a.dim,
-                        c.len()
-                    )));
-                }
+            (Some(c), Some(_)) => {
+                self.check_code(c)?;
                 Some(c)
             }
             _ => None,

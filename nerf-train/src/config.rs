@@ -345,7 +345,7 @@ pub const FIELDS: &[Field] = &[
     f(
         "network.appearance",
         "appearance",
-        "Length of a learned appearance code per training image (NeRF-W), appended to the colour branch's input, for exposure and white-balance changes between photos; held-out and novel views render with the mean code. Photos of unbounded and walk scenes only: objects (alpha or a flat background) and forward-facing captures (one short sweep under one light) train without them. 0: none. Needs view_directions.",
+        "Length of a learned appearance code per training image (NeRF-W), appended to the colour branch's input, for exposure and white-balance changes between photos; held-out and novel views take a code from their nearest training cameras' (`nerf eval --appearance auto`, or the mean code with `mean`). Photos of unbounded and walk scenes only: objects (alpha or a flat background) and forward-facing captures (one short sweep under one light) train without them. 0: none. Needs view_directions.",
     ),
     f(
         "network.density",

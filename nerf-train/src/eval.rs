@@ -106,7 +106,7 @@ pub fn evaluate_with(
     downscale: u32,
     each: impl FnMut(&ViewScore, &Rendered, &Array3<f32>) -> Result<(), ObserverError>,
 ) -> Result<EvalReport, TrainError> {
-    evaluate_appearance(model, data, views, downscale, ViewAppearance::Mean, each)
+    evaluate_appearance(model, data, views, downscale, None, each)
 }
 
 /// The code a held-out or novel view renders with, in a run with appearance codes
@@ -190,14 +190,7 @@ impl ViewCodes {
             )));
         }
         let codes = model.appearance_codes().to_vec();
-        let mean = (0..a.dim)
-            .map(|k| {
-                (0..a.images)
-                    .map(|i| f64::from(codes[i * a.dim + k]))
-                    .sum::<f64>()
-            })
-            .map(|sum| sum / a.images as f64)
-            .collect();
+        let mean = model.mean_appearance().into_iter().map(f64::from).collect();
         let mut gaps: Vec<f64> = cameras
             .iter()
             .enumerate()
@@ -236,6 +229,9 @@ impl ViewCodes {
         data: &Dataset,
         appearance: ViewAppearance,
     ) -> Result<Option<Self>, TrainError> {
+        if appearance == ViewAppearance::Mean || model.config().appearance.is_none() {
+            return Ok(None);
+        }
         let cameras = data
             .train_test_split()
             .train
@@ -323,22 +319,19 @@ impl ViewCodes {
     }
 }
 
-/// [`evaluate_with`] with each view's appearance code chosen by `appearance`: the model's
-/// rendering code ([`ViewAppearance::Mean`], the mean unless set), or one from the codes of
-/// the training cameras (`data`'s training split) nearest the view ([`ViewCodes`]). Models
-/// without codes render alike either way.
+/// [`evaluate_with`] with each view's appearance code from `codes` ([`ViewCodes`], built
+/// for this model), or the model's rendering code (the mean unless set) without them.
 ///
 /// # Errors
-/// As [`evaluate`] and [`ViewCodes::new`].
+/// As [`evaluate`].
 pub fn evaluate_appearance(
     model: &Model,
     data: &Dataset,
     views: &[usize],
     downscale: u32,
-    appearance: ViewAppearance,
+    codes: Option<&ViewCodes>,
     mut each: impl FnMut(&ViewScore, &Rendered, &Array3<f32>) -> Result<(), ObserverError>,
 ) -> Result<EvalReport, TrainError> {
-    let chooser = ViewCodes::of_training_views(model, data, appearance)?;
     let mut report = EvalReport::default();
     for &i in views {
         let v = data.views.get(i).ok_or_else(|| {
@@ -347,7 +340,7 @@ pub fn evaluate_appearance(
                 data.views.len()
             ))
         })?;
-        let code = chooser.as_ref().map(|c| c.code(&v.c2w));
+        let code = codes.map(|c| c.code(&v.c2w));
         let r = model.render_view_with_code(&v.c2w, &v.intrinsics, downscale, code.as_deref())?;
         let gt = ground_truth(data, i, downscale, model.config().background)?;
         let score = ViewScore {

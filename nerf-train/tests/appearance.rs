@@ -202,10 +202,13 @@ fn held_out_views_take_the_codes_of_their_nearest_training_cameras() {
     // Held-out views, exposed as their neighbours are, render closer with the nearest codes
     // (and with auto's) than with the mean code.
     let score = |how| {
-        nerf_train::evaluate_appearance(model, data, &split.test, 1, how, |_, _, _| Ok(()))
-            .unwrap()
-            .mean_psnr()
-            .unwrap()
+        let codes = nerf_train::ViewCodes::of_training_views(model, data, how).unwrap();
+        nerf_train::evaluate_appearance(model, data, &split.test, 1, codes.as_ref(), |_, _, _| {
+            Ok(())
+        })
+        .unwrap()
+        .mean_psnr()
+        .unwrap()
     };
     let mean = score(ViewAppearance::Mean);
     let near = score(ViewAppearance::Nearest);
