@@ -773,6 +773,11 @@ impl TrainConfig {
         c.optimizer.rays_per_step = 2048;
         c.optimizer.learning_rate = 1e-2;
         c.optimizer.lr_decay_steps = 10_000.0;
+        // instant-ngp's. Measured at each scene's 10-minute step count against 0.999 (`nerf
+        // eval --limit 25`, 6 on the captures): lego 200x200 31.47 dB against 30.83, the
+        // clubroom 21.03 against 20.62, fern 24.98 against 24.93, lab360 29.44 against 29.55
+        // (SSIM 0.879 against 0.876); the README's issue-16 section has the commands.
+        c.optimizer.adam_beta2 = 0.99;
         c.schedule.eval_every = 100;
         c.schedule.centre_crop_steps = 0;
         c.schedule.restart_check_step = 0;
