@@ -169,11 +169,13 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     let path = out.join("metrics.json");
     write_atomically(&path, serde_json::to_string_pretty(&json)?.as_bytes())?;
     println!(
-        "{} views of {:?} at {}x{}: mean PSNR {:.2} dB, mean SSIM {:.4}, {:.2} s per image; wrote {} and side-by-side images (render | truth | error x4)",
+        "{} view{} of {:?} at {}x{}, the model at step {}: mean PSNR {:.2} dB, mean SSIM {:.4}, {:.2} s per image; wrote {} and side-by-side images (render | truth | error x4)",
         report.views.len(),
+        if report.views.len() == 1 { "" } else { "s" },
         args.split,
         k.width,
         k.height,
+        lr.steps(),
         report.mean_psnr().unwrap_or(f64::NAN),
         report.mean_ssim().unwrap_or(f64::NAN),
         report.seconds_per_image(),
