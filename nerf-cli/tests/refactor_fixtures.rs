@@ -71,7 +71,7 @@ fn compare(name: &str, data: &str, extra: &[&str], steps: usize) {
     // cost the tiny lego 13 s).
     args.extend_from_slice(&["--set", "lanes=2", "--set", "log_every=1"]);
     args.extend_from_slice(&["--set", "eval_views=1"]);
-    // The fixtures were made with Adam's beta2 at 0.999, `fast`'s before issue 16.
+    // The fixtures were made with Adam's beta2 at 0.999, `fast`'s until session 18.
     if preset == "fast" {
         args.extend_from_slice(&["--set", "adam_beta2=0.999"]);
     }

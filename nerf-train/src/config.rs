@@ -776,7 +776,8 @@ impl TrainConfig {
         // instant-ngp's. Measured at each scene's 10-minute step count against 0.999 (`nerf
         // eval --limit 25`, 6 on the captures): lego 200x200 31.47 dB against 30.83, the
         // clubroom 21.03 against 20.62, fern 24.98 against 24.93, lab360 29.44 against 29.55
-        // (SSIM 0.879 against 0.876); the README's issue-16 section has the commands.
+        // (SSIM 0.879 against 0.876), the statue at 1,000 steps 20.16 against 20.29 (within
+        // its noise); the README's issue-16 section has the commands.
         c.optimizer.adam_beta2 = 0.99;
         c.schedule.eval_every = 100;
         c.schedule.centre_crop_steps = 0;
