@@ -481,7 +481,14 @@ pub struct OccupancyGrid {
     density: Vec<f32>,
     occupied: Vec<bool>,
     threshold: f32,
+    /// Per block of [`BLOCK`]^3 cells (x fastest, `blocks_per_side()` a side, the last
+    /// blocks cut at the grid's edge): whether any of its cells is occupied. Marching
+    /// crosses an empty block in one go.
+    blocks: Vec<bool>,
 }
+
+/// Cells per side of the blocks an empty stretch of a march is skipped by.
+const BLOCK: usize = 4;
 
 impl OccupancyGrid {
     /// A grid with every cell occupied (nothing is known yet). `threshold` is the density
@@ -503,13 +510,30 @@ impl OccupancyGrid {
             )));
         }
         let n = resolution.pow(3);
-        Ok(Self {
+        let mut grid = Self {
             aabb,
             resolution,
             density: vec![f32::INFINITY; n],
             occupied: vec![true; n],
             threshold,
-        })
+            blocks: Vec::new(),
+        };
+        grid.refresh_blocks();
+        Ok(grid)
+    }
+
+    fn blocks_per_side(&self) -> usize {
+        self.resolution.div_ceil(BLOCK)
+    }
+
+    /// Recomputes `blocks` from `occupied`.
+    fn refresh_blocks(&mut self) {
+        let (r, b) = (self.resolution, self.blocks_per_side());
+        self.blocks = vec![false; b.pow(3)];
+        for (c, _) in self.occupied.iter().enumerate().filter(|(_, o)| **o) {
+            let [x, y, z] = [c % r, (c / r) % r, c / (r * r)].map(|i| i / BLOCK);
+            self.blocks[x + b * (y + b * z)] = true;
+        }
     }
 
     /// The grid with a saved state: the density estimates and occupied flags, one per cell.
@@ -536,6 +560,7 @@ impl OccupancyGrid {
         }
         self.density = density;
         self.occupied = occupied;
+        self.refresh_blocks();
         Ok(self)
     }
 
@@ -567,6 +592,23 @@ impl OccupancyGrid {
     /// The cell holding `p`, if inside.
     pub fn cell_of(&self, p: [f32; 3]) -> Option<usize> {
         let r = self.resolution;
+        self.cell_indices(p).map(|[x, y, z]| x + r * (y + r * z))
+    }
+
+    /// The depths `[lo, hi)` along `ray` over which [`Self::cell_of`] of `ray.at(t)` is
+    /// certainly `cell`, rounding included: the ray's span in the cell, shrunk on every
+    /// axis by a margin that bounds the rounding of `ray.at` and of `cell_of` (in f32, for
+    /// the ray's origin and the box's extent). Empty (`lo >= hi`) where rounding could reach
+    /// across the cell, e.g. for a camera very far from the box.
+    pub fn certain_interval(&self, ray: &Ray, cell: usize) -> (f32, f32) {
+        let r = self.resolution;
+        let k = [cell % r, (cell / r) % r, cell / (r * r)];
+        self.ray_cells(ray).certain_interval(k, k.map(|i| i + 1))
+    }
+
+    /// The cell holding `p` as indices along x, y and z, if inside ([`Self::cell_of`]).
+    fn cell_indices(&self, p: [f32; 3]) -> Option<[usize; 3]> {
+        let r = self.resolution;
         let mut idx = [0usize; 3];
         for i in 0..3 {
             let u = (p[i] - self.aabb.min[i]) / (self.aabb.max[i] - self.aabb.min[i]);
@@ -575,7 +617,47 @@ impl OccupancyGrid {
             }
             idx[i] = ((u * r as f32) as usize).min(r - 1);
         }
-        Some(idx[0] + r * (idx[1] + r * idx[2]))
+        Some(idx)
+    }
+
+    /// What [`RayCells::certain_interval`] needs of `ray`, once per ray.
+    fn ray_cells(&self, ray: &Ray) -> RayCells {
+        let mut usable = true;
+        let axes = std::array::from_fn(|i| {
+            let (min, max) = (f64::from(self.aabb.min[i]), f64::from(self.aabb.max[i]));
+            let (o, d) = (f64::from(ray.origin[i]), f64::from(ray.direction[i]));
+            // `cell_of` works with g = (p - min) / (max - min) * r. A computed p is off by a
+            // few units in the last place of |origin| + |p|, so g by that in cells, plus
+            // the rounding of g's own three operations: 1e-6 is 8 units of f32's last place.
+            let cells_per_unit = self.resolution as f64 / (max - min);
+            let scale = o.abs() + min.abs().max(max.abs());
+            let margin = 1e-4 + 1e-6 * scale * cells_per_unit;
+            usable &= margin < 0.25 && d.is_finite();
+            AxisCells {
+                offset: (o - min) * cells_per_unit,
+                // `origin + t * 0` is `origin` exactly: that axis's index never changes.
+                inverse_slope: if d == 0.0 {
+                    0.0
+                } else {
+                    1.0 / (d * cells_per_unit)
+                },
+                margin,
+            }
+        });
+        RayCells { axes, usable }
+    }
+
+    /// The cells of `k`'s block if the whole block is empty, else `k` alone: as the
+    /// first and one past the last cell along each axis.
+    fn empty_span(&self, k: [usize; 3]) -> ([usize; 3], [usize; 3]) {
+        let b = self.blocks_per_side();
+        let [x, y, z] = k.map(|i| i / BLOCK);
+        if self.blocks[x + b * (y + b * z)] {
+            (k, k.map(|i| i + 1))
+        } else {
+            let from = [x, y, z].map(|i| i * BLOCK);
+            (from, from.map(|i| (i + BLOCK).min(self.resolution)))
+        }
     }
 
     /// One random point per cell (from `rng`), row-major like the cells.
@@ -628,6 +710,7 @@ impl OccupancyGrid {
             *o = d > cut;
             count += usize::from(*o);
         }
+        self.refresh_blocks();
         Ok(count as f32 / self.occupied.len() as f32)
     }
 
@@ -898,6 +981,7 @@ impl Marcher {
         dts: &mut Vec<f32>,
     ) {
         let mut added = 0;
+        let mut skip = None;
         while state.steps_left > 0 && added < limit {
             state.steps_left -= 1;
             if state.t >= state.end || state.t.is_nan() || state.given >= self.max_samples {
@@ -914,11 +998,17 @@ impl Marcher {
                     )
                 }
                 None => {
-                    let p = ray.at(state.t);
-                    (
-                        self.grid.cell_of(p).is_some_and(|c| self.grid.occupied[c]),
-                        state.dt,
-                    )
+                    let r = self.grid.resolution;
+                    let cell = self.grid.cell_indices(ray.at(state.t));
+                    let occupied =
+                        cell.is_some_and(|[x, y, z]| self.grid.occupied[x + r * (y + r * z)]);
+                    if let (Some(k), false) = (cell, occupied || self.dense) {
+                        let cells = skip.get_or_insert_with(|| self.grid.ray_cells(ray));
+                        let (from, to) = self.grid.empty_span(k);
+                        Self::skip_empty(cells, state, from, to);
+                        continue;
+                    }
+                    (occupied, state.dt)
                 }
             };
             if self.dense || occupied {
@@ -933,6 +1023,24 @@ impl Marcher {
                 break;
             }
             state.t = next;
+        }
+    }
+
+    /// A box march's steps from `state.t`, which lies in an empty cell of the empty cells
+    /// `from..to` (per axis), on through them: the same running sum `t += dt` and step
+    /// count as testing each step's cell, without the tests, while `t` lies where those
+    /// cells are certain ([`OccupancyGrid::certain_interval`]). Leaves `state` at the first
+    /// step to test.
+    fn skip_empty(cells: &RayCells, state: &mut MarchState, from: [usize; 3], to: [usize; 3]) {
+        state.t += state.dt;
+        let (lo, hi) = cells.certain_interval(from, to);
+        if state.t < lo {
+            return;
+        }
+        let end = state.end.min(hi);
+        while state.steps_left > 0 && state.t < end {
+            state.steps_left -= 1;
+            state.t += state.dt;
         }
     }
 
@@ -967,6 +1075,59 @@ impl MarchState {
     /// Whether the march is over (no more samples will come).
     pub fn done(&self) -> bool {
         self.steps_left == 0
+    }
+}
+
+/// A ray in a grid's cell coordinates along one axis ([`OccupancyGrid::ray_cells`]):
+/// `g(t) = offset + t / inverse_slope` cells, and the margin in cells that covers f32
+/// rounding.
+#[derive(Debug, Clone, Copy)]
+struct AxisCells {
+    offset: f64,
+    /// `0` for an axis the ray does not move along.
+    inverse_slope: f64,
+    margin: f64,
+}
+
+/// A ray in a grid's cell coordinates ([`OccupancyGrid::ray_cells`]).
+struct RayCells {
+    axes: [AxisCells; 3],
+    /// False where rounding could reach across a cell: nothing is certain.
+    usable: bool,
+}
+
+impl RayCells {
+    /// The depths over which the ray is certainly in the cells `from[i]..to[i]` along
+    /// each axis `i` ([`OccupancyGrid::certain_interval`] for one cell).
+    fn certain_interval(&self, from: [usize; 3], to: [usize; 3]) -> (f32, f32) {
+        if !self.usable {
+            return (0.0, 0.0);
+        }
+        let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
+        for ((axis, &from), &to) in self.axes.iter().zip(&from).zip(&to) {
+            if axis.inverse_slope == 0.0 {
+                continue;
+            }
+            let g0 = from as f64 + axis.margin - axis.offset;
+            let g1 = to as f64 - axis.margin - axis.offset;
+            let (t0, t1) = (g0 * axis.inverse_slope, g1 * axis.inverse_slope);
+            lo = lo.max(t0.min(t1));
+            hi = hi.min(t0.max(t1));
+        }
+        // The bounds' own rounding to f32 goes inward.
+        let (lo32, hi32) = (lo as f32, hi as f32);
+        (
+            if f64::from(lo32) < lo {
+                lo32.next_up()
+            } else {
+                lo32
+            },
+            if f64::from(hi32) > hi {
+                hi32.next_down()
+            } else {
+                hi32
+            },
+        )
     }
 }
 
@@ -1347,6 +1508,138 @@ mod tests {
                 sampled >= 10,
                 "only {sampled} of 20 rays take more than one round"
             );
+        }
+    }
+
+    /// The march as it was before empty cells were skipped: every step's cell tested.
+    fn march_testing_every_step(
+        m: &Marcher,
+        ray: &Ray,
+        mut state: MarchState,
+    ) -> (Vec<f32>, Vec<f32>) {
+        assert!(m.contraction.is_none());
+        let (mut t, mut dts) = (Vec::new(), Vec::new());
+        while state.steps_left > 0 {
+            state.steps_left -= 1;
+            if state.t >= state.end || state.t.is_nan() || state.given >= m.max_samples {
+                break;
+            }
+            let occupied = m
+                .grid
+                .cell_of(ray.at(state.t))
+                .is_some_and(|c| m.grid.occupied[c]);
+            if m.dense || occupied {
+                t.push(state.t);
+                dts.push(state.dt);
+                state.given += 1;
+            }
+            state.t += state.dt;
+        }
+        (t, dts)
+    }
+
+    /// A grid over `[lo, hi]^3` of `r` cells a side with the cells `occupied` picks.
+    fn grid_with(lo: f32, hi: f32, r: usize, occupied: impl Fn(usize) -> bool) -> OccupancyGrid {
+        let aabb = Aabb::new([lo, lo * 0.5, lo * 2.0], [hi, hi * 1.5, hi * 0.25]).unwrap();
+        let density: Vec<f32> = (0..r.pow(3))
+            .map(|c| if occupied(c) { 10.0 } else { 0.0 })
+            .collect();
+        let mut grid = OccupancyGrid::new(aabb, r, 1.0).unwrap();
+        grid.update(&density, 0.5).unwrap();
+        grid
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(200))]
+
+        /// Skipping empty cells and blocks gives exactly the samples of testing every
+        /// step, for grids of random occupancy in a random part, cameras near and far, axis-aligned rays included,
+        /// in rounds or at once.
+        #[test]
+        fn skipping_empty_cells_changes_no_sample(
+            seed in 0u64..1_000_000,
+            r in 1usize..40,
+            fill in 0.0f64..0.6,
+            distance in proptest::sample::select(vec![1.5f32, 4.0, 60.0, 3.0e4]),
+            step in proptest::sample::select(vec![1e-3f32, 7e-3, 0.05, 0.4]),
+            axis in 0usize..4,
+            round in 1usize..40,
+        ) {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let (lo, hi) = (-1.0 - rng.random::<f32>(), 0.5 + rng.random::<f32>());
+            // Occupied cells only inside a random sub-box, so that whole blocks are empty.
+            let corner: [usize; 3] = std::array::from_fn(|_| rng.random_range(0..r));
+            let size: [usize; 3] = std::array::from_fn(|_| rng.random_range(1..=r));
+            let keep: Vec<bool> = (0..r.pow(3))
+                .map(|c| {
+                    let k = [c % r, (c / r) % r, c / (r * r)];
+                    let inside = (0..3).all(|i| (corner[i]..corner[i] + size[i]).contains(&k[i]));
+                    inside && rng.random::<f64>() < fill
+                })
+                .collect();
+            let grid = grid_with(lo, hi, r, |c| keep[c]);
+            let m = Marcher::new(grid, step, MAX_MARCH_SAMPLES).unwrap();
+            let mut dir: [f32; 3] = std::array::from_fn(|_| rng.random::<f32>() - 0.5);
+            if axis < 3 {
+                // Along one axis exactly, or with the other components tiny.
+                for (i, d) in dir.iter_mut().enumerate() {
+                    if i != axis {
+                        *d = if seed % 2 == 0 { 0.0 } else { *d * 1e-7 };
+                    }
+                }
+            }
+            let aim: [f32; 3] = std::array::from_fn(|_| 0.6 * (rng.random::<f32>() - 0.5));
+            let ray = Ray {
+                origin: std::array::from_fn(|i| aim[i] - distance * dir[i]),
+                direction: dir,
+            };
+            let jitter = ChaCha8Rng::seed_from_u64(seed + 1);
+            let start = m.start(&ray, 0.0, 2.0 * distance + 10.0, Some(&mut jitter.clone()));
+            let reference = march_testing_every_step(&m, &ray, start);
+            let mut state = start;
+            let (mut t, mut dt) = (Vec::new(), Vec::new());
+            while !state.done() {
+                m.advance(&ray, &mut state, round, &mut t, &mut dt);
+            }
+            proptest::prop_assert_eq!(&(t, dt), &reference);
+            let whole = m.samples(&ray, 0.0, 2.0 * distance + 10.0, Some(&mut jitter.clone()));
+            proptest::prop_assert_eq!(whole, reference);
+        }
+
+        /// Every depth of a cell's certain interval lies in that cell, by `cell_of`.
+        #[test]
+        fn certain_intervals_hold_only_their_cell(
+            seed in 0u64..1_000_000,
+            r in 1usize..70,
+            distance in proptest::sample::select(vec![1.0f32, 5.0, 300.0, 1.0e5]),
+        ) {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let grid = grid_with(-1.0, 1.0, r, |_| false);
+            let dir: [f32; 3] = std::array::from_fn(|_| rng.random::<f32>() - 0.5);
+            let ray = Ray {
+                origin: std::array::from_fn(|i| -distance * dir[i]),
+                direction: dir,
+            };
+            let Some((t0, t1)) = grid.aabb.ray_interval(&ray) else { return Ok(()) };
+            let mut certain = 0.0;
+            for k in 0..200 {
+                let t = t0 + (t1 - t0) * (k as f32 + 0.5) / 200.0;
+                let Some(cell) = grid.cell_of(ray.at(t)) else { continue };
+                let (lo, hi) = grid.certain_interval(&ray, cell);
+                proptest::prop_assert!(lo <= hi || hi < lo, "NaN bounds");
+                if lo < hi {
+                    certain += f64::from(hi - lo);
+                    // The ends and points between: all in `cell`.
+                    for u in [0.0f32, 1e-3, 0.25, 0.5, 0.75, 0.999, 1.0] {
+                        let s = (lo + u * (hi - lo)).min(hi.next_down().max(lo));
+                        proptest::prop_assert_eq!(grid.cell_of(ray.at(s)), Some(cell), "t {} in [{}, {})", s, lo, hi);
+                    }
+                }
+            }
+            // Near cameras: the certain intervals are most of the box's span.
+            if distance <= 5.0 {
+                proptest::prop_assert!(certain > 0.0);
+            }
         }
     }
 }
