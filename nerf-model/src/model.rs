@@ -448,6 +448,7 @@ impl Model {
             march: self.marcher.clone(),
             distortion: 0.0,
             random_background: false,
+            train_stop_transmittance: 0.0,
         }
     }
 

@@ -36,7 +36,7 @@ impl DensityActivation {
         }
     }
 
-    fn apply(self, raw: f64) -> f64 {
+    pub(crate) fn apply(self, raw: f64) -> f64 {
         match self {
             DensityActivation::Relu => raw.max(0.0),
             DensityActivation::Softplus => raw.max(0.0) + (-raw.abs()).exp().ln_1p(),
@@ -179,6 +179,36 @@ fn optics(
     })
 }
 
+/// How many of a marched ray's samples come before its transmittance falls below `stop`:
+/// the samples `0..n` with `T_i >= stop`, `T_i` the light left before sample `i` from raw
+/// densities `raw` over intervals `steps` (as [`composite`] has it). A NaN density keeps
+/// every sample (the step's own pass then reports it).
+pub(crate) fn samples_before_opaque(
+    raw: &[f32],
+    steps: &[f32],
+    direction_norm: f32,
+    activation: DensityActivation,
+    stop: f32,
+) -> usize {
+    if raw.iter().any(|d| d.is_nan()) {
+        return raw.len();
+    }
+    // T_i >= stop  <=>  optical depth before i <= -ln(stop).
+    let limit = -f64::from(stop).ln();
+    let norm = f64::from(direction_norm);
+    let mut depth = 0.0_f64;
+    for (i, (&d, &dt)) in raw.iter().zip(steps).enumerate() {
+        if depth > limit {
+            return i;
+        }
+        let dl = f64::from(dt).max(0.0) * norm;
+        if dl > 0.0 {
+            depth += activation.apply(f64::from(d)) * dl;
+        }
+    }
+    raw.len()
+}
+
 /// Composites one ray on `background`. `ray` only labels errors.
 ///
 /// # Errors
@@ -306,4 +336,48 @@ pub fn distortion_loss(m: &[f64], d: &[f64], w: &[f64]) -> (f64, Vec<f64>) {
         below_wm += w[i] * m[i];
     }
     (loss, grad)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The count is the number of samples whose transmittance before them, from the
+    /// composite's own optics, is at least the threshold.
+    #[test]
+    fn samples_before_opaque_are_those_with_light_left() {
+        let raw: Vec<f32> = (0..40).map(|i| (i as f32 * 0.37).sin() * 3.0 + 1.0).collect();
+        let steps: Vec<f32> = (0..40).map(|i| 0.05 + 0.01 * (i % 3) as f32).collect();
+        let t: Vec<f32> = steps
+            .iter()
+            .scan(0.0, |acc, dt| {
+                *acc += dt;
+                Some(*acc)
+            })
+            .collect();
+        let rgb = vec![[0.5_f32; 3]; 40];
+        let samples = RaySamples {
+            t: &t,
+            raw_density: &raw,
+            rgb: &rgb,
+            direction_norm: 1.7,
+            steps: Some(&steps),
+        };
+        for act in [DensityActivation::Relu, DensityActivation::Softplus] {
+            let o = optics(&samples, act, 0).unwrap();
+            for stop in [0.5_f32, 1e-2, 1e-4, 1e-9] {
+                let expected = o.transmittance[..40]
+                    .iter()
+                    .filter(|&&tr| tr >= f64::from(stop))
+                    .count();
+                let got = samples_before_opaque(&raw, &steps, 1.7, act, stop);
+                assert_eq!(got, expected, "{act:?} at {stop}");
+            }
+            assert!(samples_before_opaque(&raw, &steps, 1.7, act, 0.5) < 40);
+        }
+        let mut nan = raw.clone();
+        nan[3] = f32::NAN;
+        let all = samples_before_opaque(&nan, &steps, 1.7, DensityActivation::Relu, 0.5);
+        assert_eq!(all, 40);
+    }
 }

@@ -161,6 +161,11 @@ pub struct RenderConfig {
     /// Training: each ray composites on a random colour drawn from its own stream instead of
     /// `background` (for photos: leftover light cannot match a pixel, so content is opaque).
     pub random_background: bool,
+    /// Training, marching: a density-only pass over each ray's marched samples finds where
+    /// its transmittance falls below this, and the step leaves the samples from there on out
+    /// (their weights, and so their gradients, are below it; instant-ngp's compaction). 0
+    /// keeps every sample; ignored with raw density noise, which the pass cannot foresee.
+    pub train_stop_transmittance: f32,
 }
 
 /// Inference stops marching a ray once this little light is left.
@@ -198,6 +203,7 @@ impl Default for RenderConfig {
             background: [1.0; 3],
             chunk_rays: 256,
             march: None,
+            train_stop_transmittance: 0.0,
             distortion: 0.0,
             random_background: false,
         }

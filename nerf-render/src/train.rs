@@ -12,12 +12,14 @@
 //! `ray_rng(seed, i)`, so a step is a deterministic function of its inputs and the lane count.
 
 use ndarray::{Array1, Array2, ArrayView2};
-use nerf_mlp::ForwardCache;
+use nerf_mlp::{ForwardCache, reshape_buffer};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
-use crate::composite::{RaySamples, composite, composite_backward_weights, distortion_loss};
+use crate::composite::{
+    RaySamples, composite, composite_backward_weights, distortion_loss, samples_before_opaque,
+};
 use crate::renderer::{Field, RenderConfig, encode_directions, fill_samples, validate};
 use crate::sampling::{add_raw_noise, hierarchical, plan_samples, ray_rng};
 use crate::{Ray, RenderError};
@@ -374,6 +376,72 @@ struct Lane {
     samples: usize,
     /// The lane's rays' gradients, when the workspace asks for them.
     rays: Vec<RayGradient>,
+    /// The density-only pass of [`RenderConfig::train_stop_transmittance`].
+    stop: StopBuffers,
+}
+
+/// Buffers of the density-only pass that finds where marched rays turn opaque, kept from
+/// chunk to chunk.
+#[derive(Debug, Default)]
+struct StopBuffers {
+    points: Array2<f32>,
+    dirs: Array2<f32>,
+    encoded: Array2<f32>,
+    density: ForwardCache<f32>,
+    raw: Vec<f32>,
+}
+
+impl StopBuffers {
+    /// Cuts each ray's marched samples `t[r]` and `steps[r]` where its transmittance falls
+    /// below `config.train_stop_transmittance`, by the density of every sample (no colour,
+    /// no gradient). Nothing changes for a network whose density comes with its colour.
+    fn cut_opaque(
+        &mut self,
+        field: &Field<'_>,
+        rays: &[Ray],
+        t: &mut [Vec<f32>],
+        steps: &mut [Vec<f32>],
+        config: &RenderConfig,
+    ) -> Result<(), RenderError> {
+        let total: usize = t.iter().map(Vec::len).sum();
+        if total == 0 {
+            return Ok(());
+        }
+        let points = reshape_buffer(&mut self.points, (total, 3));
+        let dirs = reshape_buffer(&mut self.dirs, (total, 3));
+        fill_samples(rays, t, points, dirs, config);
+        let encoded = reshape_buffer(
+            &mut self.encoded,
+            (total, field.position_encoding.output_dim()),
+        );
+        field
+            .position_encoding
+            .encode_into(&self.points.view(), &mut encoded.view_mut())?;
+        let Some((density, _)) = field
+            .mlp
+            .forward_density_into(&self.encoded.view(), &mut self.density)?
+        else {
+            return Ok(());
+        };
+        self.raw.clear();
+        self.raw.extend(density.iter());
+        let raw = &self.raw;
+        let mut offset = 0;
+        for ((ray, ts), dts) in rays.iter().zip(t.iter_mut()).zip(steps.iter_mut()) {
+            let n = ts.len();
+            let keep = samples_before_opaque(
+                &raw[offset..offset + n],
+                dts,
+                ray.direction_norm(),
+                config.density_activation,
+                config.train_stop_transmittance,
+            );
+            ts.truncate(keep);
+            dts.truncate(keep);
+            offset += n;
+        }
+        Ok(())
+    }
 }
 
 /// A lane's sample positions and the gradients of the position encoding's outputs, rows in
@@ -545,7 +613,14 @@ fn lane_step(
             .map(|i| ray_rng(seed, (first + i) as u64))
             .collect();
         let plan = plan_samples(config, rays, &mut rngs);
-        let (t_coarse, steps) = (plan.t, plan.steps);
+        let (mut t_coarse, mut steps) = (plan.t, plan.steps);
+        if let Some(steps) = steps.as_mut()
+            && config.train_stop_transmittance > 0.0
+            && config.raw_noise_std == 0.0
+        {
+            lane.stop
+                .cut_opaque(coarse, rays, &mut t_coarse, steps, config)?;
+        }
         lane.samples += t_coarse.iter().map(Vec::len).sum::<usize>();
         let (se, weights) = lane.coarse.run(
             coarse,

@@ -577,3 +577,82 @@ fn ray_gradients_match_central_differences() {
         );
     }
 }
+
+/// Leaving out the samples behind where a marched ray turns opaque (below a transmittance
+/// of 1e-4) drops samples, and changes the loss and the hash table's gradient by about that
+/// little light; the lanes still agree.
+#[test]
+fn cutting_samples_behind_opaque_keeps_loss_and_gradient() {
+    use nerf_encoding::SphericalHarmonics;
+    use nerf_render::{Aabb, Marcher, OccupancyGrid};
+    use std::sync::Arc;
+    let s = setup();
+    let (grid, _) = random_hash_grid((4, 16), 1.5, 6, 0.5);
+    let sh = SphericalHarmonics::new(4).unwrap();
+    let mut mlp = hash_grid_mlp();
+    let alpha = mlp.layers().iter().position(|l| l.name == "alpha").unwrap();
+    // Dense enough that rays turn opaque inside the box.
+    mlp.layer_params_mut(alpha).1.fill(6.0);
+    let aabb = Aabb {
+        min: [-1.5; 3],
+        max: [1.5; 3],
+    };
+    let occupancy = OccupancyGrid::new(aabb, 8, 0.01).unwrap();
+    let full = RenderConfig {
+        fine_samples: 0,
+        perturb: true,
+        raw_noise_std: 0.0,
+        density_activation: DensityActivation::Softplus,
+        chunk_rays: 4,
+        march: Some(Arc::new(Marcher::new(occupancy, 0.05, 512).unwrap())),
+        random_background: true,
+        ..RenderConfig::default()
+    };
+    let cut = RenderConfig {
+        train_stop_transmittance: 1e-4,
+        ..full.clone()
+    };
+    let f = Field {
+        mlp: &mlp,
+        position_encoding: &grid,
+        direction_encoding: Some(&sh as &dyn Encoding<f32>),
+        appearance: None,
+    };
+    let run = |cfg: &RenderConfig, lanes: usize| {
+        let mut ws = TrainWorkspace::new(lanes);
+        let st = train_step(&f, None, &s.rays, &s.targets, cfg, 3, &mut ws).unwrap();
+        (
+            st,
+            ws.coarse.position_encoding.clone(),
+            ws.coarse.mlp.clone(),
+        )
+    };
+    let (st_full, g_full, m_full) = run(&full, 1);
+    let (st_cut, g_cut, m_cut) = run(&cut, 1);
+    let (st_cut3, g_cut3, _) = run(&cut, 3);
+    assert!(
+        st_cut.samples * 4 < st_full.samples * 3,
+        "{} samples cut to {}",
+        st_full.samples,
+        st_cut.samples
+    );
+    assert_eq!(st_cut.loss, st_cut3.loss);
+    let rel = (st_cut.loss - st_full.loss).abs() / st_full.loss;
+    assert!(rel < 1e-3, "loss {} against {}", st_cut.loss, st_full.loss);
+    for (name, a, b) in [
+        ("hash", &g_cut, &g_full),
+        ("mlp", &m_cut, &m_full),
+        ("lanes", &g_cut3, &g_cut),
+    ] {
+        let scale = b.iter().map(|x| x.abs()).fold(0.0_f32, f32::max);
+        let worst = a
+            .iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0_f32, f32::max);
+        assert!(
+            scale > 0.0 && worst <= 2e-3 * scale,
+            "{name}: {worst} of {scale}"
+        );
+    }
+}

@@ -206,6 +206,11 @@ pub struct OccupancySettings {
     /// Also update the grid at steps 1, 2, 4, ... before the first regular update.
     #[serde(default)]
     pub warmup: bool,
+    /// Training leaves out a marched ray's samples behind where its transmittance falls
+    /// below this (found by a density-only pass); 0 keeps them all (and configuration files
+    /// from before the setting).
+    #[serde(default)]
+    pub stop_transmittance: f32,
     /// Samples per ray at most.
     pub max_samples: usize,
 }
@@ -494,6 +499,11 @@ pub const FIELDS: &[Field] = &[
         "Also update the occupancy grid at steps 1, 2, 4, 8, ... before the first regular update (fewer samples per ray from the start).",
     ),
     f(
+        "occupancy.stop_transmittance",
+        "stop_transmittance",
+        "Training: a density-only pass over each marched ray finds where its transmittance falls below this, and the step leaves the samples from there on out (they weigh less than this in the pixel; instant-ngp's compaction); 0 keeps every sample.",
+    ),
+    f(
         "optimizer.rays_per_step",
         "rays_per_step",
         "Rays per optimisation step, drawn across all training images.",
@@ -724,6 +734,7 @@ impl TrainConfig {
                 // 19.79 dB, 1.2 s; 1/64 19.95 dB, 0.7 s.
                 cone: 1.0 / 64.0,
                 warmup: false,
+                stop_transmittance: 0.0,
             },
             optimizer: OptimizerSettings {
                 rays_per_step: 1024,
@@ -968,6 +979,12 @@ impl TrainConfig {
             return bad(format!(
                 "distortion {}: need a finite number >= 0",
                 p.distortion
+            ));
+        }
+        if !(oc.stop_transmittance.is_finite() && (0.0..1.0).contains(&oc.stop_transmittance)) {
+            return bad(format!(
+                "stop_transmittance {}: need 0 <= value < 1 (0 keeps every sample)",
+                oc.stop_transmittance
             ));
         }
         if !(oc.decay.is_finite() && oc.decay > 0.0 && oc.decay <= 1.0) {

@@ -800,6 +800,7 @@ impl Trainer {
                 0.0
             },
             random_background: c.sampling.random_background && !self.data.transparent,
+            train_stop_transmittance: c.occupancy.stop_transmittance,
             ..self.model.render_config()
         }
     }
