@@ -71,9 +71,11 @@ fn compare(name: &str, data: &str, extra: &[&str], steps: usize) {
     // cost the tiny lego 13 s).
     args.extend_from_slice(&["--set", "lanes=2", "--set", "log_every=1"]);
     args.extend_from_slice(&["--set", "eval_views=1"]);
-    // The fixtures were made with Adam's beta2 at 0.999, `fast`'s until session 18.
+    // The fixtures were made with Adam's beta2 at 0.999, `fast`'s until session 18, and
+    // with every marched sample trained (`fast` leaves out those behind opaque since
+    // session 19).
     if preset == "fast" {
-        args.extend_from_slice(&["--set", "adam_beta2=0.999"]);
+        args.extend_from_slice(&["--set", "adam_beta2=0.999", "--set", "stop_transmittance=0"]);
     }
     args.extend_from_slice(extra);
     ok(&nerf(&args));

@@ -346,7 +346,9 @@ mod tests {
     /// composite's own optics, is at least the threshold.
     #[test]
     fn samples_before_opaque_are_those_with_light_left() {
-        let raw: Vec<f32> = (0..40).map(|i| (i as f32 * 0.37).sin() * 3.0 + 1.0).collect();
+        let raw: Vec<f32> = (0..40)
+            .map(|i| (i as f32 * 0.37).sin() * 3.0 + 1.0)
+            .collect();
         let steps: Vec<f32> = (0..40).map(|i| 0.05 + 0.01 * (i % 3) as f32).collect();
         let t: Vec<f32> = steps
             .iter()

@@ -131,6 +131,9 @@ struct PassBuffers {
     raw: Vec<f32>,
     d_rgb: Array2<f32>,
     d_density: Array1<f32>,
+    /// `position` already holds the encoded samples of the next [`PassBuffers::run`] (the
+    /// density-only pass of [`StopBuffers::cut_opaque`] encoded them); taken by that run.
+    encoded: bool,
 }
 
 fn ensure(a: &mut Array2<f32>, shape: (usize, usize)) {
@@ -158,6 +161,7 @@ impl PassBuffers {
     ) -> Result<(f64, Vec<Vec<f32>>), RenderError> {
         let n: usize = t.iter().map(Vec::len).sum();
         if n == 0 {
+            self.encoded = false;
             // No ray has a sample (all in empty space): each shows the background.
             let se = targets
                 .iter()
@@ -172,13 +176,13 @@ impl PassBuffers {
         ensure(&mut self.points, (n, 3));
         ensure(&mut self.dirs, (n, 3));
         fill_samples(rays, t, &mut self.points, &mut self.dirs, config);
-        ensure(
-            &mut self.position,
-            (n, field.position_encoding.output_dim()),
-        );
-        field
-            .position_encoding
-            .encode_into(&self.points.view(), &mut self.position.view_mut())?;
+        let shape = (n, field.position_encoding.output_dim());
+        if !(std::mem::take(&mut self.encoded) && self.position.dim() == shape) {
+            ensure(&mut self.position, shape);
+            field
+                .position_encoding
+                .encode_into(&self.points.view(), &mut self.position.view_mut())?;
+        }
         if let Some(enc) = field.direction_encoding {
             ensure(&mut self.direction, (n, field.direction_dim()));
             encode_directions(field, enc, &self.dirs, t, first_ray, &mut self.direction)?;
@@ -394,7 +398,9 @@ struct StopBuffers {
 impl StopBuffers {
     /// Cuts each ray's marched samples `t[r]` and `steps[r]` where its transmittance falls
     /// below `config.train_stop_transmittance`, by the density of every sample (no colour,
-    /// no gradient). Nothing changes for a network whose density comes with its colour.
+    /// no gradient), and leaves the kept samples' position encodings in `pass` for its next
+    /// run (the same values it would compute). Nothing changes for a network whose density
+    /// comes with its colour.
     fn cut_opaque(
         &mut self,
         field: &Field<'_>,
@@ -402,6 +408,7 @@ impl StopBuffers {
         t: &mut [Vec<f32>],
         steps: &mut [Vec<f32>],
         config: &RenderConfig,
+        pass: &mut PassBuffers,
     ) -> Result<(), RenderError> {
         let total: usize = t.iter().map(Vec::len).sum();
         if total == 0 {
@@ -426,6 +433,8 @@ impl StopBuffers {
         self.raw.clear();
         self.raw.extend(density.iter());
         let raw = &self.raw;
+        // The kept rows: a prefix of each ray's.
+        let mut kept = Vec::with_capacity(rays.len());
         let mut offset = 0;
         for ((ray, ts), dts) in rays.iter().zip(t.iter_mut()).zip(steps.iter_mut()) {
             let n = ts.len();
@@ -438,8 +447,21 @@ impl StopBuffers {
             );
             ts.truncate(keep);
             dts.truncate(keep);
+            kept.push(offset..offset + keep);
             offset += n;
         }
+        let dim = self.encoded.ncols();
+        let rows: usize = kept.iter().map(ExactSizeIterator::len).sum();
+        ensure(&mut pass.position, (rows, dim));
+        let mut to = 0;
+        for range in kept {
+            let len = range.len();
+            pass.position
+                .slice_mut(ndarray::s![to..to + len, ..])
+                .assign(&self.encoded.slice(ndarray::s![range, ..]));
+            to += len;
+        }
+        pass.encoded = true;
         Ok(())
     }
 }
@@ -619,7 +641,7 @@ fn lane_step(
             && config.raw_noise_std == 0.0
         {
             lane.stop
-                .cut_opaque(coarse, rays, &mut t_coarse, steps, config)?;
+                .cut_opaque(coarse, rays, &mut t_coarse, steps, config, &mut lane.coarse)?;
         }
         lane.samples += t_coarse.iter().map(Vec::len).sum::<usize>();
         let (se, weights) = lane.coarse.run(

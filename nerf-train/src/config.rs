@@ -790,6 +790,10 @@ impl TrainConfig {
         // (SSIM 0.879 against 0.876), the statue at 1,000 steps 20.16 against 20.29 (within
         // its noise); the README's issue-16 section has the commands.
         c.optimizer.adam_beta2 = 0.99;
+        // instant-ngp's compaction: at equal steps the same model (the clubroom, 600 steps:
+        // 20.46 dB against 20.37), 11% faster per step by then (57 samples per ray trained
+        // against 78), slower by the density pass (5%) while nothing is opaque yet.
+        c.occupancy.stop_transmittance = 1e-4;
         c.schedule.eval_every = 100;
         c.schedule.centre_crop_steps = 0;
         c.schedule.restart_check_step = 0;
