@@ -226,9 +226,78 @@ impl RenderedRay {
     }
 }
 
+/// A chunk's samples as the position network sees them, one row per sample in ray order:
+/// the points (contracted where the march contracts space), the rays' unit directions, and
+/// the encoded points. Kept from chunk to chunk, so a pass allocates nothing once the
+/// largest chunk has been seen.
+#[derive(Debug, Default)]
+pub(crate) struct SampleRows {
+    pub(crate) points: Array2<f32>,
+    pub(crate) dirs: Array2<f32>,
+    pub(crate) encoded: Array2<f32>,
+}
+
+impl SampleRows {
+    /// The rows of the samples at depths `t[r]` along `rays[r]`, encoded by `field`.
+    pub(crate) fn fill(
+        &mut self,
+        field: &Field<'_>,
+        rays: &[Ray],
+        t: &[Vec<f32>],
+        config: &RenderConfig,
+    ) -> Result<(), RenderError> {
+        let total: usize = t.iter().map(Vec::len).sum();
+        let points = reshape_buffer(&mut self.points, (total, 3));
+        let dirs = reshape_buffer(&mut self.dirs, (total, 3));
+        fill_samples(rays, t, points, dirs, config);
+        let encoded = reshape_buffer(
+            &mut self.encoded,
+            (total, field.position_encoding.output_dim()),
+        );
+        if total > 0 {
+            field
+                .position_encoding
+                .encode_into(&self.points.view(), &mut encoded.view_mut())?;
+        }
+        Ok(())
+    }
+
+    /// The number of rows.
+    pub(crate) fn len(&self) -> usize {
+        self.points.nrows()
+    }
+
+    /// Keeps, of each ray's `(rows, keep)` in order, the first `keep` of its `rows` rows,
+    /// moving them up in place (nothing is recomputed or reallocated).
+    pub(crate) fn keep_prefixes(&mut self, rays: &[(usize, usize)]) {
+        let kept: usize = rays.iter().map(|&(_, keep)| keep).sum();
+        for a in [&mut self.points, &mut self.dirs, &mut self.encoded] {
+            let width = a.ncols();
+            let (mut from, mut to) = (0, 0);
+            for &(rows, keep) in rays {
+                if from != to {
+                    match a.as_slice_mut() {
+                        Some(v) => v.copy_within(from * width..(from + keep) * width, to * width),
+                        None => {
+                            for i in 0..keep {
+                                for c in 0..width {
+                                    a[[to + i, c]] = a[[from + i, c]];
+                                }
+                            }
+                        }
+                    }
+                }
+                from += rows;
+                to += keep;
+            }
+            reshape_buffer(a, (kept, width));
+        }
+    }
+}
+
 /// Writes the sample points `rays[r].at(t[r][i])` and the rays' unit directions, one row per
 /// sample, into `points` and `dirs` (both `sum |t[r]| x 3`).
-pub(crate) fn fill_samples(
+fn fill_samples(
     rays: &[Ray],
     t: &[Vec<f32>],
     points: &mut Array2<f32>,
@@ -274,18 +343,16 @@ fn query(
     t: &[Vec<f32>],
     config: &RenderConfig,
 ) -> Result<(Vec<f32>, Vec<[f32; 3]>), RenderError> {
-    let total: usize = t.iter().map(Vec::len).sum();
-    let mut points = Array2::<f32>::zeros((total, 3));
-    let mut dirs = Array2::<f32>::zeros((total, 3));
-    fill_samples(rays, t, &mut points, &mut dirs, config);
-    let encoded = field.position_encoding.encode(&points.view())?;
+    let mut samples = SampleRows::default();
+    samples.fill(field, rays, t, config)?;
+    let encoded = samples.encoded.view();
     let out = match field.direction_encoding {
         Some(enc) => {
-            let mut d = Array2::zeros((total, field.direction_dim()));
-            encode_directions(field, enc, &dirs, t, 0, &mut d)?;
-            field.mlp.forward(&encoded.view(), Some(&d.view()))?
+            let mut d = Array2::zeros((samples.len(), field.direction_dim()));
+            encode_directions(field, enc, &samples.dirs, t, 0, &mut d)?;
+            field.mlp.forward(&encoded, Some(&d.view()))?
         }
-        None => field.mlp.forward(&encoded.view(), None)?,
+        None => field.mlp.forward(&encoded, None)?,
     };
     let rgb = out
         .rgb
@@ -335,9 +402,7 @@ fn composite_seen(
 /// the largest round has been seen.
 #[derive(Default)]
 struct MarchBuffers {
-    points: Array2<f32>,
-    dirs: Array2<f32>,
-    encoded: Array2<f32>,
+    samples: SampleRows,
     seen_dirs: Array2<f32>,
     seen_features: Array2<f32>,
     seen_encoded_dirs: Array2<f32>,
@@ -363,20 +428,11 @@ fn composite_seen_in(
     first_ray: usize,
     b: &mut MarchBuffers,
 ) -> Result<Option<Vec<Composite>>, RenderError> {
-    let total: usize = round.t.iter().map(Vec::len).sum();
-    let points = reshape_buffer(&mut b.points, (total, 3));
-    let dirs = reshape_buffer(&mut b.dirs, (total, 3));
-    fill_samples(round.rays, round.t, points, dirs, config);
-    let encoded = reshape_buffer(
-        &mut b.encoded,
-        (total, field.position_encoding.output_dim()),
-    );
-    field
-        .position_encoding
-        .encode_into(&b.points.view(), &mut encoded.view_mut())?;
+    b.samples.fill(field, round.rays, round.t, config)?;
+    let total = b.samples.len();
     let Some((density, features)) = field
         .mlp
-        .forward_density_into(&b.encoded.view(), &mut b.density)?
+        .forward_density_into(&b.samples.encoded.view(), &mut b.density)?
     else {
         return Ok(None);
     };
@@ -422,7 +478,7 @@ fn composite_seen_in(
     gather(&features, &mut b.seen_features);
     match field.direction_encoding {
         Some(enc) => {
-            gather(&b.dirs.view(), &mut b.seen_dirs);
+            gather(&b.samples.dirs.view(), &mut b.seen_dirs);
             let d = reshape_buffer(
                 &mut b.seen_encoded_dirs,
                 (rows.len(), field.direction_dim()),

@@ -12,7 +12,7 @@
 //! `ray_rng(seed, i)`, so a step is a deterministic function of its inputs and the lane count.
 
 use ndarray::{Array1, Array2, ArrayView2};
-use nerf_mlp::{ForwardCache, reshape_buffer};
+use nerf_mlp::ForwardCache;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -20,7 +20,7 @@ use rayon::prelude::*;
 use crate::composite::{
     RaySamples, composite, composite_backward_weights, distortion_loss, samples_before_opaque,
 };
-use crate::renderer::{Field, RenderConfig, encode_directions, fill_samples, validate};
+use crate::renderer::{Field, RenderConfig, SampleRows, encode_directions, validate};
 use crate::sampling::{add_raw_noise, hierarchical, plan_samples, ray_rng};
 use crate::{Ray, RenderError};
 
@@ -123,17 +123,13 @@ impl StepStats {
 /// The buffers of one network pass, reused from step to step.
 #[derive(Debug, Default)]
 struct PassBuffers {
-    points: Array2<f32>,
-    dirs: Array2<f32>,
-    position: Array2<f32>,
+    /// The pass's samples; filled (and maybe cut) by the caller before [`PassBuffers::run`].
+    samples: SampleRows,
     direction: Array2<f32>,
     cache: ForwardCache<f32>,
     raw: Vec<f32>,
     d_rgb: Array2<f32>,
     d_density: Array1<f32>,
-    /// `position` already holds the encoded samples of the next [`PassBuffers::run`] (the
-    /// density-only pass of [`StopBuffers::cut_opaque`] encoded them); taken by that run.
-    encoded: bool,
 }
 
 fn ensure(a: &mut Array2<f32>, shape: (usize, usize)) {
@@ -141,8 +137,9 @@ fn ensure(a: &mut Array2<f32>, shape: (usize, usize)) {
 }
 
 impl PassBuffers {
-    /// Queries `field` at `t` along `rays`, composites, adds this pass's loss gradient into
-    /// `grads` and returns the squared error summed over rays and channels, and the weights.
+    /// Queries `field` at `t` along `rays` (whose samples `self.samples` holds), composites,
+    /// adds this pass's loss gradient into `grads` and returns the squared error summed over
+    /// rays and channels, and the weights.
     #[allow(clippy::too_many_arguments)]
     fn run(
         &mut self,
@@ -160,8 +157,13 @@ impl PassBuffers {
         ray_grads: Option<&mut [RayGradient]>,
     ) -> Result<(f64, Vec<Vec<f32>>), RenderError> {
         let n: usize = t.iter().map(Vec::len).sum();
+        if self.samples.len() != n {
+            return Err(RenderError::Invalid(format!(
+                "a training pass got {} sample rows for {n} samples",
+                self.samples.len()
+            )));
+        }
         if n == 0 {
-            self.encoded = false;
             // No ray has a sample (all in empty space): each shows the background.
             let se = targets
                 .iter()
@@ -173,27 +175,26 @@ impl PassBuffers {
                 .sum();
             return Ok((se, vec![Vec::new(); rays.len()]));
         }
-        ensure(&mut self.points, (n, 3));
-        ensure(&mut self.dirs, (n, 3));
-        fill_samples(rays, t, &mut self.points, &mut self.dirs, config);
-        let shape = (n, field.position_encoding.output_dim());
-        if !(std::mem::take(&mut self.encoded) && self.position.dim() == shape) {
-            ensure(&mut self.position, shape);
-            field
-                .position_encoding
-                .encode_into(&self.points.view(), &mut self.position.view_mut())?;
-        }
         if let Some(enc) = field.direction_encoding {
             ensure(&mut self.direction, (n, field.direction_dim()));
-            encode_directions(field, enc, &self.dirs, t, first_ray, &mut self.direction)?;
+            encode_directions(
+                field,
+                enc,
+                &self.samples.dirs,
+                t,
+                first_ray,
+                &mut self.direction,
+            )?;
         }
         let direction = field
             .direction_encoding
             .is_some()
             .then(|| self.direction.view());
-        field
-            .mlp
-            .forward_train_into(&self.position.view(), direction.as_ref(), &mut self.cache)?;
+        field.mlp.forward_train_into(
+            &self.samples.encoded.view(),
+            direction.as_ref(),
+            &mut self.cache,
+        )?;
         self.raw.clear();
         self.raw.extend(self.cache.density().iter());
         let mut offset = 0;
@@ -282,7 +283,7 @@ impl PassBuffers {
         }
         if field.position_encoding.num_params() > 0 {
             for (to, from) in [
-                (&mut deferred.points, self.points.view()),
+                (&mut deferred.points, self.samples.points.view()),
                 (&mut deferred.grads, inputs.position.view()),
             ] {
                 match from.as_slice() {
@@ -309,7 +310,7 @@ impl PassBuffers {
             && enc.num_params() > 0
         {
             let d = d.slice(ndarray::s![.., ..enc.output_dim()]);
-            enc.backward(&self.dirs.view(), &d, &mut grads.direction_encoding)?;
+            enc.backward(&self.samples.dirs.view(), &d, &mut grads.direction_encoding)?;
         }
         Ok((squared_error, weights))
     }
@@ -329,10 +330,10 @@ impl PassBuffers {
     ) -> Result<(), RenderError> {
         let dx = field
             .position_encoding
-            .backward_input(&self.points.view(), &inputs.position.view())?;
+            .backward_input(&self.samples.points.view(), &inputs.position.view())?;
         let du = match (field.direction_encoding, inputs.direction.as_ref()) {
             (Some(enc), Some(d)) => Some(enc.backward_input(
-                &self.dirs.view(),
+                &self.samples.dirs.view(),
                 &d.slice(ndarray::s![.., ..enc.output_dim()]),
             )?),
             _ => None,
@@ -388,19 +389,18 @@ struct Lane {
 /// chunk to chunk.
 #[derive(Debug, Default)]
 struct StopBuffers {
-    points: Array2<f32>,
-    dirs: Array2<f32>,
-    encoded: Array2<f32>,
     density: ForwardCache<f32>,
     raw: Vec<f32>,
+    /// Each ray's samples and how many of them are kept.
+    kept: Vec<(usize, usize)>,
 }
 
 impl StopBuffers {
-    /// Cuts each ray's marched samples `t[r]` and `steps[r]` where its transmittance falls
-    /// below `config.train_stop_transmittance`, by the density of every sample (no colour,
-    /// no gradient), and leaves the kept samples' position encodings in `pass` for its next
-    /// run (the same values it would compute). Nothing changes for a network whose density
-    /// comes with its colour.
+    /// Cuts each ray's marched samples `t[r]` and `steps[r]`, and their rows in `samples`
+    /// (filled for them), where its transmittance falls below
+    /// `config.train_stop_transmittance`, by the density of every sample (no colour, no
+    /// gradient). The kept rows keep their encodings, so the training pass encodes nothing
+    /// again. Nothing changes for a network whose density comes with its colour.
     fn cut_opaque(
         &mut self,
         field: &Field<'_>,
@@ -408,38 +408,25 @@ impl StopBuffers {
         t: &mut [Vec<f32>],
         steps: &mut [Vec<f32>],
         config: &RenderConfig,
-        pass: &mut PassBuffers,
+        samples: &mut SampleRows,
     ) -> Result<(), RenderError> {
-        let total: usize = t.iter().map(Vec::len).sum();
-        if total == 0 {
+        if samples.len() == 0 {
             return Ok(());
         }
-        let points = reshape_buffer(&mut self.points, (total, 3));
-        let dirs = reshape_buffer(&mut self.dirs, (total, 3));
-        fill_samples(rays, t, points, dirs, config);
-        let encoded = reshape_buffer(
-            &mut self.encoded,
-            (total, field.position_encoding.output_dim()),
-        );
-        field
-            .position_encoding
-            .encode_into(&self.points.view(), &mut encoded.view_mut())?;
         let Some((density, _)) = field
             .mlp
-            .forward_density_into(&self.encoded.view(), &mut self.density)?
+            .forward_density_into(&samples.encoded.view(), &mut self.density)?
         else {
             return Ok(());
         };
         self.raw.clear();
         self.raw.extend(density.iter());
-        let raw = &self.raw;
-        // The kept rows: a prefix of each ray's.
-        let mut kept = Vec::with_capacity(rays.len());
+        self.kept.clear();
         let mut offset = 0;
         for ((ray, ts), dts) in rays.iter().zip(t.iter_mut()).zip(steps.iter_mut()) {
             let n = ts.len();
             let keep = samples_before_opaque(
-                &raw[offset..offset + n],
+                &self.raw[offset..offset + n],
                 dts,
                 ray.direction_norm(),
                 config.density_activation,
@@ -447,21 +434,10 @@ impl StopBuffers {
             );
             ts.truncate(keep);
             dts.truncate(keep);
-            kept.push(offset..offset + keep);
+            self.kept.push((n, keep));
             offset += n;
         }
-        let dim = self.encoded.ncols();
-        let rows: usize = kept.iter().map(ExactSizeIterator::len).sum();
-        ensure(&mut pass.position, (rows, dim));
-        let mut to = 0;
-        for range in kept {
-            let len = range.len();
-            pass.position
-                .slice_mut(ndarray::s![to..to + len, ..])
-                .assign(&self.encoded.slice(ndarray::s![range, ..]));
-            to += len;
-        }
-        pass.encoded = true;
+        samples.keep_prefixes(&self.kept);
         Ok(())
     }
 }
@@ -636,12 +612,19 @@ fn lane_step(
             .collect();
         let plan = plan_samples(config, rays, &mut rngs);
         let (mut t_coarse, mut steps) = (plan.t, plan.steps);
+        lane.coarse.samples.fill(coarse, rays, &t_coarse, config)?;
         if let Some(steps) = steps.as_mut()
             && config.train_stop_transmittance > 0.0
             && config.raw_noise_std == 0.0
         {
-            lane.stop
-                .cut_opaque(coarse, rays, &mut t_coarse, steps, config, &mut lane.coarse)?;
+            lane.stop.cut_opaque(
+                coarse,
+                rays,
+                &mut t_coarse,
+                steps,
+                config,
+                &mut lane.coarse.samples,
+            )?;
         }
         lane.samples += t_coarse.iter().map(Vec::len).sum::<usize>();
         let (se, weights) = lane.coarse.run(
@@ -669,6 +652,7 @@ fn lane_step(
                 })
                 .collect();
             lane.samples += t_fine.iter().map(Vec::len).sum::<usize>();
+            lane.fine.samples.fill(field, rays, &t_fine, config)?;
             let (se, _) = lane.fine.run(
                 field,
                 rays,

@@ -237,9 +237,6 @@ fn adam_fits_a_constant_colour() {
     assert!(last < first / 100.0, "loss {first} -> {last}");
 }
 
-/// A hash grid and spherical harmonics field, marched through an occupancy grid: the hash
-/// table's gradient (a scatter-add per lane) against central differences, and against a
-/// single lane.
 /// A 4-level hash grid (2 features, 2^10 entries) from `resolutions` (coarsest, finest) over
 /// the cube of half side `half`, its parameters uniform in `[-amplitude, amplitude)` from
 /// `seed`; and the generator, to draw on.
@@ -280,28 +277,37 @@ fn hash_grid_mlp() -> Mlp<f32> {
     Mlp::<f32>::new(config, 2).unwrap()
 }
 
-#[test]
-fn marched_hash_grid_gradients() {
-    use nerf_encoding::SphericalHarmonics;
+/// A hash grid and spherical harmonics field over the box of half side 1.5, marched
+/// through an 8^3 occupancy grid (every other cell empty when `half_empty`, so marching
+/// skips some), with the density layer's bias at `alpha_bias`; and the grid's generator.
+struct Marched {
+    grid: nerf_encoding::HashGrid<f32>,
+    rng: ChaCha8Rng,
+    sh: nerf_encoding::SphericalHarmonics,
+    mlp: Mlp<f32>,
+    config: RenderConfig,
+}
+
+fn marched_hash_field(seed: u64, alpha_bias: f32, half_empty: bool) -> Marched {
     use nerf_render::{Aabb, Marcher, OccupancyGrid};
     use std::sync::Arc;
-    let s = setup();
-    let (mut grid, mut rng) = random_hash_grid((4, 16), 1.5, 5, 0.5);
-    let sh = SphericalHarmonics::new(4).unwrap();
+    let (grid, rng) = random_hash_grid((4, 16), 1.5, seed, 0.5);
+    let sh = nerf_encoding::SphericalHarmonics::new(4).unwrap();
     let mut mlp = hash_grid_mlp();
     let alpha = mlp.layers().iter().position(|l| l.name == "alpha").unwrap();
-    mlp.layer_params_mut(alpha).1.fill(1.0);
+    mlp.layer_params_mut(alpha).1.fill(alpha_bias);
     let aabb = Aabb {
         min: [-1.5; 3],
         max: [1.5; 3],
     };
     let mut occupancy = OccupancyGrid::new(aabb, 8, 0.01).unwrap();
-    // Half the cells empty, so marching skips some.
-    let dens: Vec<f32> = (0..512)
-        .map(|i| if i % 2 == 0 { 1.0 } else { 0.0 })
-        .collect();
-    occupancy.update(&dens, 0.9).unwrap();
-    let cfg = RenderConfig {
+    if half_empty {
+        let dens: Vec<f32> = (0..512)
+            .map(|i| if i % 2 == 0 { 1.0 } else { 0.0 })
+            .collect();
+        occupancy.update(&dens, 0.9).unwrap();
+    }
+    let config = RenderConfig {
         fine_samples: 0,
         perturb: true,
         raw_noise_std: 0.0,
@@ -312,15 +318,37 @@ fn marched_hash_grid_gradients() {
         random_background: false,
         ..RenderConfig::default()
     };
+    Marched {
+        grid,
+        rng,
+        sh,
+        mlp,
+        config,
+    }
+}
+
+impl Marched {
+    fn field(&self) -> Field<'_> {
+        Field {
+            mlp: &self.mlp,
+            position_encoding: &self.grid,
+            direction_encoding: Some(&self.sh as &dyn Encoding<f32>),
+            appearance: None,
+        }
+    }
+}
+
+/// A marched hash grid field: the hash table's gradient (a scatter-add per lane) against
+/// central differences, and against a single lane.
+#[test]
+fn marched_hash_grid_gradients() {
+    let s = setup();
+    let mut m = marched_hash_field(5, 1.0, true);
+    let cfg = m.config.clone();
     let mut ws1 = TrainWorkspace::new(1);
     let mut ws3 = TrainWorkspace::new(3);
     let (st1, st3) = {
-        let f = Field {
-            mlp: &mlp,
-            position_encoding: &grid,
-            direction_encoding: Some(&sh as &dyn Encoding<f32>),
-            appearance: None,
-        };
+        let f = m.field();
         (
             train_step(&f, None, &s.rays, &s.targets, &cfg, 3, &mut ws1).unwrap(),
             train_step(&f, None, &s.rays, &s.targets, &cfg, 3, &mut ws3).unwrap(),
@@ -351,7 +379,7 @@ fn marched_hash_grid_gradients() {
         let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
         v.into_iter().map(|x| x / n).collect::<Vec<f32>>()
     };
-    let r = unit(grad.iter().map(|_| rng.random::<f32>() - 0.5).collect());
+    let r = unit(grad.iter().map(|_| m.rng.random::<f32>() - 0.5).collect());
     let v = unit(
         unit(grad.clone())
             .iter()
@@ -366,20 +394,14 @@ fn marched_hash_grid_gradients() {
         .sum();
     let h = 2e-3_f32;
     let mut eval = |sign: f32| {
-        let p0 = grid.params().to_vec();
-        for (p, x) in grid.params_mut().iter_mut().zip(&v) {
+        let p0 = m.grid.params().to_vec();
+        for (p, x) in m.grid.params_mut().iter_mut().zip(&v) {
             *p += sign * h * x;
         }
-        let f = Field {
-            mlp: &mlp,
-            position_encoding: &grid,
-            direction_encoding: Some(&sh as &dyn Encoding<f32>),
-            appearance: None,
-        };
-        let l = loss(&f, None, &s.rays, &s.targets, &cfg, 3)
+        let l = loss(&m.field(), None, &s.rays, &s.targets, &cfg, 3)
             .unwrap()
             .coarse_mse;
-        grid.params_mut().copy_from_slice(&p0);
+        m.grid.params_mut().copy_from_slice(&p0);
         l
     };
     let numeric = (eval(1.0) - eval(-1.0)) / (2.0 * f64::from(h));
@@ -583,41 +605,18 @@ fn ray_gradients_match_central_differences() {
 /// little light; the lanes still agree.
 #[test]
 fn cutting_samples_behind_opaque_keeps_loss_and_gradient() {
-    use nerf_encoding::SphericalHarmonics;
-    use nerf_render::{Aabb, Marcher, OccupancyGrid};
-    use std::sync::Arc;
     let s = setup();
-    let (grid, _) = random_hash_grid((4, 16), 1.5, 6, 0.5);
-    let sh = SphericalHarmonics::new(4).unwrap();
-    let mut mlp = hash_grid_mlp();
-    let alpha = mlp.layers().iter().position(|l| l.name == "alpha").unwrap();
     // Dense enough that rays turn opaque inside the box.
-    mlp.layer_params_mut(alpha).1.fill(6.0);
-    let aabb = Aabb {
-        min: [-1.5; 3],
-        max: [1.5; 3],
-    };
-    let occupancy = OccupancyGrid::new(aabb, 8, 0.01).unwrap();
+    let m = marched_hash_field(6, 6.0, false);
     let full = RenderConfig {
-        fine_samples: 0,
-        perturb: true,
-        raw_noise_std: 0.0,
-        density_activation: DensityActivation::Softplus,
-        chunk_rays: 4,
-        march: Some(Arc::new(Marcher::new(occupancy, 0.05, 512).unwrap())),
         random_background: true,
-        ..RenderConfig::default()
+        ..m.config.clone()
     };
     let cut = RenderConfig {
         train_stop_transmittance: 1e-4,
         ..full.clone()
     };
-    let f = Field {
-        mlp: &mlp,
-        position_encoding: &grid,
-        direction_encoding: Some(&sh as &dyn Encoding<f32>),
-        appearance: None,
-    };
+    let f = m.field();
     let run = |cfg: &RenderConfig, lanes: usize| {
         let mut ws = TrainWorkspace::new(lanes);
         let st = train_step(&f, None, &s.rays, &s.targets, cfg, 3, &mut ws).unwrap();
