@@ -169,7 +169,7 @@ impl<T: Scalar> Adam<T> {
                 got: (params.len(), grads.len()),
             });
         }
-        if let Some(index) = grads.iter().position(|g| !g.is_finite()) {
+        if let Some(index) = first_non_finite(grads) {
             return Err(MlpError::NonFinite {
                 what: "gradient",
                 index,
@@ -180,23 +180,97 @@ impl<T: Scalar> Adam<T> {
         let c = &self.config;
         let lr_t = learning_rate * (1.0 - c.beta2.powf(t)).sqrt() / (1.0 - c.beta1.powf(t));
         let cast = |x: f64| T::from(x).unwrap_or_else(T::zero);
-        let (b1, b2, eps, lr_t) = (cast(c.beta1), cast(c.beta2), cast(c.epsilon), cast(lr_t));
-        let (one_b1, one_b2) = (T::one() - b1, T::one() - b2);
-        for (((p, &g), m), v) in params
-            .iter_mut()
-            .zip(grads)
-            .zip(&mut self.m)
-            .zip(&mut self.v)
-        {
-            if lazy && g == T::zero() {
+        let k = Coefficients {
+            b1: cast(c.beta1),
+            b2: cast(c.beta2),
+            one_b1: T::one() - cast(c.beta1),
+            one_b2: T::one() - cast(c.beta2),
+            eps: cast(c.epsilon),
+            lr_t: cast(lr_t),
+        };
+        if !lazy {
+            for (((p, &g), m), v) in params
+                .iter_mut()
+                .zip(grads)
+                .zip(&mut self.m)
+                .zip(&mut self.v)
+            {
+                (*p, *m, *v) = k.update(*p, g, *m, *v);
+            }
+            return Ok(());
+        }
+        // Blocks: one whose gradients are all zero is skipped whole; in the others every
+        // entry is computed and those with a zero gradient keep their values, without a
+        // branch per entry (a hash grid's step touches scattered entries, and that branch
+        // mispredicted). The same arithmetic per entry, so the same bits, as a plain loop.
+        let mut blocks = params
+            .chunks_exact_mut(LAZY_BLOCK)
+            .zip(grads.chunks_exact(LAZY_BLOCK))
+            .zip(self.m.chunks_exact_mut(LAZY_BLOCK))
+            .zip(self.v.chunks_exact_mut(LAZY_BLOCK));
+        for (((p, g), m), v) in &mut blocks {
+            if g.iter().fold(true, |all, &g| all & (g == T::zero())) {
                 continue;
             }
-            *m = b1 * *m + one_b1 * g;
-            *v = b2 * *v + one_b2 * g * g;
-            *p -= lr_t * *m / (v.sqrt() + eps);
+            for i in 0..LAZY_BLOCK {
+                let (np, nm, nv) = k.update(p[i], g[i], m[i], v[i]);
+                let keep = g[i] == T::zero();
+                p[i] = T::keep_or(keep, p[i], np);
+                m[i] = T::keep_or(keep, m[i], nm);
+                v[i] = T::keep_or(keep, v[i], nv);
+            }
+        }
+        let done = n - n % LAZY_BLOCK;
+        for (((p, &g), m), v) in params[done..]
+            .iter_mut()
+            .zip(&grads[done..])
+            .zip(&mut self.m[done..])
+            .zip(&mut self.v[done..])
+        {
+            if g != T::zero() {
+                (*p, *m, *v) = k.update(*p, g, *m, *v);
+            }
         }
         Ok(())
     }
+}
+
+/// Entries per block of a lazy update.
+const LAZY_BLOCK: usize = 16;
+
+/// One step's Adam coefficients, in the parameters' type.
+struct Coefficients<T> {
+    b1: T,
+    b2: T,
+    one_b1: T,
+    one_b2: T,
+    eps: T,
+    /// The bias-corrected learning rate.
+    lr_t: T,
+}
+
+impl<T: Scalar> Coefficients<T> {
+    /// The parameter and moments `(p, m, v)` after gradient `g`.
+    #[inline(always)]
+    fn update(&self, p: T, g: T, m: T, v: T) -> (T, T, T) {
+        let m = self.b1 * m + self.one_b1 * g;
+        let v = self.b2 * v + self.one_b2 * g * g;
+        (p - self.lr_t * m / (v.sqrt() + self.eps), m, v)
+    }
+}
+
+/// The index of the first value of `x` that is not finite: a branch-free scan per block of
+/// 256 (it vectorises), then the block that has one searched.
+fn first_non_finite<T: Scalar>(x: &[T]) -> Option<usize> {
+    const BLOCK: usize = 256;
+    let block = x
+        .chunks(BLOCK)
+        .position(|b| !b.iter().fold(true, |ok, v| ok & v.is_finite()))?;
+    let start = block * BLOCK;
+    x[start..]
+        .iter()
+        .position(|v| !v.is_finite())
+        .map(|i| start + i)
 }
 
 /// The original NeRF's schedule: `lr(step) = initial * rate^(step / decay_steps)`
@@ -256,6 +330,77 @@ mod tests {
                 .step_sparse(&mut q, &[f64::NAN, 0.0, 0.0], 0.1)
                 .is_err()
         );
+    }
+
+    /// The entry-by-entry lazy update the blocked one must reproduce bit for bit.
+    fn reference_sparse(
+        p: &mut [f32],
+        g: &[f32],
+        m: &mut [f32],
+        v: &mut [f32],
+        config: &AdamConfig,
+        lr: f64,
+        t: u64,
+    ) {
+        let t = t as f64;
+        let lr_t = (lr * (1.0 - config.beta2.powf(t)).sqrt() / (1.0 - config.beta1.powf(t))) as f32;
+        let (b1, b2, eps) = (
+            config.beta1 as f32,
+            config.beta2 as f32,
+            config.epsilon as f32,
+        );
+        for i in 0..p.len() {
+            if g[i] == 0.0 {
+                continue;
+            }
+            m[i] = b1 * m[i] + (1.0 - b1) * g[i];
+            v[i] = b2 * v[i] + (1.0 - b2) * g[i] * g[i];
+            p[i] -= lr_t * m[i] / (v[i].sqrt() + eps);
+        }
+    }
+
+    proptest::proptest! {
+        /// Any length (whole blocks and a tail), gradients mostly zero (some -0.0), three
+        /// steps: the same bits as updating entry by entry.
+        #[test]
+        fn blocked_sparse_step_matches_entry_by_entry(
+            n in 0_usize..150,
+            seed in 0_u64..1000,
+        ) {
+            use rand::{Rng, SeedableRng};
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let config = AdamConfig { beta2: 0.99, ..AdamConfig::default() };
+            let mut adam = Adam::<f32>::new(config, n).unwrap();
+            let mut p: Vec<f32> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let (mut q, mut m, mut v) = (p.clone(), vec![0.0; n], vec![0.0; n]);
+            for t in 1..=3 {
+                let g: Vec<f32> = (0..n)
+                    .map(|_| match rng.random_range(0..10) {
+                        0..=5 => 0.0,
+                        6 => -0.0,
+                        _ => rng.random_range(-1.0..1.0),
+                    })
+                    .collect();
+                adam.step_sparse(&mut p, &g, 1e-2).unwrap();
+                reference_sparse(&mut q, &g, &mut m, &mut v, &config, 1e-2, t);
+                let bits = |x: &[f32]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                proptest::prop_assert_eq!(bits(&p), bits(&q));
+                let (am, av) = adam.moments();
+                proptest::prop_assert_eq!(bits(am), bits(&m));
+                proptest::prop_assert_eq!(bits(av), bits(&v));
+            }
+        }
+    }
+
+    #[test]
+    fn the_first_non_finite_gradient_is_named_in_any_block() {
+        for at in [0, 255, 256, 300, 999] {
+            let mut g = vec![0.5_f32; 1000];
+            g[at] = f32::INFINITY;
+            g[999] = f32::NAN;
+            assert_eq!(first_non_finite(&g), Some(at));
+        }
+        assert_eq!(first_non_finite(&[0.5_f64; 700]), None);
     }
 
     #[test]

@@ -4,10 +4,26 @@ use ndarray::{Array2, ArrayView2, ArrayViewMut2, LinalgScalar};
 
 use crate::MlpError;
 
-mod sealed {
-    pub trait Sealed {}
-    impl Sealed for f32 {}
-    impl Sealed for f64 {}
+pub(crate) mod sealed {
+    pub trait Sealed: Copy {
+        /// `if keep { old } else { new }` by bit masks, with no branch: a loop of these
+        /// vectorises, where a branch per element mispredicts on irregular data.
+        fn keep_or(keep: bool, old: Self, new: Self) -> Self;
+    }
+    impl Sealed for f32 {
+        #[inline(always)]
+        fn keep_or(keep: bool, old: f32, new: f32) -> f32 {
+            let mask = u32::from(keep).wrapping_neg();
+            f32::from_bits((old.to_bits() & mask) | (new.to_bits() & !mask))
+        }
+    }
+    impl Sealed for f64 {
+        #[inline(always)]
+        fn keep_or(keep: bool, old: f64, new: f64) -> f64 {
+            let mask = u64::from(keep).wrapping_neg();
+            f64::from_bits((old.to_bits() & mask) | (new.to_bits() & !mask))
+        }
+    }
 }
 
 /// The floating-point types the network runs in: `f32` (the fast default) and `f64`
