@@ -71,7 +71,10 @@ fn bench(c: &mut Criterion) {
     let mut p = vec![0.1_f32; N];
     let mut adam = Adam::<f32>::new(config, N).unwrap();
     group.bench_function("step_sparse (blocks of 16)", |b| {
-        b.iter(|| adam.step_sparse(black_box(&mut p), black_box(&g), 1e-2).unwrap());
+        b.iter(|| {
+            adam.step_sparse(black_box(&mut p), black_box(&g), 1e-2)
+                .unwrap()
+        });
     });
     let (mut m, mut v) = (vec![0.0_f32; N], vec![0.0_f32; N]);
     let mut t = 0;

@@ -272,20 +272,18 @@ impl SampleRows {
     pub(crate) fn keep_prefixes(&mut self, rays: &[(usize, usize)]) {
         let kept: usize = rays.iter().map(|&(_, keep)| keep).sum();
         for a in [&mut self.points, &mut self.dirs, &mut self.encoded] {
+            if !a.is_standard_layout() {
+                // Not one of ours (they are filled row-major); row-major first.
+                *a = a.as_standard_layout().into_owned();
+            }
             let width = a.ncols();
+            let Some(v) = a.as_slice_mut() else {
+                continue;
+            };
             let (mut from, mut to) = (0, 0);
             for &(rows, keep) in rays {
                 if from != to {
-                    match a.as_slice_mut() {
-                        Some(v) => v.copy_within(from * width..(from + keep) * width, to * width),
-                        None => {
-                            for i in 0..keep {
-                                for c in 0..width {
-                                    a[[to + i, c]] = a[[from + i, c]];
-                                }
-                            }
-                        }
-                    }
+                    v.copy_within(from * width..(from + keep) * width, to * width);
                 }
                 from += rows;
                 to += keep;
@@ -871,5 +869,40 @@ mod tests {
             skipped > 0 && skipped < kept,
             "{skipped} of {kept} samples skipped"
         );
+    }
+
+    /// Keeping a prefix of each ray's rows: the rows kept are those of each ray's first
+    /// samples, in order, whether the buffers are contiguous (moved in place) or not.
+    #[test]
+    #[allow(clippy::unwrap_used)]
+    fn keeping_prefixes_keeps_each_rays_first_rows() {
+        // Three rays of 4, 0 and 3 rows; keep 2, 0 and 3. Row r's values are r, r + 0.5, ...
+        let lens = [(4, 2), (0, 0), (3, 3)];
+        let expected: Vec<usize> = vec![0, 1, 4, 5, 6];
+        let filled = |width: usize, fortran: bool| {
+            let shape = (7, width);
+            let f = |(r, c): (usize, usize)| r as f32 + 0.5 * c as f32;
+            if fortran {
+                Array2::from_shape_fn(ndarray::ShapeBuilder::f(shape), f)
+            } else {
+                Array2::from_shape_fn(shape, f)
+            }
+        };
+        for fortran in [false, true] {
+            let mut rows = SampleRows {
+                points: filled(3, fortran),
+                dirs: filled(3, fortran),
+                encoded: filled(5, fortran),
+            };
+            rows.keep_prefixes(&lens);
+            assert_eq!(rows.len(), expected.len());
+            for a in [&rows.points, &rows.dirs, &rows.encoded] {
+                for (i, &r) in expected.iter().enumerate() {
+                    for c in 0..a.ncols() {
+                        assert_eq!(a[[i, c]], r as f32 + 0.5 * c as f32, "fortran {fortran}");
+                    }
+                }
+            }
+        }
     }
 }
