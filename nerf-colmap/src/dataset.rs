@@ -11,7 +11,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use ndarray::{Array3, ArrayView3};
+use ndarray::{Array2, Array3, ArrayView2, ArrayView3, Axis};
 use nerf_pose::nalgebra::{Matrix3, Matrix4, UnitQuaternion, Vector3};
 use nerf_pose::{CameraToWorld, DEFAULT_RIGID_TOLERANCE};
 use rayon::prelude::*;
@@ -54,6 +54,10 @@ pub struct Dataset {
     /// Whether the images have an alpha channel (a rendered object on a background, as the
     /// Blender scenes), judged from the first image's header.
     pub transparent: bool,
+    /// When `transparent`: each image's alpha at the loaded resolution (`H x W`, 0 clear to
+    /// 255 opaque; 255 throughout for an image without alpha), so that a target can be
+    /// composited again on another colour. Empty for opaque photos and with `cameras_only`.
+    pub alphas: Vec<Array2<u8>>,
 }
 
 /// How to load.
@@ -219,6 +223,14 @@ pub fn to_source_frame(path: &Path) -> Result<nerf_pose::Similarity, ColmapError
 /// # Errors
 /// [`ColmapError::Io`] or [`ColmapError::Model`] naming the file.
 pub fn read_image(path: &Path, background: [f32; 3]) -> Result<Array3<f32>, ColmapError> {
+    Ok(read_image_alpha(path, background)?.0)
+}
+
+/// [`read_image`], and the alpha channel (`H x W`, in `[0, 1]`) when the file has one.
+fn read_image_alpha(
+    path: &Path,
+    background: [f32; 3],
+) -> Result<(Array3<f32>, Option<Array2<f32>>), ColmapError> {
     let img = image::open(path).map_err(|e| match e {
         image::ImageError::IoError(io) => ColmapError::io(path, io),
         other => ColmapError::Model {
@@ -226,16 +238,34 @@ pub fn read_image(path: &Path, background: [f32; 3]) -> Result<Array3<f32>, Colm
             message: format!("cannot decode image: {other}"),
         },
     })?;
+    let has_alpha = img.color().has_alpha();
     let rgba = img.to_rgba32f();
     let (w, h) = rgba.dimensions();
     let mut out = Array3::zeros((h as usize, w as usize, 3));
+    let mut alpha = has_alpha.then(|| Array2::zeros((h as usize, w as usize)));
     for (x, y, p) in rgba.enumerate_pixels() {
         let a = p.0[3];
         for c in 0..3 {
             out[[y as usize, x as usize, c]] = p.0[c] * a + background[c] * (1.0 - a);
         }
+        if let Some(alpha) = alpha.as_mut() {
+            alpha[[y as usize, x as usize]] = a;
+        }
     }
-    Ok(out)
+    Ok((out, alpha))
+}
+
+/// An alpha channel in `[0, 1]` box-averaged down by `factor` (as [`downscale_image`]) and
+/// stored in 8 bits.
+fn downscale_alpha(alpha: &ArrayView2<'_, f32>, factor: usize) -> Array2<u8> {
+    let small = downscale_image(&alpha.view().insert_axis(Axis(2)), factor);
+    alpha_bytes(&small.index_axis(Axis(2), 0))
+}
+
+/// An alpha channel in `[0, 1]` stored as [`Dataset::alphas`] stores it (0 to 255, rounded;
+/// out-of-range values clamped).
+pub fn alpha_bytes(alpha: &ArrayView2<'_, f32>) -> Array2<u8> {
+    alpha.mapv(|a| (a.clamp(0.0, 1.0) * 255.0).round() as u8)
 }
 
 /// Box-average downscale by an integer factor (the remainder rows and columns are dropped).
@@ -257,12 +287,12 @@ pub fn downscale_image(img: &ArrayView3<'_, f32>, factor: usize) -> Array3<f32> 
     })
 }
 
+/// An image and its alpha channel, if it has one.
+type Decoded = (Array3<f32>, Option<Array2<u8>>);
+
 /// Decodes the images of `views` in parallel, checks each size against its intrinsics, and
-/// downscales images and intrinsics.
-fn decode_all(
-    views: &mut [View],
-    options: &LoadOptions<'_>,
-) -> Result<Vec<Array3<f32>>, ColmapError> {
+/// downscales images (with their alpha channels) and intrinsics.
+fn decode_all(views: &mut [View], options: &LoadOptions<'_>) -> Result<Vec<Decoded>, ColmapError> {
     let done = AtomicUsize::new(0);
     let total = views.len();
     let factor = options.downscale.max(1);
@@ -286,7 +316,7 @@ fn decode_all(
                     })
                 };
             }
-            let img = read_image(&v.path, options.background)?;
+            let (img, alpha) = read_image_alpha(&v.path, options.background)?;
             let (h, w, _) = img.dim();
             if (w as u32, h as u32) != (v.intrinsics.width, v.intrinsics.height) {
                 return Err(ColmapError::Model {
@@ -298,11 +328,12 @@ fn decode_all(
                 });
             }
             let small = downscale_image(&img.view(), factor as usize);
+            let alpha = alpha.map(|a| downscale_alpha(&a.view(), factor as usize));
             let n = done.fetch_add(1, Ordering::Relaxed) + 1;
             if let Some(progress) = options.progress {
                 progress(n, total);
             }
-            Ok(Some(small))
+            Ok(Some((small, alpha)))
         })
         .collect::<Result<Vec<Option<_>>, _>>()?
         .into_iter()
@@ -316,7 +347,7 @@ fn decode_all(
 
 fn finish(
     views: Vec<View>,
-    images: Vec<Array3<f32>>,
+    decoded: Vec<Decoded>,
     splits: BTreeMap<String, Vec<usize>>,
     default_bounds: (f64, f64),
     background: [f32; 3],
@@ -332,6 +363,16 @@ fn finish(
         default_bounds
     };
     let transparent = views.first().is_some_and(|v| has_alpha(&v.path));
+    let (images, alphas): (Vec<_>, Vec<_>) = decoded.into_iter().unzip();
+    let alphas = if transparent {
+        alphas
+            .into_iter()
+            .zip(&images)
+            .map(|(a, img)| a.unwrap_or_else(|| Array2::from_elem((img.dim().0, img.dim().1), 255)))
+            .collect()
+    } else {
+        Vec::new()
+    };
     Dataset {
         views,
         images,
@@ -340,6 +381,7 @@ fn finish(
         far,
         background,
         transparent,
+        alphas,
     }
 }
 
@@ -359,11 +401,11 @@ fn decode_with_holdout(
     default_bounds: (f64, f64),
     options: &LoadOptions<'_>,
 ) -> Result<Dataset, ColmapError> {
-    let images = decode_all(&mut views, options)?;
+    let decoded = decode_all(&mut views, options)?;
     let splits = holdout_splits(views.len());
     Ok(finish(
         views,
-        images,
+        decoded,
         splits,
         default_bounds,
         options.background,
@@ -490,6 +532,11 @@ impl Dataset {
             far: self.far,
             background: self.background,
             transparent: self.transparent,
+            alphas: if self.alphas.is_empty() {
+                Vec::new()
+            } else {
+                keep.iter().map(|&i| self.alphas[i].clone()).collect()
+            },
         })
     }
 
@@ -611,10 +658,10 @@ pub fn load_blender(dir: &Path, options: &LoadOptions<'_>) -> Result<Dataset, Co
             ),
         });
     }
-    let images = decode_all(&mut views, options)?;
+    let decoded = decode_all(&mut views, options)?;
     Ok(finish(
         views,
-        images,
+        decoded,
         splits,
         (2.0, 6.0),
         options.background,
@@ -774,7 +821,7 @@ pub fn load_npz_bytes(
         let img = Array3::from_shape_fn((h, w, 3), |(y, x, c)| {
             pixels[((i * h + y) * w + x) * 3 + c] as f32
         });
-        images.push(downscale_image(&img.view(), factor as usize));
+        images.push((downscale_image(&img.view(), factor as usize), None));
         let k = Intrinsics::pinhole(focal, focal, 0.5 * w as f64, 0.5 * h as f64, w32, h32);
         views.push(View {
             path: path.into(),
@@ -974,6 +1021,16 @@ impl Dataset {
                 .images
                 .iter()
                 .map(|i| downscale_image(&i.view(), factor.max(1) as usize))
+                .collect(),
+            alphas: self
+                .alphas
+                .iter()
+                .map(|a| {
+                    downscale_alpha(
+                        &a.mapv(|v| f32::from(v) / 255.0).view(),
+                        factor.max(1) as usize,
+                    )
+                })
                 .collect(),
             ..self.clone()
         }

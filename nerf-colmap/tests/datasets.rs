@@ -52,6 +52,11 @@ fn a_blender_scene_without_val_and_test_loads() {
     // Transparent columns are composited on white, opaque ones keep their colour.
     assert_eq!(data.images[0][[0, 1, 0]], 1.0);
     assert!((data.images[0][[0, 2, 0]] - 20.0 / 255.0).abs() < 1e-6);
+    // The alpha is kept, so that a target can go on another background.
+    assert!(data.transparent);
+    assert_eq!(data.alphas.len(), 3);
+    assert_eq!(data.alphas[0].dim(), (6, 8));
+    assert_eq!((data.alphas[0][[0, 1]], data.alphas[0][[0, 2]]), (0, 255));
     // Downscaling after loading equals downscaling while loading.
     let half = data.downscale(2);
     let direct = load_blender(
@@ -68,6 +73,9 @@ fn a_blender_scene_without_val_and_test_loads() {
         (4, 2.0)
     );
     assert!((half.images[0][[0, 0, 0]] - (0.0 + 1.0 + 0.0 + 1.0) / 4.0).abs() < 1e-6);
+    // Two of four pixels opaque: alpha 0.5, stored as 128 of 255.
+    assert_eq!(half.alphas[0].dim(), (3, 4));
+    assert_eq!(half.alphas[0][[0, 0]], 128);
     // Cameras only: no pixels, same views.
     let cameras = load_blender(
         tmp.path(),
@@ -77,7 +85,7 @@ fn a_blender_scene_without_val_and_test_loads() {
         },
     )
     .unwrap();
-    assert!(cameras.images.is_empty());
+    assert!(cameras.images.is_empty() && cameras.alphas.is_empty());
     assert_eq!(cameras.views, data.views);
     let black = load_blender(
         tmp.path(),

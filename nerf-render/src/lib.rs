@@ -52,4 +52,6 @@ pub use sampling::{
     PlannedSamples, Spacing, add_raw_noise, hierarchical, merge_sorted, plan_samples, ray_rng,
     sample_pdf, stratified,
 };
-pub use train::{FieldGradients, RayGradient, StepStats, TrainWorkspace, loss, train_step};
+pub use train::{
+    FieldGradients, RayGradient, StepStats, Targets, TrainWorkspace, loss, train_step,
+};

@@ -24,6 +24,51 @@ use crate::renderer::{Field, RenderConfig, SampleRows, encode_directions, valida
 use crate::sampling::{add_raw_noise, hierarchical, plan_samples, ray_rng};
 use crate::{Ray, RenderError};
 
+/// A batch's target colours, with each pixel's alpha where the images have one.
+#[derive(Debug, Clone, Copy)]
+pub struct Targets<'a> {
+    /// Each ray's colour (composited on [`RenderConfig::background`] where it has alpha).
+    pub rgb: &'a [[f32; 3]],
+    /// Each ray's alpha in `[0, 1]`, for images with alpha (rendered objects): with
+    /// [`RenderConfig::random_background`] the target is composited again on the ray's
+    /// random colour, `rgb + (1 - alpha) (random - background)`. `None`: opaque photos, whose
+    /// targets stay as they are.
+    pub alpha: Option<&'a [f32]>,
+}
+
+impl<'a> Targets<'a> {
+    /// The targets of rays `range`.
+    fn range(self, range: std::ops::Range<usize>) -> Targets<'a> {
+        Targets {
+            rgb: &self.rgb[range.clone()],
+            alpha: self.alpha.map(|a| &a[range]),
+        }
+    }
+
+    /// Ray `i`'s target when its leftover light goes on `background` instead of `base`.
+    fn on(&self, i: usize, background: [f32; 3], base: [f32; 3]) -> [f32; 3] {
+        let t = self.rgb[i];
+        match self.alpha {
+            Some(a) if background != base => {
+                std::array::from_fn(|k| t[k] + (1.0 - a[i]) * (background[k] - base[k]))
+            }
+            _ => t,
+        }
+    }
+}
+
+impl<'a> From<&'a [[f32; 3]]> for Targets<'a> {
+    fn from(rgb: &'a [[f32; 3]]) -> Self {
+        Targets { rgb, alpha: None }
+    }
+}
+
+impl<'a> From<&'a Vec<[f32; 3]>> for Targets<'a> {
+    fn from(rgb: &'a Vec<[f32; 3]>) -> Self {
+        Targets { rgb, alpha: None }
+    }
+}
+
 /// Gradients for one field: its network's parameters and its encodings' parameters.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct FieldGradients {
@@ -132,6 +177,16 @@ struct PassBuffers {
     d_density: Array1<f32>,
 }
 
+/// The colour a training ray's leftover light goes on: a random one drawn from its stream
+/// with [`RenderConfig::random_background`], else the configured background.
+fn ray_background(config: &RenderConfig, rng: &mut ChaCha8Rng) -> [f32; 3] {
+    if config.random_background {
+        std::array::from_fn(|_| rng.random::<f32>())
+    } else {
+        config.background
+    }
+}
+
 fn ensure(a: &mut Array2<f32>, shape: (usize, usize)) {
     nerf_mlp::reshape_buffer(a, shape);
 }
@@ -145,7 +200,7 @@ impl PassBuffers {
         &mut self,
         field: &Field<'_>,
         rays: &[Ray],
-        targets: &[[f32; 3]],
+        targets: Targets<'_>,
         t: &[Vec<f32>],
         rngs: &mut [ChaCha8Rng],
         config: &RenderConfig,
@@ -165,11 +220,12 @@ impl PassBuffers {
         }
         if n == 0 {
             // No ray has a sample (all in empty space): each shows the background.
-            let se = targets
-                .iter()
-                .map(|tg| {
+            let se = (0..rays.len())
+                .map(|r| {
+                    let background = ray_background(config, &mut rngs[r]);
+                    let tg = targets.on(r, background, config.background);
                     (0..3)
-                        .map(|k| f64::from(config.background[k] - tg[k]).powi(2))
+                        .map(|k| f64::from(background[k] - tg[k]).powi(2))
                         .sum::<f64>()
                 })
                 .sum();
@@ -223,14 +279,11 @@ impl PassBuffers {
         let mut squared_error = 0.0_f64;
         let mut weights = Vec::with_capacity(rays.len());
         let mut offset = 0;
-        for (r, ((ray, ts), target)) in rays.iter().zip(t).zip(targets).enumerate() {
+        for (r, (ray, ts)) in rays.iter().zip(t).enumerate() {
             let len = ts.len();
-            let background = if config.random_background {
-                // Drawn after the ray's samples, so they stay what they were.
-                std::array::from_fn(|_| rngs[r].random::<f32>())
-            } else {
-                config.background
-            };
+            // Drawn after the ray's samples, so they stay what they were.
+            let background = ray_background(config, &mut rngs[r]);
+            let target = targets.on(r, background, config.background);
             let samples = RaySamples {
                 t: ts,
                 raw_density: &self.raw[offset..offset + len],
@@ -581,7 +634,7 @@ fn lane_step(
     coarse: &Field<'_>,
     fine: Option<&Field<'_>>,
     rays: &[Ray],
-    targets: &[[f32; 3]],
+    targets: Targets<'_>,
     config: &RenderConfig,
     seed: u64,
     first_ray: usize,
@@ -600,13 +653,10 @@ fn lane_step(
     lane.deferred.iter_mut().for_each(Deferred::clear);
     lane.squared_error = [0.0; 2];
     lane.samples = 0;
-    for (c, (rays, targets)) in rays
-        .chunks(config.chunk_rays)
-        .zip(targets.chunks(config.chunk_rays))
-        .enumerate()
-    {
+    for (c, rays) in rays.chunks(config.chunk_rays).enumerate() {
         let first = first_ray + c * config.chunk_rays;
         let local = c * config.chunk_rays..c * config.chunk_rays + rays.len();
+        let targets = targets.range(local.clone());
         let mut rngs: Vec<ChaCha8Rng> = (0..rays.len())
             .map(|i| ray_rng(seed, (first + i) as u64))
             .collect();
@@ -679,22 +729,31 @@ fn lane_step(
 ///
 /// # Errors
 /// As [`crate::render_rays`] (bad config, network errors, NaN from the network naming the
-/// ray), and [`RenderError::Invalid`] when `rays` and `targets` differ in length.
-pub fn train_step(
+/// ray), and [`RenderError::Invalid`] when `rays`, the targets and their alphas differ in
+/// length.
+pub fn train_step<'t>(
     coarse: &Field<'_>,
     fine: Option<&Field<'_>>,
     rays: &[Ray],
-    targets: &[[f32; 3]],
+    targets: impl Into<Targets<'t>>,
     config: &RenderConfig,
     seed: u64,
     workspace: &mut TrainWorkspace,
 ) -> Result<StepStats, RenderError> {
     validate(config)?;
-    if rays.len() != targets.len() || rays.is_empty() {
+    let targets = targets.into();
+    if rays.len() != targets.rgb.len() || rays.is_empty() {
         return Err(RenderError::Invalid(format!(
             "{} rays and {} targets: need the same, non-zero, number",
             rays.len(),
-            targets.len()
+            targets.rgb.len()
+        )));
+    }
+    if let Some(a) = targets.alpha.filter(|a| a.len() != rays.len()) {
+        return Err(RenderError::Invalid(format!(
+            "{} rays and {} target alphas: need one alpha per ray",
+            rays.len(),
+            a.len()
         )));
     }
     for app in coarse
@@ -722,7 +781,7 @@ pub fn train_step(
                 coarse,
                 fine,
                 &rays[range.clone()],
-                &targets[range.clone()],
+                targets.range(range.clone()),
                 config,
                 seed,
                 range.start,
@@ -779,7 +838,8 @@ pub fn train_step(
 }
 
 /// The losses [`train_step`] optimises, computed by the renderer without gradients (for
-/// checks): the same samples and noise for the same `seed`.
+/// checks): the same samples and noise for the same `seed`, on the fixed background (it
+/// does not draw [`RenderConfig::random_background`]'s colours).
 ///
 /// # Errors
 /// As [`train_step`].

@@ -7,8 +7,8 @@ use nerf_mlp::{Adam, AdamConfig, Mlp, MlpConfig};
 use nerf_pose::nalgebra::{Point3, Vector3};
 use nerf_pose::{Intrinsics, look_at};
 use nerf_render::{
-    Appearance, AppearanceRows, DensityActivation, Field, PIXEL_CENTRE, Ray, RenderConfig,
-    TrainWorkspace, camera_rays, loss, train_step,
+    Appearance, AppearanceRows, DensityActivation, Field, PIXEL_CENTRE, Ray, RenderConfig, Targets,
+    TrainWorkspace, camera_rays, loss, render_rays, train_step,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -201,6 +201,54 @@ fn loss_and_gradients_agree_across_lanes() {
             );
         }
     }
+}
+
+/// With a random background, a target with alpha is composited again on each ray's colour:
+/// a half-transparent field rendered on white, with its leftover light as the targets'
+/// transparency, matches its own render on any background (loss 0), and the same targets
+/// without alpha do not (the leftover light shows a colour the white target lacks).
+#[test]
+fn targets_with_alpha_follow_the_random_background() {
+    let s = setup();
+    // Thin density: some of each marched ray's light goes through the box.
+    let m = marched_hash_field(6, -4.0, true);
+    let fixed = RenderConfig {
+        perturb: false,
+        ..m.config.clone()
+    };
+    let random = RenderConfig {
+        random_background: true,
+        ..fixed.clone()
+    };
+    let c = m.field();
+    let rendered = render_rays(&c, None, &s.rays, &fixed, 3).unwrap();
+    let rgb: Vec<[f32; 3]> = rendered.iter().map(|r| r.coarse.rgb).collect();
+    let acc: Vec<f32> = rendered
+        .iter()
+        .map(|r| r.coarse.weights.iter().sum())
+        .collect();
+    let leftover = acc.iter().map(|a| 1.0 - a).fold(f32::INFINITY, f32::min);
+    assert!(leftover > 0.05, "the field is too opaque ({leftover} left)");
+    let mut ws = TrainWorkspace::new(2);
+    let mut step = |cfg: &RenderConfig, alpha: Option<&[f32]>| {
+        train_step(
+            &c,
+            None,
+            &s.rays,
+            Targets { rgb: &rgb, alpha },
+            cfg,
+            3,
+            &mut ws,
+        )
+    };
+    let on_white = step(&fixed, Some(&acc)).unwrap().loss;
+    let matched = step(&random, Some(&acc)).unwrap().loss;
+    let unmatched = step(&random, None).unwrap().loss;
+    assert!(on_white < 1e-10, "on white: {on_white}");
+    assert!(matched < 1e-10, "with alpha: {matched}");
+    assert!(unmatched > 1e-3, "without alpha: {unmatched}");
+    let err = step(&random, Some(&acc[1..])).unwrap_err().to_string();
+    assert!(err.contains("target alphas"), "{err}");
 }
 
 /// Adam on the step's gradient drives a constant-colour target down by 100x.

@@ -18,7 +18,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use ndarray::Array3;
+use ndarray::{Array3, Axis};
 use nerf_colmap::{CameraFields, Dataset, TransformsFrame, TransformsJson, View};
 use nerf_pose::nalgebra::{Point3, Vector3};
 use nerf_pose::{CameraToWorld, Intrinsics, pose_spherical};
@@ -411,10 +411,14 @@ pub fn composite(rgba: &Array3<f32>, background: [f32; 3]) -> Array3<f32> {
 pub fn dataset(config: &SceneConfig) -> Dataset {
     let k = config.intrinsics();
     let poses = config.poses();
-    let images = poses
+    let (images, alphas) = poses
         .iter()
-        .map(|c2w| composite(&render(c2w, &k, config.supersample), [1.0; 3]))
-        .collect();
+        .map(|c2w| {
+            let rgba = render(c2w, &k, config.supersample);
+            let alpha = nerf_colmap::alpha_bytes(&rgba.index_axis(Axis(2), 3));
+            (composite(&rgba, [1.0; 3]), alpha)
+        })
+        .unzip();
     let views = poses
         .iter()
         .enumerate()
@@ -438,6 +442,7 @@ pub fn dataset(config: &SceneConfig) -> Dataset {
         far: config.bounds().1,
         background: [1.0; 3],
         transparent: true,
+        alphas,
     }
 }
 

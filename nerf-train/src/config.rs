@@ -163,7 +163,8 @@ pub struct SamplingSettings {
     /// Weight of the distortion loss in contracted scenes (0: off).
     #[serde(default)]
     pub distortion: f32,
-    /// Photos (no alpha): each training ray composites on a random colour.
+    /// Each training ray composites its leftover light on a random colour (images with alpha:
+    /// the target is composited on the same colour).
     #[serde(default)]
     pub random_background: bool,
     /// How a forward-facing scene's space is mapped into the grids' cube (the presets: NDC;
@@ -451,7 +452,7 @@ pub const FIELDS: &[Field] = &[
     f(
         "sampling.random_background",
         "random_background",
-        "Photos without alpha: each training ray composites its leftover light on a random colour instead of the fixed background, so a pixel can only be matched by opaque content (no see-through sky or walls); images with alpha keep their background.",
+        "Each training ray composites its leftover light on a random colour instead of the fixed background. Photos without alpha: a pixel can then only be matched by opaque content (no see-through sky or walls). Images with alpha (rendered objects): the target pixel is composited on the same colour by its alpha, so empty space must be empty rather than the background's colour.",
     ),
     f(
         "sampling.forward_map",

@@ -215,6 +215,7 @@ mod tests {
             far: 10.0,
             background: [1.0; 3],
             transparent,
+            alphas: Vec::new(),
         }
     }
 

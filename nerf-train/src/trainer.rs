@@ -14,8 +14,8 @@ use nerf_model::{
     scaled_pose, scene_scale_for,
 };
 use nerf_render::{
-    Aabb, CONTRACTED_CUBE, Ray, RenderConfig, StepStats, TrainWorkspace, pixel_ray, ray_rng,
-    train_step,
+    Aabb, CONTRACTED_CUBE, Ray, RenderConfig, StepStats, Targets, TrainWorkspace, pixel_ray,
+    ray_rng, train_step,
 };
 use rand::Rng;
 
@@ -532,6 +532,15 @@ pub struct Trainer {
     last_cut: Option<OccupancyCut>,
 }
 
+/// One step's pixels: a ray, a target colour, its alpha (images with alpha only; else empty)
+/// and the training image (its place in the training split) of each.
+struct Batch {
+    rays: Vec<Ray>,
+    targets: Vec<[f32; 3]>,
+    alphas: Vec<f32>,
+    images: Vec<u32>,
+}
+
 /// An occupancy update that emptied much of the grid.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct OccupancyCut {
@@ -799,7 +808,9 @@ impl Trainer {
             } else {
                 0.0
             },
-            random_background: c.sampling.random_background && !self.data.transparent,
+            // Images with alpha need theirs to composite the targets on the same colour.
+            random_background: c.sampling.random_background
+                && (!self.data.transparent || !self.data.alphas.is_empty()),
             train_stop_transmittance: c.occupancy.stop_transmittance,
             ..self.model.render_config()
         }
@@ -860,7 +871,7 @@ impl Trainer {
     /// The step's rays, target colours and the training image (its place in the training
     /// split) of each: pixels drawn uniformly over the training images (inside the centre
     /// crop during the first steps), from the stream (seed, step).
-    fn batch(&self) -> (Vec<Ray>, Vec<[f32; 3]>, Vec<u32>) {
+    fn batch(&self) -> Batch {
         let c = &self.state.config;
         let n = c.optimizer.rays_per_step;
         let mut rng = ray_rng(self.state.seed() ^ 0x00ba_7c4e_5eed, self.state.step);
@@ -868,6 +879,7 @@ impl Trainer {
         let fraction = c.schedule.centre_crop_fraction;
         let mut rays = Vec::with_capacity(n);
         let mut targets = Vec::with_capacity(n);
+        let mut alphas = Vec::with_capacity(if self.data.alphas.is_empty() { 0 } else { n });
         let mut images = Vec::with_capacity(n);
         let offset = self.model.config().pixel_offset;
         let train = &self.split.train;
@@ -901,6 +913,9 @@ impl Trainer {
                     let (x, y) = (x as usize, y as usize);
                     rays.push(ray);
                     targets.push([img[[y, x, 0]], img[[y, x, 1]], img[[y, x, 2]]]);
+                    if let Some(a) = self.data.alphas.get(view) {
+                        alphas.push(f32::from(a[[y, x]]) / 255.0);
+                    }
                     images.push(image as u32);
                 }
                 // A pixel whose distortion cannot be inverted; give up on pathological
@@ -913,7 +928,12 @@ impl Trainer {
                 }
             }
         }
-        (rays, targets, images)
+        Batch {
+            rays,
+            targets,
+            alphas,
+            images,
+        }
     }
 
     /// Mean PSNR of the first `eval_views` held-out views (with codes: each with the code
@@ -985,7 +1005,12 @@ impl Trainer {
     /// parameters are left as they were), [`TrainError::Data`] when no pixel gives a ray.
     pub fn step(&mut self) -> Result<StepReport, TrainError> {
         let start = Instant::now();
-        let (rays, targets, images) = self.batch();
+        let Batch {
+            rays,
+            targets,
+            alphas,
+            images,
+        } = self.batch();
         if rays.is_empty() {
             return Err(TrainError::Data(
                 "no pixel of the training images gives a valid ray (check the camera distortion)"
@@ -1008,7 +1033,10 @@ impl Trainer {
                 &coarse,
                 fine.as_ref(),
                 &rays,
-                &targets,
+                Targets {
+                    rgb: &targets,
+                    alpha: (!alphas.is_empty()).then_some(&alphas[..]),
+                },
                 &config,
                 seed,
                 &mut self.workspace,
@@ -1403,6 +1431,7 @@ mod tests {
             far: fars.iter().flatten().fold(6.0, |a, &b| f64::max(a, b)),
             background: [1.0; 3],
             transparent: false,
+            alphas: Vec::new(),
         }
     }
 
@@ -1433,6 +1462,7 @@ mod tests {
             far: 20.0,
             background: [1.0; 3],
             transparent: false,
+            alphas: Vec::new(),
         }
     }
 
