@@ -71,6 +71,9 @@ fn compare(name: &str, data: &str, extra: &[&str], steps: usize) {
     // cost the tiny lego 13 s).
     args.extend_from_slice(&["--set", "lanes=2", "--set", "log_every=1"]);
     args.extend_from_slice(&["--set", "eval_views=1"]);
+    // The fixtures were made with every ray on the fixed background (the presets composite
+    // images with alpha on random colours since session 21).
+    args.extend_from_slice(&["--set", "random_background=off"]);
     // The fixtures were made with Adam's beta2 at 0.999, `fast`'s until session 18, and
     // with every marched sample trained (`fast` leaves out those behind opaque since
     // session 19).

@@ -163,14 +163,76 @@ pub struct SamplingSettings {
     /// Weight of the distortion loss in contracted scenes (0: off).
     #[serde(default)]
     pub distortion: f32,
-    /// Each training ray composites its leftover light on a random colour (images with alpha:
-    /// the target is composited on the same colour).
+    /// Which training rays composite their leftover light on a random colour (images with
+    /// alpha: the target is composited on the same colour).
     #[serde(default)]
-    pub random_background: bool,
+    pub random_background: RandomBackground,
     /// How a forward-facing scene's space is mapped into the grids' cube (the presets: NDC;
     /// settings from before it: the box).
     #[serde(default)]
     pub forward_map: ForwardMap,
+}
+
+/// Which training rays composite their leftover light on a random colour instead of the
+/// fixed background. Written `auto`, `on` or `off`; `true` and `false` (settings from when it
+/// was a switch for photos) read as `on` and `off`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RandomBackground {
+    /// Every ray on the fixed background (settings from before the setting get it).
+    #[default]
+    Off,
+    /// Images with alpha, for a marched model (`fast`), only (the presets' choice): empty
+    /// space must then be empty, not white. On lego 100x100 in 2 minutes: 30.32 dB against
+    /// 30.09, with 30% more steps (fewer samples per ray). Photos keep the fixed background
+    /// (on the statue a random one scored 18.42 dB against 19.20), and so do the original
+    /// network's samples: their last interval reaches infinity, so a background shows only
+    /// where every density is exactly 0.
+    Auto,
+    /// Photos too: a pixel can only be matched by opaque content.
+    On,
+}
+
+impl RandomBackground {
+    /// Whether training on `data` draws random backgrounds (`marching`: the model marches an
+    /// occupancy grid); never for images with alpha that the dataset does not hold (their
+    /// targets could not follow).
+    pub fn applies_to(self, data: &nerf_colmap::Dataset, marching: bool) -> bool {
+        let alpha = data.transparent && !data.alphas.is_empty();
+        match self {
+            Self::Off => false,
+            Self::Auto => alpha && marching,
+            Self::On => alpha || !data.transparent,
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for RandomBackground {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Visitor;
+        impl serde::de::Visitor<'_> for Visitor {
+            type Value = RandomBackground;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("\"auto\", \"on\" or \"off\" (or true / false)")
+            }
+            fn visit_bool<E: serde::de::Error>(self, v: bool) -> Result<Self::Value, E> {
+                Ok(if v {
+                    RandomBackground::On
+                } else {
+                    RandomBackground::Off
+                })
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<Self::Value, E> {
+                match v {
+                    "auto" => Ok(RandomBackground::Auto),
+                    "on" => Ok(RandomBackground::On),
+                    "off" => Ok(RandomBackground::Off),
+                    other => Err(E::invalid_value(serde::de::Unexpected::Str(other), &self)),
+                }
+            }
+        }
+        d.deserialize_any(Visitor)
+    }
 }
 
 /// How a forward-facing capture's space is mapped into the cube of the hash and occupancy
@@ -452,7 +514,7 @@ pub const FIELDS: &[Field] = &[
     f(
         "sampling.random_background",
         "random_background",
-        "Each training ray composites its leftover light on a random colour instead of the fixed background. Photos without alpha: a pixel can then only be matched by opaque content (no see-through sky or walls). Images with alpha (rendered objects): the target pixel is composited on the same colour by its alpha, so empty space must be empty rather than the background's colour.",
+        "Which training rays composite their leftover light on a random colour instead of the fixed background: auto (the presets) for images with alpha trained by a marched model (fast) only, on for photos and the original network too, off for none. Images with alpha (rendered objects): the target pixel is composited on the same colour by its alpha, so empty space must be empty rather than the background's colour (lego 100x100 in 2 minutes: 30.32 dB against 30.09, with 30% more steps). Photos: a pixel can only be matched by opaque content (no see-through sky or walls; on the statue 18.42 dB against 19.20, so auto leaves photos out).",
     ),
     f(
         "sampling.forward_map",
@@ -719,7 +781,7 @@ impl TrainConfig {
                 bounds_fraction: 0.5,
                 scene: SceneChoice::Auto,
                 distortion: 0.01,
-                random_background: false,
+                random_background: RandomBackground::Auto,
                 // Measured on fern, 10 minutes: 24.73 dB / 0.776 against the box's 24.31 dB /
                 // 0.750, and 34 samples per ray against 46.
                 forward_map: ForwardMap::Ndc,
@@ -1120,6 +1182,62 @@ mod tests {
         assert!(TrainConfig::tiny().set("density=sigmoid").is_err());
         assert!(TrainConfig::tiny().set("width=0").is_err());
         assert!(Preset::from_name("huge").is_err());
+    }
+
+    #[test]
+    fn random_background_reads_its_names_and_the_old_switch() {
+        let get = |v: &str| {
+            TrainConfig::tiny()
+                .set(&format!("random_background={v}"))
+                .map(|c| c.sampling.random_background)
+        };
+        assert_eq!(get("auto").unwrap(), RandomBackground::Auto);
+        assert_eq!(get("on").unwrap(), RandomBackground::On);
+        assert_eq!(get("true").unwrap(), RandomBackground::On);
+        assert_eq!(get("false").unwrap(), RandomBackground::Off);
+        let err = get("maybe").unwrap_err().to_string();
+        assert!(err.contains("\"auto\", \"on\" or \"off\""), "{err}");
+        // A settings file from before the setting: off.
+        let mut table = toml::Table::try_from(Preset::Fast.config()).unwrap();
+        table["sampling"]
+            .as_table_mut()
+            .unwrap()
+            .remove("random_background");
+        let old: TrainConfig = table.try_into().unwrap();
+        assert_eq!(old.sampling.random_background, RandomBackground::Off);
+        assert_eq!(
+            Preset::Fast.config().sampling.random_background,
+            RandomBackground::Auto
+        );
+    }
+
+    #[test]
+    fn random_background_applies_by_the_images_alpha() {
+        let mut data = nerf_scene::dataset(&nerf_scene::SceneConfig {
+            width: 4,
+            height: 4,
+            train_views: 1,
+            test_views: 0,
+            supersample: 1,
+            ..Default::default()
+        });
+        let applies = |d: &nerf_colmap::Dataset| {
+            [
+                RandomBackground::Off,
+                RandomBackground::Auto,
+                RandomBackground::On,
+            ]
+            .map(|r| r.applies_to(d, true))
+        };
+        assert_eq!(applies(&data), [false, true, true]);
+        // Not for the original network's rays, unless asked.
+        assert!(!RandomBackground::Auto.applies_to(&data, false));
+        assert!(RandomBackground::On.applies_to(&data, false));
+        // Images with alpha whose alpha is not held: their targets could not follow.
+        data.alphas.clear();
+        assert_eq!(applies(&data), [false, false, false]);
+        data.transparent = false;
+        assert_eq!(applies(&data), [false, false, true]);
     }
 
     #[test]

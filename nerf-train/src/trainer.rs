@@ -808,9 +808,10 @@ impl Trainer {
             } else {
                 0.0
             },
-            // Images with alpha need theirs to composite the targets on the same colour.
-            random_background: c.sampling.random_background
-                && (!self.data.transparent || !self.data.alphas.is_empty()),
+            random_background: c
+                .sampling
+                .random_background
+                .applies_to(&self.data, self.model.marcher().is_some()),
             train_stop_transmittance: c.occupancy.stop_transmittance,
             ..self.model.render_config()
         }

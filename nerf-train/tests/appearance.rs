@@ -36,6 +36,9 @@ fn trained_with_codes(data: nerf_colmap::Dataset, steps: u64) -> Trainer {
         .unwrap()
         // Codes are for photos: objects (this scene has alpha) train without them.
         .set("scene=unbounded")
+        .unwrap()
+        // And as photos, on the fixed background (`auto` would draw random ones for alpha).
+        .set("random_background=off")
         .unwrap();
     let mut trainer = Trainer::new(config, data, "procedural").unwrap();
     trainer

@@ -21,6 +21,11 @@ fn config() -> TrainConfig {
         .unwrap()
         .set("pose_learning_rate=1e-3")
         .unwrap()
+        // Pose refinement is for photos, which `auto` leaves on the fixed background; on this
+        // object a random one (300 steps) left the turned camera 0.93 degrees off, above the
+        // bound below.
+        .set("random_background=off")
+        .unwrap()
 }
 
 fn steps(n: u64) -> Budget {
