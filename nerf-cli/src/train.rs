@@ -48,7 +48,8 @@ pub struct TrainArgs {
     #[arg(long, value_enum)]
     pub scene: Option<nerf_train::SceneChoice>,
     /// Continue the run in --out from its checkpoint (its config; --steps and --minutes may
-    /// extend the budget).
+    /// extend the budget, and --set may change the learning rate, its decay, the batch size
+    /// and how often it logs, evaluates and saves).
     #[arg(long)]
     pub resume: bool,
     /// Leave these images out (comma-separated names, as `nerf check` lists them: a file
@@ -74,6 +75,16 @@ pub fn prepare(args: &TrainArgs) -> Result<Trainer> {
     let trainer = if args.resume {
         let (saved, mut state) = nerf_train::open_to_resume(&args.out)
             .with_context(|| format!("--resume: cannot read the run in {}", args.out.display()))?;
+        if let Some(file) = &args.config {
+            anyhow::bail!(
+                "--config {} applies when a run starts; a resumed run keeps its checkpoint's \
+                 settings (change the learning rate, batch size or logging with --set)",
+                file.display()
+            );
+        }
+        for assignment in &args.set {
+            state.config = state.config.clone().set_on_resume(assignment)?;
+        }
         flags(args).apply(&mut state.config, true)?;
         if !args.exclude.is_empty() {
             anyhow::bail!(

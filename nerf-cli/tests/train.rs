@@ -97,6 +97,43 @@ fn resumed_run_reproduces_the_uninterrupted_losses() {
     assert!(straight.join("poses.png").is_file());
 }
 
+/// `--resume --set` changes the learning rate from the resumed step on (and the checkpoint
+/// keeps it); a setting of the model's shape is refused, naming it, and so is `--config`.
+#[test]
+fn a_resumed_run_takes_a_new_learning_rate_and_refuses_a_new_shape() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = scene(tmp.path());
+    let run = tmp.path().join("run");
+    ok(&train(&scene, &run, &["--steps", "4"]));
+    let resume = |extra: &[&str]| {
+        let run = s(&run);
+        let mut args = vec!["train", "--data", &scene, "--out", &run, "--resume"];
+        args.extend_from_slice(extra);
+        nerf(&args)
+    };
+    ok(&resume(&["--steps", "6", "--set", "learning_rate=1e-4"]));
+    ok(&resume(&["--steps", "7"]));
+    let rates: Vec<f64> = std::fs::read_to_string(run.join("log.csv"))
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(5).unwrap().parse().unwrap())
+        .collect();
+    assert_eq!(rates.len(), 7);
+    assert!(rates[3] > 1e-3, "{rates:?}");
+    assert!(rates[4..].iter().all(|&r| r < 1.01e-4), "{rates:?}");
+    let out = resume(&["--steps", "8", "--set", "width=64"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("network.width"), "{err}");
+    let config = tmp.path().join("more.toml");
+    std::fs::write(&config, "width = 64\n").unwrap();
+    let out = resume(&["--steps", "8", "--config", &s(&config)]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("applies when a run starts"), "{err}");
+}
+
 #[test]
 fn training_learns_and_eval_render_metrics_write_their_outputs() {
     let tmp = tempfile::tempdir().unwrap();

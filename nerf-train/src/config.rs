@@ -684,6 +684,19 @@ fn default_cone() -> f32 {
 }
 
 /// The field a key names: `section.key`, or a flat key (`width`, `occupancy_grid`).
+/// The settings a resumed run may change ([`TrainConfig::set_on_resume`]): the learning
+/// rate and its decay, the batch size, and how often it logs, evaluates and saves.
+pub const RESUMABLE: [&str; 8] = [
+    "optimizer.learning_rate",
+    "optimizer.lr_decay_rate",
+    "optimizer.lr_decay_steps",
+    "optimizer.rays_per_step",
+    "schedule.log_every",
+    "schedule.eval_every",
+    "schedule.eval_views",
+    "schedule.checkpoint_every",
+];
+
 fn field_of(key: &str) -> Option<&'static Field> {
     FIELDS.iter().find(|f| f.path == key || f.flat == key)
 }
@@ -886,6 +899,30 @@ impl TrainConfig {
         c.optimizer.learning_rate = 5e-4;
         c.optimizer.lr_decay_steps = 250_000.0;
         c
+    }
+
+    /// [`TrainConfig::set`] for a run that continues from its checkpoint: only the
+    /// [`RESUMABLE`] settings may change; the model's shape, its sampling and the data are
+    /// the checkpoint's.
+    ///
+    /// # Errors
+    /// [`TrainError::Config`] naming the setting when it is not resumable, and as
+    /// [`TrainConfig::set`].
+    pub fn set_on_resume(self, assignment: &str) -> Result<Self, TrainError> {
+        let key = assignment
+            .split_once('=')
+            .map_or(assignment, |(k, _)| k)
+            .trim();
+        let field = field_of(key)
+            .ok_or_else(|| config_error(format!("--set {assignment:?}: {}", unknown(key))))?;
+        if !RESUMABLE.contains(&field.path) {
+            return Err(config_error(format!(
+                "--set {assignment:?}: a resumed run keeps its checkpoint's {}; it can change only {}",
+                field.path,
+                RESUMABLE.join(", ")
+            )));
+        }
+        self.set(assignment)
     }
 
     /// `preset`, then the TOML file `file`, then each `key=value` of `sets`, in that order.
@@ -1238,6 +1275,35 @@ mod tests {
         assert_eq!(applies(&data), [false, false, false]);
         data.transparent = false;
         assert_eq!(applies(&data), [false, false, true]);
+    }
+
+    #[test]
+    fn a_resumed_run_changes_only_its_schedule() {
+        let c = Preset::Fast
+            .config()
+            .set_on_resume("learning_rate=2e-3")
+            .unwrap()
+            .set_on_resume("schedule.eval_every=50")
+            .unwrap();
+        assert_eq!(c.optimizer.learning_rate, 2e-3);
+        assert_eq!(c.schedule.eval_every, 50);
+        assert!(RESUMABLE.iter().all(|p| field_of(p).is_some()));
+        let err = Preset::Fast
+            .config()
+            .set_on_resume("width=32")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("keeps its checkpoint's network.width")
+                && err.contains("optimizer.learning_rate"),
+            "{err}"
+        );
+        let err = Preset::Fast
+            .config()
+            .set_on_resume("widht=32")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("unknown setting"), "{err}");
     }
 
     #[test]

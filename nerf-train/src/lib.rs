@@ -48,8 +48,8 @@ pub use bench::{BenchRow, BenchVariant, bench_csv, bench_markdown, bench_variant
 pub use capture::{check_capture, view_names};
 pub use config::{
     ComputeSettings, DirectionKind, EncodingSettings, FIELDS, Field, ForwardMap, NetworkSettings,
-    OccupancySettings, OptimizerSettings, PositionKind, Preset, RandomBackground, SamplingSettings,
-    ScheduleSettings, TrainConfig,
+    OccupancySettings, OptimizerSettings, PositionKind, Preset, RESUMABLE, RandomBackground,
+    SamplingSettings, ScheduleSettings, TrainConfig,
 };
 pub use error::{ObserverError, TrainError};
 pub use eval::{
