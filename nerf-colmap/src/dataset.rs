@@ -223,13 +223,15 @@ pub fn to_source_frame(path: &Path) -> Result<nerf_pose::Similarity, ColmapError
 /// # Errors
 /// [`ColmapError::Io`] or [`ColmapError::Model`] naming the file.
 pub fn read_image(path: &Path, background: [f32; 3]) -> Result<Array3<f32>, ColmapError> {
-    Ok(read_image_alpha(path, background)?.0)
+    Ok(read_image_alpha(path, background, false)?.0)
 }
 
-/// [`read_image`], and the alpha channel (`H x W`, in `[0, 1]`) when the file has one.
+/// [`read_image`], and with `keep_alpha` the alpha channel (`H x W`, in `[0, 1]`) when the
+/// file has one.
 fn read_image_alpha(
     path: &Path,
     background: [f32; 3],
+    keep_alpha: bool,
 ) -> Result<(Array3<f32>, Option<Array2<f32>>), ColmapError> {
     let img = image::open(path).map_err(|e| match e {
         image::ImageError::IoError(io) => ColmapError::io(path, io),
@@ -238,7 +240,7 @@ fn read_image_alpha(
             message: format!("cannot decode image: {other}"),
         },
     })?;
-    let has_alpha = img.color().has_alpha();
+    let has_alpha = keep_alpha && img.color().has_alpha();
     let rgba = img.to_rgba32f();
     let (w, h) = rgba.dimensions();
     let mut out = Array3::zeros((h as usize, w as usize, 3));
@@ -316,7 +318,7 @@ fn decode_all(views: &mut [View], options: &LoadOptions<'_>) -> Result<Vec<Decod
                     })
                 };
             }
-            let (img, alpha) = read_image_alpha(&v.path, options.background)?;
+            let (img, alpha) = read_image_alpha(&v.path, options.background, true)?;
             let (h, w, _) = img.dim();
             if (w as u32, h as u32) != (v.intrinsics.width, v.intrinsics.height) {
                 return Err(ColmapError::Model {
