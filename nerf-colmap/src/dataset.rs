@@ -207,6 +207,39 @@ pub fn points(path: &Path) -> Result<Vec<[f64; 3]>, ColmapError> {
         .collect())
 }
 
+/// An image's name (its path in the images folder) and the sparse points it observes.
+pub type ObservedPoints = (String, Vec<[f64; 3]>);
+
+/// The sparse points each image of the dataset at `path` observes, in the frame [`load`] puts
+/// its cameras in, by image name (its path in the images folder), in name order: what sparse
+/// depth supervision projects into each view (COLMAP models; other formats have none and
+/// give an empty list).
+///
+/// # Errors
+/// [`detect`]'s errors, and reading or converting the COLMAP model.
+pub fn observed_points(path: &Path) -> Result<Vec<ObservedPoints>, ColmapError> {
+    let Some((rec, transform)) = colmap_model(path)? else {
+        return Ok(Vec::new());
+    };
+    let mut images: Vec<_> = rec.images.values().collect();
+    images.sort_by(|a, b| a.name.cmp(&b.name));
+    Ok(images
+        .into_iter()
+        .map(|image| {
+            let points = image
+                .points2d
+                .iter()
+                .filter_map(|p| p.point3d_id.and_then(|id| rec.points3d.get(&id)))
+                .map(|p| {
+                    let q = transform.apply_point(&nerf_pose::nalgebra::Point3::from(p.xyz));
+                    [q.x, q.y, q.z]
+                })
+                .collect();
+            (image.name.clone(), points)
+        })
+        .collect())
+}
+
 /// The transform from the frame [`load`] puts the cameras of `path` in back to the dataset's
 /// own frame: for a COLMAP model, the inverse of the recentring, up alignment and rescaling
 /// (so that exported geometry overlays COLMAP's points); the identity for every other format,

@@ -47,9 +47,10 @@ pub use convert::{
     ConvertOptions, NerfFrame, NerfScene, Recentre, colmap_to_nerf, intrinsics_from_colmap,
 };
 pub use dataset::{
-    Dataset, Format, LlffPose, LoadOptions, TrainTestSplit, View, alpha_bytes, detect,
-    downscale_image, has_alpha, load, load_blender, load_colmap, load_llff, load_npz,
-    load_npz_bytes, load_transforms, parse_poses_bounds, points, read_image, to_source_frame,
+    Dataset, Format, LlffPose, LoadOptions, ObservedPoints, TrainTestSplit, View, alpha_bytes,
+    detect, downscale_image, has_alpha, load, load_blender, load_colmap, load_llff, load_npz,
+    load_npz_bytes, load_transforms, observed_points, parse_poses_bounds, points, read_image,
+    to_source_frame,
 };
 pub use nerf_pose::Intrinsics;
 pub use transforms::{CameraFields, PoseFile, TransformsFrame, TransformsJson};

@@ -449,6 +449,8 @@ impl Model {
             distortion: 0.0,
             random_background: false,
             train_stop_transmittance: 0.0,
+            train_min_alpha: 0.0,
+            depth_weight: 0.0,
         }
     }
 

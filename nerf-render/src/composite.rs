@@ -338,6 +338,29 @@ pub fn distortion_loss(m: &[f64], d: &[f64], w: &[f64]) -> (f64, Vec<f64>) {
     (loss, grad)
 }
 
+/// The width of [`depth_loss`]'s window about the target, relative to the depth.
+pub const DEPTH_WINDOW: f64 = 0.03;
+
+/// Sparse depth supervision of one ray (DS-NeRF's idea): `1 - sum_i w_i exp(-((t_i - depth)
+/// / (DEPTH_WINDOW depth))^2 / 2)`, one less the part of the light that ends near `depth`
+/// (within a few [`DEPTH_WINDOW`]s of it, relative so that near and far points count alike),
+/// over the ray's samples at depths `t` with weights `w`; and its gradient with respect to
+/// the weights. Light that ends in front, behind or nowhere (left over) counts the same, as
+/// a miss, so a ray cannot lower the loss by turning clear or by an opaque layer in front.
+pub fn depth_loss(t: &[f32], depth: f32, w: &[f64]) -> (f64, Vec<f64>) {
+    let d = f64::from(depth);
+    let grad: Vec<f64> = t
+        .iter()
+        .take(w.len())
+        .map(|&ti| {
+            let z = (f64::from(ti) - d) / (DEPTH_WINDOW * d);
+            -(-0.5 * z * z).exp()
+        })
+        .collect();
+    let loss = 1.0 + grad.iter().zip(w).map(|(g, w)| g * w).sum::<f64>();
+    (loss, grad)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

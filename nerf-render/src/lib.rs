@@ -34,8 +34,8 @@ mod sampling;
 mod train;
 
 pub use composite::{
-    Composite, CompositeGradients, DensityActivation, LAST_DELTA, RaySamples, composite,
-    composite_backward, composite_backward_weights, distortion_loss,
+    Composite, CompositeGradients, DEPTH_WINDOW, DensityActivation, LAST_DELTA, RaySamples,
+    composite, composite_backward, composite_backward_weights, depth_loss, distortion_loss,
 };
 pub use error::RenderError;
 pub use images::{depth_colours, side_by_side};

@@ -166,6 +166,14 @@ pub struct RenderConfig {
     /// (their weights, and so their gradients, are below it; instant-ngp's compaction). 0
     /// keeps every sample; ignored with raw density noise, which the pass cannot foresee.
     pub train_stop_transmittance: f32,
+    /// Training (marched rays, with `train_stop_transmittance`'s density-only pass) also
+    /// leaves out the samples whose opacity `1 - exp(-sigma dt)` is below this: their
+    /// weights are below it, and with a softplus density so is their density gradient
+    /// (`d sigma / d raw = sigmoid(raw)`, about `sigma` where it is small). 0 keeps them.
+    pub train_min_alpha: f32,
+    /// Training: the weight of sparse depth supervision ([`crate::depth_loss`], a mean over
+    /// the step's rays) for rays whose targets carry a depth ([`crate::Targets::depth`]).
+    pub depth_weight: f32,
 }
 
 /// Inference stops marching a ray once this little light is left.
@@ -204,6 +212,8 @@ impl Default for RenderConfig {
             chunk_rays: 256,
             march: None,
             train_stop_transmittance: 0.0,
+            train_min_alpha: 0.0,
+            depth_weight: 0.0,
             distortion: 0.0,
             random_background: false,
         }
@@ -269,8 +279,8 @@ impl SampleRows {
 
     /// Keeps, of each ray's `(rows, keep)` in order, the first `keep` of its `rows` rows,
     /// moving them up in place (nothing is recomputed or reallocated).
-    pub(crate) fn keep_prefixes(&mut self, rays: &[(usize, usize)]) {
-        let kept: usize = rays.iter().map(|&(_, keep)| keep).sum();
+    /// Keeps the rows `rows` (increasing) in their order and drops the others.
+    pub(crate) fn keep_rows(&mut self, rows: &[usize]) {
         for a in [&mut self.points, &mut self.dirs, &mut self.encoded] {
             if !a.is_standard_layout() {
                 // Not one of ours (they are filled row-major); row-major first.
@@ -280,15 +290,12 @@ impl SampleRows {
             let Some(v) = a.as_slice_mut() else {
                 continue;
             };
-            let (mut from, mut to) = (0, 0);
-            for &(rows, keep) in rays {
+            for (to, &from) in rows.iter().enumerate() {
                 if from != to {
-                    v.copy_within(from * width..(from + keep) * width, to * width);
+                    v.copy_within(from * width..(from + 1) * width, to * width);
                 }
-                from += rows;
-                to += keep;
             }
-            reshape_buffer(a, (kept, width));
+            reshape_buffer(a, (rows.len(), width));
         }
     }
 }
@@ -871,14 +878,14 @@ mod tests {
         );
     }
 
-    /// Keeping a prefix of each ray's rows: the rows kept are those of each ray's first
-    /// samples, in order, whether the buffers are contiguous (moved in place) or not.
+    /// Keeping some rows: the rows kept are those asked for, in order, whether the buffers
+    /// are contiguous (moved in place) or not.
     #[test]
     #[allow(clippy::unwrap_used)]
-    fn keeping_prefixes_keeps_each_rays_first_rows() {
-        // Three rays of 4, 0 and 3 rows; keep 2, 0 and 3. Row r's values are r, r + 0.5, ...
-        let lens = [(4, 2), (0, 0), (3, 3)];
-        let expected: Vec<usize> = vec![0, 1, 4, 5, 6];
+    fn keeping_rows_keeps_those_rows_in_order() {
+        // Seven rows; keep a prefix of the first ray's, the last ray's from inside, and the
+        // last row. Row r's values are r, r + 0.5, ...
+        let expected: Vec<usize> = vec![0, 1, 4, 6];
         let filled = |width: usize, fortran: bool| {
             let shape = (7, width);
             let f = |(r, c): (usize, usize)| r as f32 + 0.5 * c as f32;
@@ -894,7 +901,7 @@ mod tests {
                 dirs: filled(3, fortran),
                 encoded: filled(5, fortran),
             };
-            rows.keep_prefixes(&lens);
+            rows.keep_rows(&expected);
             assert_eq!(rows.len(), expected.len());
             for a in [&rows.points, &rows.dirs, &rows.encoded] {
                 for (i, &r) in expected.iter().enumerate() {

@@ -18,7 +18,8 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 use crate::composite::{
-    RaySamples, composite, composite_backward_weights, distortion_loss, samples_before_opaque,
+    RaySamples, composite, composite_backward_weights, depth_loss, distortion_loss,
+    samples_before_opaque,
 };
 use crate::renderer::{Field, RenderConfig, SampleRows, encode_directions, validate};
 use crate::sampling::{add_raw_noise, hierarchical, plan_samples, ray_rng};
@@ -34,6 +35,9 @@ pub struct Targets<'a> {
     /// random colour, `rgb + (1 - alpha) (random - background)`. `None`: opaque photos, whose
     /// targets stay as they are.
     pub alpha: Option<&'a [f32]>,
+    /// Each ray's depth target along it (its `t`, model units) for sparse depth supervision
+    /// with [`RenderConfig::depth_weight`]; NaN for a ray without one. `None`: no ray has one.
+    pub depth: Option<&'a [f32]>,
 }
 
 impl<'a> Targets<'a> {
@@ -41,7 +45,8 @@ impl<'a> Targets<'a> {
     fn range(self, range: std::ops::Range<usize>) -> Targets<'a> {
         Targets {
             rgb: &self.rgb[range.clone()],
-            alpha: self.alpha.map(|a| &a[range]),
+            alpha: self.alpha.map(|a| &a[range.clone()]),
+            depth: self.depth.map(|d| &d[range]),
         }
     }
 
@@ -59,13 +64,21 @@ impl<'a> Targets<'a> {
 
 impl<'a> From<&'a [[f32; 3]]> for Targets<'a> {
     fn from(rgb: &'a [[f32; 3]]) -> Self {
-        Targets { rgb, alpha: None }
+        Targets {
+            rgb,
+            alpha: None,
+            depth: None,
+        }
     }
 }
 
 impl<'a> From<&'a Vec<[f32; 3]>> for Targets<'a> {
     fn from(rgb: &'a Vec<[f32; 3]>) -> Self {
-        Targets { rgb, alpha: None }
+        Targets {
+            rgb,
+            alpha: None,
+            depth: None,
+        }
     }
 }
 
@@ -156,6 +169,9 @@ pub struct StepStats {
     pub fine_mse: Option<f64>,
     /// Network queries made (coarse plus fine samples).
     pub samples: usize,
+    /// The depth supervision term, [`RenderConfig::depth_weight`] times the mean over the
+    /// step's rays of [`crate::depth_loss`] (rays without a target add 0); not in `loss`.
+    pub depth_loss: f64,
 }
 
 impl StepStats {
@@ -175,6 +191,8 @@ struct PassBuffers {
     raw: Vec<f32>,
     d_rgb: Array2<f32>,
     d_density: Array1<f32>,
+    /// The depth term (times its weight) summed over the rays of the lane's step so far.
+    depth_sum: f64,
 }
 
 /// The colour a training ray's leftover light goes on: a random one drawn from its stream
@@ -298,7 +316,7 @@ impl PassBuffers {
                 .iter()
                 .map(|e| f64::from(*e) * f64::from(*e))
                 .sum::<f64>();
-            let d_weights = (config.distortion > 0.0 && len > 1).then(|| {
+            let mut d_weights = (config.distortion > 0.0 && len > 1).then(|| {
                 let (m, d) = disparity_intervals(ts, samples.steps, config.near, config.far);
                 let w: Vec<f64> = c.weights.iter().map(|&w| f64::from(w)).collect();
                 let (_, grad) = distortion_loss(&m, &d, &w);
@@ -306,6 +324,22 @@ impl PassBuffers {
                 let k = f64::from(config.distortion) * 3.0 * f64::from(scale);
                 grad.into_iter().map(|g| g * k).collect::<Vec<f64>>()
             });
+            if let Some(depth) = targets
+                .depth
+                .map(|d| d[r])
+                .filter(|d| config.depth_weight > 0.0 && d.is_finite() && *d > 0.0 && len > 0)
+            {
+                let w: Vec<f64> = c.weights.iter().map(|&w| f64::from(w)).collect();
+                let (loss, grad) = depth_loss(ts, depth, &w);
+                let weight = f64::from(config.depth_weight);
+                self.depth_sum += weight * loss;
+                // A mean over rays, as the distortion loss.
+                let k = weight * 3.0 * f64::from(scale);
+                let into = d_weights.get_or_insert_with(|| vec![0.0; len]);
+                for (a, g) in into.iter_mut().zip(grad) {
+                    *a += g * k;
+                }
+            }
             let g = composite_backward_weights(
                 &samples,
                 background,
@@ -438,22 +472,23 @@ struct Lane {
     stop: StopBuffers,
 }
 
-/// Buffers of the density-only pass that finds where marched rays turn opaque, kept from
-/// chunk to chunk.
+/// Buffers of the density-only pass that finds where marched rays turn opaque (and which
+/// samples are all but empty), kept from chunk to chunk.
 #[derive(Debug, Default)]
 struct StopBuffers {
     density: ForwardCache<f32>,
     raw: Vec<f32>,
-    /// Each ray's samples and how many of them are kept.
-    kept: Vec<(usize, usize)>,
+    /// The sample rows kept, increasing.
+    rows: Vec<usize>,
 }
 
 impl StopBuffers {
     /// Cuts each ray's marched samples `t[r]` and `steps[r]`, and their rows in `samples`
     /// (filled for them), where its transmittance falls below
-    /// `config.train_stop_transmittance`, by the density of every sample (no colour, no
-    /// gradient). The kept rows keep their encodings, so the training pass encodes nothing
-    /// again. Nothing changes for a network whose density comes with its colour.
+    /// `config.train_stop_transmittance`, and drops those before with an opacity below
+    /// `config.train_min_alpha`, by the density of every sample (no colour, no gradient).
+    /// The kept rows keep their encodings, so the training pass encodes nothing again.
+    /// Nothing changes for a network whose density comes with its colour.
     fn cut_opaque(
         &mut self,
         field: &Field<'_>,
@@ -474,23 +509,52 @@ impl StopBuffers {
         };
         self.raw.clear();
         self.raw.extend(density.iter());
-        self.kept.clear();
+        self.rows.clear();
+        // alpha < a  <=>  sigma dl < -ln(1 - a).
+        let min_depth = -(1.0 - f64::from(config.train_min_alpha)).ln();
         let mut offset = 0;
         for ((ray, ts), dts) in rays.iter().zip(t.iter_mut()).zip(steps.iter_mut()) {
             let n = ts.len();
-            let keep = samples_before_opaque(
-                &self.raw[offset..offset + n],
-                dts,
-                ray.direction_norm(),
-                config.density_activation,
-                config.train_stop_transmittance,
-            );
-            ts.truncate(keep);
-            dts.truncate(keep);
-            self.kept.push((n, keep));
+            let raw = &self.raw[offset..offset + n];
+            let keep = if config.train_stop_transmittance > 0.0 {
+                samples_before_opaque(
+                    raw,
+                    dts,
+                    ray.direction_norm(),
+                    config.density_activation,
+                    config.train_stop_transmittance,
+                )
+            } else {
+                n
+            };
+            let first = self.rows.len();
+            if min_depth > 0.0 {
+                let norm = f64::from(ray.direction_norm());
+                self.rows.extend((0..keep).filter(|&i| {
+                    let depth = config.density_activation.apply(f64::from(raw[i]))
+                        * f64::from(dts[i]).max(0.0)
+                        * norm;
+                    // NaN is kept, for the training pass to report.
+                    depth.is_nan() || depth >= min_depth
+                }));
+                let kept = &self.rows[first..];
+                for (to, &from) in kept.iter().enumerate() {
+                    ts[to] = ts[from];
+                    dts[to] = dts[from];
+                }
+                ts.truncate(kept.len());
+                dts.truncate(kept.len());
+                self.rows[first..].iter_mut().for_each(|r| *r += offset);
+            } else {
+                self.rows.extend(offset..offset + keep);
+                ts.truncate(keep);
+                dts.truncate(keep);
+            }
             offset += n;
         }
-        samples.keep_prefixes(&self.kept);
+        if self.rows.len() < offset {
+            samples.keep_rows(&self.rows);
+        }
         Ok(())
     }
 }
@@ -652,6 +716,8 @@ fn lane_step(
     }
     lane.deferred.iter_mut().for_each(Deferred::clear);
     lane.squared_error = [0.0; 2];
+    lane.coarse.depth_sum = 0.0;
+    lane.fine.depth_sum = 0.0;
     lane.samples = 0;
     for (c, rays) in rays.chunks(config.chunk_rays).enumerate() {
         let first = first_ray + c * config.chunk_rays;
@@ -664,7 +730,7 @@ fn lane_step(
         let (mut t_coarse, mut steps) = (plan.t, plan.steps);
         lane.coarse.samples.fill(coarse, rays, &t_coarse, config)?;
         if let Some(steps) = steps.as_mut()
-            && config.train_stop_transmittance > 0.0
+            && (config.train_stop_transmittance > 0.0 || config.train_min_alpha > 0.0)
             && config.raw_noise_std == 0.0
         {
             lane.stop.cut_opaque(
@@ -756,6 +822,13 @@ pub fn train_step<'t>(
             a.len()
         )));
     }
+    if let Some(d) = targets.depth.filter(|d| d.len() != rays.len()) {
+        return Err(RenderError::Invalid(format!(
+            "{} rays and {} target depths: need one depth (or NaN) per ray",
+            rays.len(),
+            d.len()
+        )));
+    }
     for app in coarse
         .appearance
         .iter()
@@ -795,6 +868,7 @@ pub fn train_step<'t>(
         None => workspace.fine = FieldGradients::default(),
     }
     let mut squared_error = [0.0_f64; 2];
+    let mut depth = 0.0_f64;
     let mut samples = 0;
     workspace.rays.clear();
     for lane in workspace
@@ -810,6 +884,7 @@ pub fn train_step<'t>(
         }
         squared_error[0] += lane.squared_error[0];
         squared_error[1] += lane.squared_error[1];
+        depth += lane.coarse.depth_sum + lane.fine.depth_sum;
         samples += lane.samples;
         workspace.rays.extend_from_slice(&lane.rays);
     }
@@ -834,6 +909,7 @@ pub fn train_step<'t>(
         coarse_mse,
         fine_mse,
         samples,
+        depth_loss: depth / rays.len() as f64,
     })
 }
 
@@ -876,5 +952,6 @@ pub fn loss(
         coarse_mse,
         fine_mse,
         samples,
+        depth_loss: 0.0,
     })
 }

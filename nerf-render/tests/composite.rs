@@ -394,3 +394,79 @@ fn distortion_loss_backward_matches_finite_differences() {
         );
     }
 }
+
+/// The depth loss is zero with all the weight at the target and grows with weight away from
+/// it; its gradient with respect to raw densities, through `composite_backward_weights`,
+/// matches central differences.
+#[test]
+fn depth_loss_backward_matches_finite_differences() {
+    use nerf_render::{DEPTH_WINDOW, composite_backward_weights, depth_loss};
+    let t = [1.0_f32, 2.0, 2.9, 3.0, 4.0];
+    let at = |w: [f64; 5]| depth_loss(&t, 3.0, &w).0;
+    assert_eq!(at([0.0, 0.0, 0.0, 1.0, 0.0]), 0.0);
+    // Light that ends far from the target, or nowhere, is a miss.
+    assert_eq!(at([0.0; 5]), 1.0);
+    assert!((at([0.0, 1.0, 0.0, 0.0, 0.0]) - 1.0).abs() < 1e-12);
+    assert!((at([0.0, 0.0, 0.0, 0.0, 1.0]) - 1.0).abs() < 1e-12);
+    // A window's width off (0.1 of 3 is 1.1 windows): partly a miss.
+    let z = 0.1 / (DEPTH_WINDOW * 3.0);
+    let near = at([0.0, 0.0, 1.0, 0.0, 0.0]);
+    assert!((near - (1.0 - (-0.5 * z * z).exp())).abs() < 1e-6, "{near}");
+    assert!(near > 0.0 && near < 1.0);
+    // Linear in the weights: the gradient is each sample's share of the miss.
+    let (_, g) = depth_loss(&t, 3.0, &[0.1; 5]);
+    assert_eq!(g[3], -1.0);
+    assert!(g[0].abs() < 1e-12 && g[2] < 0.0 && g[2] > -1.0);
+    let r = random_ray(11, 9, -1.0, 1.5);
+    let steps: Vec<f32> = r.t.iter().map(|t| 0.05 * t).collect();
+    // A target among the samples, so that the window sees several of them.
+    let target = r.t[r.t.len() / 2];
+    fn samples<'a>(r: &'a Ray, raw: &'a [f32], steps: &'a [f32]) -> RaySamples<'a> {
+        RaySamples {
+            t: &r.t,
+            raw_density: raw,
+            rgb: &r.rgb,
+            direction_norm: 1.3,
+            steps: Some(steps),
+        }
+    }
+    let loss = |raw: &[f32]| {
+        let c = composite(
+            &samples(&r, raw, &steps),
+            [0.2; 3],
+            DensityActivation::Softplus,
+            0,
+        )
+        .unwrap();
+        let w: Vec<f64> = c.weights.iter().map(|&w| f64::from(w)).collect();
+        depth_loss(&r.t, target, &w)
+    };
+    let (l0, d_w) = loss(&r.raw);
+    assert!(l0 > 0.0);
+    let g = composite_backward_weights(
+        &samples(&r, &r.raw, &steps),
+        [0.2; 3],
+        DensityActivation::Softplus,
+        0,
+        [0.0; 3],
+        0.0,
+        0.0,
+        Some(&d_w),
+    )
+    .unwrap();
+    let h = 1e-2;
+    let mut largest = 0.0_f64;
+    for i in 0..r.raw.len() {
+        let (mut p, mut q) = (r.raw.clone(), r.raw.clone());
+        p[i] += h;
+        q[i] -= h;
+        let numeric = (loss(&p).0 - loss(&q).0) / (2.0 * f64::from(h));
+        let analytic = f64::from(g.raw_density[i]);
+        largest = largest.max(numeric.abs());
+        assert!(
+            (numeric - analytic).abs() <= 2e-4 + 1e-3 * numeric.abs(),
+            "density {i}: {numeric} vs {analytic}"
+        );
+    }
+    assert!(largest > 1e-3, "the check saw no gradient: {largest}");
+}

@@ -235,7 +235,11 @@ fn targets_with_alpha_follow_the_random_background() {
             &c,
             None,
             &s.rays,
-            Targets { rgb: &rgb, alpha },
+            Targets {
+                rgb: &rgb,
+                alpha,
+                depth: None,
+            },
             cfg,
             3,
             &mut ws,
@@ -702,4 +706,171 @@ fn cutting_samples_behind_opaque_keeps_loss_and_gradient() {
             "{name}: {worst} of {scale}"
         );
     }
+}
+
+/// Leaving out the all but empty samples (opacity below 1e-4) of a field that is dense in
+/// places and empty elsewhere keeps the loss and the gradients: what those samples add is
+/// below their opacity. With the cut behind opaque as well, the two cuts add up.
+#[test]
+fn leaving_out_empty_samples_keeps_loss_and_gradient() {
+    let s = setup();
+    let mut m = marched_hash_field(6, -12.0, false);
+    let alpha = m
+        .mlp
+        .layers()
+        .iter()
+        .position(|l| l.name == "alpha")
+        .unwrap();
+    // Raw densities spread over tens of units: empty samples next to opaque ones.
+    m.mlp.layer_params_mut(alpha).0.mapv_inplace(|w| w * 60.0);
+    let full = RenderConfig {
+        random_background: true,
+        ..m.config.clone()
+    };
+    let empty = RenderConfig {
+        train_min_alpha: 1e-4,
+        ..full.clone()
+    };
+    let both = RenderConfig {
+        train_stop_transmittance: 1e-4,
+        ..empty.clone()
+    };
+    let f = m.field();
+    let run = |cfg: &RenderConfig, lanes: usize| {
+        let mut ws = TrainWorkspace::new(lanes);
+        let st = train_step(&f, None, &s.rays, &s.targets, cfg, 3, &mut ws).unwrap();
+        (
+            st,
+            ws.coarse.position_encoding.clone(),
+            ws.coarse.mlp.clone(),
+        )
+    };
+    let (st_full, g_full, m_full) = run(&full, 1);
+    let mut samples = Vec::new();
+    for cfg in [&empty, &both] {
+        let (st_cut, g_cut, m_cut) = run(cfg, 1);
+        samples.push(st_cut.samples);
+        let (st_cut3, g_cut3, _) = run(cfg, 3);
+        assert!(
+            st_cut.samples * 4 < st_full.samples * 3,
+            "{} samples cut to {}",
+            st_full.samples,
+            st_cut.samples
+        );
+        assert_eq!(st_cut.loss, st_cut3.loss);
+        let rel = (st_cut.loss - st_full.loss).abs() / st_full.loss;
+        assert!(rel < 1e-3, "loss {} against {}", st_cut.loss, st_full.loss);
+        for (name, a, b) in [
+            ("hash", &g_cut, &g_full),
+            ("mlp", &m_cut, &m_full),
+            ("lanes", &g_cut3, &g_cut),
+        ] {
+            let scale = b.iter().map(|x| x.abs()).fold(0.0_f32, f32::max);
+            let worst = a
+                .iter()
+                .zip(b)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0_f32, f32::max);
+            assert!(
+                scale > 0.0 && worst <= 2e-3 * scale,
+                "{name}: {worst} of {scale}"
+            );
+        }
+    }
+    assert!(samples[1] < samples[0], "both cuts: {samples:?}");
+}
+
+/// Sparse depth targets: the step reports the depth term for the rays that have one (NaN
+/// for the others), whatever the lane count; its own hash-grid gradient (the step's less the
+/// colour loss's) matches central differences of that term; a wrong count is an error.
+#[test]
+fn depth_targets_add_their_term_and_its_gradient() {
+    let s = setup();
+    let mut m = marched_hash_field(5, 1.0, true);
+    let cfg = RenderConfig {
+        depth_weight: 0.5,
+        ..m.config.clone()
+    };
+    // Every other ray has a depth target, in the box's middle.
+    let depths: Vec<f32> = (0..s.rays.len())
+        .map(|i| if i % 2 == 0 { 4.0 } else { f32::NAN })
+        .collect();
+    let targets = || Targets {
+        rgb: &s.targets,
+        alpha: None,
+        depth: Some(&depths),
+    };
+    let step = |m: &Marched, lanes: usize, cfg: &RenderConfig| {
+        let mut ws = TrainWorkspace::new(lanes);
+        let st = train_step(&m.field(), None, &s.rays, targets(), cfg, 3, &mut ws).unwrap();
+        (st, ws.coarse.position_encoding.clone())
+    };
+    let (st1, g1) = step(&m, 1, &cfg);
+    let (st3, g3) = step(&m, 3, &cfg);
+    assert!(st1.depth_loss > 0.0, "{}", st1.depth_loss);
+    assert_eq!(st1.loss, st3.loss);
+    // Summed lane by lane: the same to rounding.
+    assert!((st1.depth_loss - st3.depth_loss).abs() <= 1e-12 * st1.depth_loss);
+    let off = RenderConfig {
+        depth_weight: 0.0,
+        ..cfg.clone()
+    };
+    let (st0, g0) = step(&m, 1, &off);
+    assert_eq!((st0.loss, st0.depth_loss), (st1.loss, 0.0));
+    let worst = g1
+        .iter()
+        .zip(&g3)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f32::max);
+    let scale = g1.iter().map(|x| x.abs()).fold(0.0_f32, f32::max);
+    assert!(worst <= 1e-5 * scale, "lanes: {worst} of {scale}");
+    let moved = g1
+        .iter()
+        .zip(&g0)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f32::max);
+    assert!(
+        moved > 1e-3 * scale,
+        "the depth term moved the gradient by {moved}"
+    );
+    // The depth term's own gradient (the step's less that of the colour loss alone), along
+    // (it + random), against central differences of the depth term the step reports.
+    let unit = |v: Vec<f32>| {
+        let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+        v.into_iter().map(|x| x / n).collect::<Vec<f32>>()
+    };
+    let g_depth: Vec<f32> = g1.iter().zip(&g0).map(|(a, b)| a - b).collect();
+    let r = unit(g1.iter().map(|_| m.rng.random::<f32>() - 0.5).collect());
+    let v = unit(
+        unit(g_depth.clone())
+            .iter()
+            .zip(&r)
+            .map(|(g, r)| g + r)
+            .collect(),
+    );
+    let analytic: f64 = g_depth
+        .iter()
+        .zip(&v)
+        .map(|(g, x)| f64::from(*g) * f64::from(*x))
+        .sum();
+    let h = 2e-3_f32;
+    let mut eval = |sign: f32| {
+        let p0 = m.grid.params().to_vec();
+        for (p, x) in m.grid.params_mut().iter_mut().zip(&v) {
+            *p += sign * h * x;
+        }
+        let (st, _) = step(&m, 1, &cfg);
+        m.grid.params_mut().copy_from_slice(&p0);
+        st.depth_loss
+    };
+    let numeric = (eval(1.0) - eval(-1.0)) / (2.0 * f64::from(h));
+    let rel = (numeric - analytic).abs() / analytic.abs();
+    assert!(rel < 0.02, "analytic {analytic}, numeric {numeric}");
+    let short = Targets {
+        depth: Some(&depths[1..]),
+        ..targets()
+    };
+    let mut ws = TrainWorkspace::new(1);
+    let e = train_step(&m.field(), None, &s.rays, short, &cfg, 3, &mut ws).unwrap_err();
+    assert!(e.to_string().contains("target depths"), "{e}");
 }

@@ -163,6 +163,13 @@ pub struct SamplingSettings {
     /// Weight of the distortion loss in contracted scenes (0: off).
     #[serde(default)]
     pub distortion: f32,
+    /// Weight of sparse depth supervision from a COLMAP capture's points (0: off).
+    #[serde(default)]
+    pub depth_loss: f32,
+    /// With `depth_loss`: the fraction of each step's rays drawn through the pixels where
+    /// the training images see a sparse point.
+    #[serde(default = "default_depth_rays")]
+    pub depth_rays: f32,
     /// Which training rays composite their leftover light on a random colour (images with
     /// alpha: the target is composited on the same colour).
     #[serde(default)]
@@ -171,6 +178,10 @@ pub struct SamplingSettings {
     /// settings from before it: the box).
     #[serde(default)]
     pub forward_map: ForwardMap,
+}
+
+fn default_depth_rays() -> f32 {
+    0.125
 }
 
 /// Which training rays composite their leftover light on a random colour instead of the
@@ -274,6 +285,11 @@ pub struct OccupancySettings {
     /// from before the setting).
     #[serde(default)]
     pub stop_transmittance: f32,
+    /// Training leaves out the marched samples (before that point) whose opacity
+    /// `1 - exp(-sigma dt)` is below this, found by the same density-only pass; 0 keeps
+    /// them (and configuration files from before the setting).
+    #[serde(default)]
+    pub min_alpha: f32,
     /// Samples per ray at most.
     pub max_samples: usize,
 }
@@ -291,6 +307,10 @@ pub struct OptimizerSettings {
     /// Steps over which `lr_decay_rate` applies once; 0: over the run's budget (`steps` or
     /// `minutes`), so that the rate is reached at its end.
     pub lr_decay_steps: f64,
+    /// The last this fraction of the run's budget (`steps` or `minutes`), the rate falls a
+    /// further tenfold, smoothly (exponentially) to its end; 0: no cooldown.
+    #[serde(default)]
+    pub cooldown: f64,
     /// Adam's second-moment decay.
     pub adam_beta2: f64,
     /// Adam's epsilon.
@@ -507,6 +527,16 @@ pub const FIELDS: &[Field] = &[
         "The kind of scene: auto (detected from the cameras and printed at start), object (a box, nothing outside), unbounded (360-degree capture), forward (forward-facing) or walk (walk-through); the last three contract everything outside a foreground box (with the occupancy grid and hash grid).",
     ),
     f(
+        "sampling.depth_loss",
+        "depth_loss",
+        "Weight of sparse depth supervision (DS-NeRF's idea): rays through the pixels where a COLMAP capture's training images see its sparse points are pulled to end at the point's depth (the weights' spread about it, relative to the depth); 0 leaves it out, and data without points ignores it.",
+    ),
+    f(
+        "sampling.depth_rays",
+        "depth_rays",
+        "With depth_loss: the fraction of each step's rays drawn through those pixels (the rest are drawn uniformly as always).",
+    ),
+    f(
         "sampling.distortion",
         "distortion",
         "Weight of mip-NeRF 360's distortion loss (weights along a ray concentrated in one stretch of disparity: fewer floaters), added to the colour loss in unbounded, forward and walk scenes (objects train without it); 0 leaves it out.",
@@ -567,6 +597,11 @@ pub const FIELDS: &[Field] = &[
         "Training: a density-only pass over each marched ray finds where its transmittance falls below this, and the step leaves the samples from there on out (they weigh less than this in the pixel; instant-ngp's compaction); 0 keeps every sample.",
     ),
     f(
+        "occupancy.min_alpha",
+        "min_alpha",
+        "Training: the same density-only pass also leaves out the samples whose opacity (1 - exp(-sigma dt)) is below this: nearly empty space inside occupied cells, whose weights and density gradients are below it; 0 keeps them.",
+    ),
+    f(
         "optimizer.rays_per_step",
         "rays_per_step",
         "Rays per optimisation step, drawn across all training images.",
@@ -585,6 +620,11 @@ pub const FIELDS: &[Field] = &[
         "optimizer.lr_decay_steps",
         "lr_decay_steps",
         "Steps over which lr_decay_rate applies once; 0: over the run's budget (--steps or --minutes, whichever ends it first), so that lr_decay_rate is reached at its end.",
+    ),
+    f(
+        "optimizer.cooldown",
+        "cooldown",
+        "The last this fraction of the budget (--steps or --minutes), the learning rate falls a further tenfold by the run's end, so that the final model settles instead of being a snapshot of a noisy walk; 0: none.",
     ),
     f(
         "optimizer.adam_beta2",
@@ -686,10 +726,11 @@ fn default_cone() -> f32 {
 /// The field a key names: `section.key`, or a flat key (`width`, `occupancy_grid`).
 /// The settings a resumed run may change ([`TrainConfig::set_on_resume`]): the learning
 /// rate and its decay, the batch size, and how often it logs, evaluates and saves.
-pub const RESUMABLE: [&str; 8] = [
+pub const RESUMABLE: [&str; 9] = [
     "optimizer.learning_rate",
     "optimizer.lr_decay_rate",
     "optimizer.lr_decay_steps",
+    "optimizer.cooldown",
     "optimizer.rays_per_step",
     "schedule.log_every",
     "schedule.eval_every",
@@ -794,6 +835,8 @@ impl TrainConfig {
                 bounds_fraction: 0.5,
                 scene: SceneChoice::Auto,
                 distortion: 0.01,
+                depth_loss: 0.0,
+                depth_rays: default_depth_rays(),
                 random_background: RandomBackground::Auto,
                 // Measured on fern, 10 minutes: 24.73 dB / 0.776 against the box's 24.31 dB /
                 // 0.750, and 34 samples per ray against 46.
@@ -811,12 +854,14 @@ impl TrainConfig {
                 cone: 1.0 / 64.0,
                 warmup: false,
                 stop_transmittance: 0.0,
+                min_alpha: 0.0,
             },
             optimizer: OptimizerSettings {
                 rays_per_step: 1024,
                 learning_rate: 5e-3,
                 lr_decay_rate: 0.1,
                 lr_decay_steps: 5000.0,
+                cooldown: 0.0,
                 adam_beta2: 0.999,
                 adam_epsilon: 1e-7,
                 pose_learning_rate: 0.0,
@@ -870,6 +915,10 @@ impl TrainConfig {
         // 20.46 dB against 20.37), 11% faster per step by then (57 samples per ray trained
         // against 78), slower by the density pass (5%) while nothing is opaque yet.
         c.occupancy.stop_transmittance = 1e-4;
+        // The all but empty samples in front of the surface leave the training pass too:
+        // lego 200x200 at 2,000 steps took 128 s against 167 s (29.25 dB against 28.98 on 25
+        // views), and 800x800 made 15,398 steps in 30 minutes against 10,086 (session 22).
+        c.occupancy.min_alpha = 1e-4;
         c.schedule.eval_every = 100;
         c.schedule.centre_crop_steps = 0;
         c.schedule.restart_check_step = 0;
@@ -1049,6 +1098,12 @@ impl TrainConfig {
                 o.lr_decay_rate
             ));
         }
+        if !(o.cooldown.is_finite() && (0.0..=1.0).contains(&o.cooldown)) {
+            return bad(format!(
+                "cooldown {}: need a fraction of the budget in [0, 1] (0: none)",
+                o.cooldown
+            ));
+        }
         if !(o.lr_decay_steps.is_finite() && o.lr_decay_steps >= 0.0) {
             return bad(format!(
                 "lr_decay_steps {} must be >= 0 (0: decay over the budget)",
@@ -1079,6 +1134,18 @@ impl TrainConfig {
         if oc.enabled && (oc.resolution == 0 || oc.max_samples == 0) {
             return bad("occupancy_resolution and max_samples must be at least 1".into());
         }
+        if !(p.depth_loss.is_finite() && p.depth_loss >= 0.0) {
+            return bad(format!(
+                "depth_loss {}: need a finite number >= 0 (0: off)",
+                p.depth_loss
+            ));
+        }
+        if !(p.depth_rays.is_finite() && p.depth_rays > 0.0 && p.depth_rays <= 1.0) {
+            return bad(format!(
+                "depth_rays {}: need a fraction in (0, 1]",
+                p.depth_rays
+            ));
+        }
         if !(p.distortion.is_finite() && p.distortion >= 0.0) {
             return bad(format!(
                 "distortion {}: need a finite number >= 0",
@@ -1089,6 +1156,12 @@ impl TrainConfig {
             return bad(format!(
                 "stop_transmittance {}: need 0 <= value < 1 (0 keeps every sample)",
                 oc.stop_transmittance
+            ));
+        }
+        if !(oc.min_alpha.is_finite() && (0.0..1.0).contains(&oc.min_alpha)) {
+            return bad(format!(
+                "min_alpha {}: need 0 <= value < 1 (0 keeps every sample)",
+                oc.min_alpha
             ));
         }
         if !(oc.decay.is_finite() && oc.decay > 0.0 && oc.decay <= 1.0) {
@@ -1190,6 +1263,24 @@ mod tests {
                 .set(&format!("occupancy.decay={bad}"))
                 .unwrap_err();
             assert!(e.to_string().contains("decay"), "{bad}: {e}");
+        }
+    }
+
+    #[test]
+    fn a_min_alpha_or_cooldown_outside_its_range_is_refused() {
+        let fast = || Preset::Fast.config();
+        assert!(fast().set("min_alpha=1e-3").is_ok());
+        assert!(fast().set("cooldown=0.1").is_ok());
+        for (key, bad) in [
+            ("min_alpha", "-1e-4"),
+            ("min_alpha", "1"),
+            ("min_alpha", "nan"),
+            ("cooldown", "-0.1"),
+            ("cooldown", "1.5"),
+            ("cooldown", "inf"),
+        ] {
+            let e = fast().set(&format!("{key}={bad}")).unwrap_err();
+            assert!(e.to_string().contains(key), "{key}={bad}: {e}");
         }
     }
 

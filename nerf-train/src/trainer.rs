@@ -173,6 +173,16 @@ impl Budget {
     }
 }
 
+/// The cooldown's factor on the learning rate at `progress` through the budget: 1 before
+/// the last `cooldown` of it, then falling exponentially to 0.1 at its end.
+fn cooldown_factor(cooldown: f64, progress: f64) -> f64 {
+    if cooldown <= 0.0 {
+        return 1.0;
+    }
+    let into = ((progress - (1.0 - cooldown)) / cooldown).clamp(0.0, 1.0);
+    0.1_f64.powf(into)
+}
+
 /// How a run ended.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RunSummary {
@@ -530,14 +540,94 @@ pub struct Trainer {
     /// The last occupancy update that at least halved the occupied cells while the loss was
     /// healthy: what a blow-up soon after it is more likely due to than the learning rate.
     last_cut: Option<OccupancyCut>,
+    /// With `sampling.depth_loss`: each training image's pixels that see a sparse point (in
+    /// the split's order; empty without depth supervision or points).
+    depth_pixels: Vec<Vec<DepthPixel>>,
 }
 
-/// One step's pixels: a ray, a target colour, its alpha (images with alpha only; else empty)
-/// and the training image (its place in the training split) of each.
+/// A pixel of a training image where it sees a sparse point of the capture, and the point's
+/// depth `t` along the pixel's ray (model units).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct DepthPixel {
+    x: u32,
+    y: u32,
+    t: f32,
+}
+
+/// The [`DepthPixel`]s of each training image of `data` (`train`, in order): its observed
+/// sparse points ([`nerf_colmap::observed_points`] of `source`) projected into it, each kept
+/// where it lands in the image in front of the camera and its pixel's ray passes within a
+/// pixel of it. Empty when `depth_loss` is 0 or the data has no points.
+fn depth_pixels_for(
+    config: &TrainConfig,
+    model: &Model,
+    data: &Dataset,
+    train: &[usize],
+    source: &Path,
+) -> Result<Vec<Vec<DepthPixel>>, TrainError> {
+    if config.sampling.depth_loss <= 0.0 {
+        return Ok(Vec::new());
+    }
+    let observed = nerf_colmap::observed_points(source)?;
+    if observed.is_empty() {
+        return Ok(Vec::new());
+    }
+    let scale = model.config().scene_scale;
+    let offset = model.config().pixel_offset;
+    let table = train
+        .iter()
+        .map(|&i| {
+            let v = &data.views[i];
+            let Some((_, points)) = observed.iter().find(|(name, _)| v.path.ends_with(name)) else {
+                return Vec::new();
+            };
+            let c2w = model.to_model(&v.c2w);
+            let w2c = c2w.inverse();
+            let k = &v.intrinsics;
+            points
+                .iter()
+                .filter_map(|p| {
+                    let p = nerf_pose::nalgebra::Point3::new(p[0], p[1], p[2]) * scale;
+                    let c = w2c.world_to_camera(&p);
+                    if c.z.is_nan() || c.z >= 0.0 {
+                        return None;
+                    }
+                    // OpenGL camera axes to OpenCV's normalised coordinates.
+                    let (xd, yd) = k.distort(c.x / -c.z, -c.y / -c.z);
+                    let (u, w) = (k.fx * xd + k.cx - offset, k.fy * yd + k.cy - offset);
+                    let (x, y) = (u.round(), w.round());
+                    if !(x >= 0.0 && y >= 0.0 && x < f64::from(k.width) && y < f64::from(k.height))
+                    {
+                        return None;
+                    }
+                    let ray = pixel_ray(&c2w, k, x as u32, y as u32, offset)?;
+                    let o = nerf_pose::nalgebra::Point3::from(ray.origin.map(f64::from));
+                    let d = nerf_pose::nalgebra::Vector3::from(ray.direction.map(f64::from));
+                    let t = (p - o).dot(&d) / d.norm_squared();
+                    let miss = (p - (o + t * d)).norm();
+                    // Within a pixel's footprint at that depth (distortion or rounding aside).
+                    let footprint = t * d.norm() / k.fx.min(k.fy);
+                    (t > 0.0 && miss <= 1.5 * footprint).then_some(DepthPixel {
+                        x: x as u32,
+                        y: y as u32,
+                        t: t as f32,
+                    })
+                })
+                .collect()
+        })
+        .collect();
+    Ok(table)
+}
+
+/// One step's pixels: a ray, a target colour, its alpha (images with alpha only; else empty),
+/// its depth target (with depth supervision only, NaN for a ray without one; else empty) and
+/// the training image (its place in the training split) of each.
+#[derive(Default)]
 struct Batch {
     rays: Vec<Ray>,
     targets: Vec<[f32; 3]>,
     alphas: Vec<f32>,
+    depths: Vec<f32>,
     images: Vec<u32>,
 }
 
@@ -601,6 +691,7 @@ impl Trainer {
             rayon::current_num_threads()
         };
         let model = Model::init(model_config, &network_shape(&config), config.schedule.seed)?;
+        let depth_pixels = depth_pixels_for(&config, &model, &data, &split.train, &source)?;
         let optimizers = fresh_optimizers(&config, &model)?;
         let workspace = workspace_for(&model, lanes);
         let budget = Budget::of(&config);
@@ -624,6 +715,7 @@ impl Trainer {
             checkpoint: None,
             saved: None,
             last_cut: None,
+            depth_pixels,
         })
     }
 
@@ -663,6 +755,13 @@ impl Trainer {
             )));
         }
         let workspace = workspace_for(&saved.model, lanes);
+        let depth_pixels = depth_pixels_for(
+            &state.config,
+            &saved.model,
+            &data,
+            &split.train,
+            &state.data,
+        )?;
         Ok(Self {
             model: saved.model,
             optimizers: saved.optimizers,
@@ -674,6 +773,7 @@ impl Trainer {
             checkpoint: None,
             saved: Some(resumed),
             last_cut: None,
+            depth_pixels,
         })
     }
 
@@ -707,8 +807,17 @@ impl Trainer {
         } else {
             ", each training camera's pose refined"
         };
+        let pixels: usize = self.depth_pixels.iter().map(Vec::len).sum();
+        let depth = match (self.state.config.sampling.depth_loss > 0.0, pixels) {
+            (false, _) => String::new(),
+            (true, 0) => ", no depth supervision (the data has no sparse points)".into(),
+            (true, n) => format!(
+                ", depth supervision at {n} pixels of {} training images",
+                self.depth_pixels.iter().filter(|p| !p.is_empty()).count()
+            ),
+        };
         format!(
-            "{} training and {} held-out views of {w}x{h}, near {near} far {far}{scale}, {} lanes{codes}{poses}",
+            "{} training and {} held-out views of {w}x{h}, near {near} far {far}{scale}, {} lanes{codes}{poses}{depth}",
             self.split.train.len(),
             self.split.test.len(),
             self.state.lanes,
@@ -813,6 +922,8 @@ impl Trainer {
                 .random_background
                 .applies_to(&self.data, self.model.marcher().is_some()),
             train_stop_transmittance: c.occupancy.stop_transmittance,
+            train_min_alpha: c.occupancy.min_alpha,
+            depth_weight: c.sampling.depth_loss,
             ..self.model.render_config()
         }
     }
@@ -855,18 +966,23 @@ impl Trainer {
     /// The learning rate of the current step: `learning_rate * lr_decay_rate^(step /
     /// lr_decay_steps)`, or with `lr_decay_steps = 0` the rate reached at the end of the
     /// budget (`learning_rate * lr_decay_rate^progress`, [`Budget::progress`]).
+    ///
+    /// Over the last `cooldown` of the budget it falls a further tenfold by the end:
+    /// times `0.1^((progress - (1 - cooldown)) / cooldown)`.
     pub fn learning_rate(&self) -> f64 {
         let o = &self.state.config.optimizer;
-        if o.lr_decay_steps == 0.0 {
-            let progress = self.budget.progress(self.state.step, self.state.seconds);
-            return o.learning_rate * o.lr_decay_rate.powf(progress);
-        }
-        ExponentialDecay {
-            initial: o.learning_rate,
-            rate: o.lr_decay_rate,
-            decay_steps: o.lr_decay_steps,
-        }
-        .learning_rate(self.state.step)
+        let progress = || self.budget.progress(self.state.step, self.state.seconds);
+        let rate = if o.lr_decay_steps == 0.0 {
+            o.learning_rate * o.lr_decay_rate.powf(progress())
+        } else {
+            ExponentialDecay {
+                initial: o.learning_rate,
+                rate: o.lr_decay_rate,
+                decay_steps: o.lr_decay_steps,
+            }
+            .learning_rate(self.state.step)
+        };
+        rate * cooldown_factor(o.cooldown, progress())
     }
 
     /// The step's rays, target colours and the training image (its place in the training
@@ -878,17 +994,34 @@ impl Trainer {
         let mut rng = ray_rng(self.state.seed() ^ 0x00ba_7c4e_5eed, self.state.step);
         let crop = self.state.step < c.schedule.centre_crop_steps;
         let fraction = c.schedule.centre_crop_fraction;
-        let mut rays = Vec::with_capacity(n);
-        let mut targets = Vec::with_capacity(n);
-        let mut alphas = Vec::with_capacity(if self.data.alphas.is_empty() { 0 } else { n });
-        let mut images = Vec::with_capacity(n);
-        let offset = self.model.config().pixel_offset;
+        let mut batch = Batch {
+            rays: Vec::with_capacity(n),
+            targets: Vec::with_capacity(n),
+            alphas: Vec::with_capacity(if self.data.alphas.is_empty() { 0 } else { n }),
+            images: Vec::with_capacity(n),
+            ..Batch::default()
+        };
         let train = &self.split.train;
+        // Depth rays first: through pixels that see a sparse point, from images that have any.
+        let seeing: Vec<usize> = (0..self.depth_pixels.len())
+            .filter(|&i| !self.depth_pixels[i].is_empty())
+            .collect();
+        if !seeing.is_empty() {
+            let wanted = ((n as f64 * f64::from(c.sampling.depth_rays)).round() as usize).min(n);
+            for _ in 0..wanted {
+                let image = seeing[rng.random_range(0..seeing.len())];
+                let pixels = &self.depth_pixels[image];
+                let p = pixels[rng.random_range(0..pixels.len())];
+                if self.push_pixel(&mut batch, image, p.x, p.y) {
+                    batch.depths.push(p.t);
+                }
+            }
+        }
+        let depth_rays = batch.rays.len();
         let mut misses = 0usize;
-        while rays.len() < n {
+        while batch.rays.len() < n {
             let image = rng.random_range(0..train.len());
-            let view = train[image];
-            let v = &self.data.views[view];
+            let v = &self.data.views[train[image]];
             let (w, h) = (v.intrinsics.width, v.intrinsics.height);
             let range = |n: u32| {
                 if crop {
@@ -901,40 +1034,48 @@ impl Trainer {
             };
             let x = rng.random_range(range(w));
             let y = rng.random_range(range(h));
-            match pixel_ray(&self.model.to_model(&v.c2w), &v.intrinsics, x, y, offset) {
-                Some(ray) => {
-                    let ray = match self.model.pose_correction(image) {
-                        Some(c) => {
-                            let (origin, direction) = c.apply(ray.origin, ray.direction);
-                            Ray { origin, direction }
-                        }
-                        None => ray,
-                    };
-                    let img = &self.data.images[view];
-                    let (x, y) = (x as usize, y as usize);
-                    rays.push(ray);
-                    targets.push([img[[y, x, 0]], img[[y, x, 1]], img[[y, x, 2]]]);
-                    if let Some(a) = self.data.alphas.get(view) {
-                        alphas.push(f32::from(a[[y, x]]) / 255.0);
-                    }
-                    images.push(image as u32);
-                }
-                // A pixel whose distortion cannot be inverted; give up on pathological
-                // cameras rather than loop forever.
-                None => {
-                    misses += 1;
-                    if misses > 100 * n {
-                        break;
-                    }
+            // A pixel whose distortion cannot be inverted; give up on pathological cameras
+            // rather than loop forever.
+            if !self.push_pixel(&mut batch, image, x, y) {
+                misses += 1;
+                if misses > 100 * n {
+                    break;
                 }
             }
         }
-        Batch {
-            rays,
-            targets,
-            alphas,
-            images,
+        if depth_rays > 0 {
+            batch.depths.resize(batch.rays.len(), f32::NAN);
         }
+        batch
+    }
+
+    /// Adds the ray through pixel (`x`, `y`) of training image `image` (its place in the
+    /// split) to `batch`, with its target colour and alpha; false where the pixel has no ray.
+    fn push_pixel(&self, batch: &mut Batch, image: usize, x: u32, y: u32) -> bool {
+        let view = self.split.train[image];
+        let v = &self.data.views[view];
+        let offset = self.model.config().pixel_offset;
+        let Some(ray) = pixel_ray(&self.model.to_model(&v.c2w), &v.intrinsics, x, y, offset) else {
+            return false;
+        };
+        let ray = match self.model.pose_correction(image) {
+            Some(c) => {
+                let (origin, direction) = c.apply(ray.origin, ray.direction);
+                Ray { origin, direction }
+            }
+            None => ray,
+        };
+        let img = &self.data.images[view];
+        let (x, y) = (x as usize, y as usize);
+        batch.rays.push(ray);
+        batch
+            .targets
+            .push([img[[y, x, 0]], img[[y, x, 1]], img[[y, x, 2]]]);
+        if let Some(a) = self.data.alphas.get(view) {
+            batch.alphas.push(f32::from(a[[y, x]]) / 255.0);
+        }
+        batch.images.push(image as u32);
+        true
     }
 
     /// Mean PSNR of the first `eval_views` held-out views (with codes: each with the code
@@ -1010,6 +1151,7 @@ impl Trainer {
             rays,
             targets,
             alphas,
+            depths,
             images,
         } = self.batch();
         if rays.is_empty() {
@@ -1037,6 +1179,7 @@ impl Trainer {
                 Targets {
                     rgb: &targets,
                     alpha: (!alphas.is_empty()).then_some(&alphas[..]),
+                    depth: (!depths.is_empty()).then_some(&depths[..]),
                 },
                 &config,
                 seed,
@@ -1410,6 +1553,77 @@ impl Trainer {
 mod tests {
     use super::*;
     use nerf_pose::{Intrinsics, pose_spherical};
+
+    /// Depth supervision on the statue: nearly every sparse point a training image sees
+    /// becomes a depth pixel, each within a pixel and a half of the COLMAP feature that
+    /// observed it (at the loaded resolution), at a depth in front of the camera; and the
+    /// run says so at start.
+    #[test]
+    fn the_statues_points_land_on_their_features() {
+        let Some(source) = nerf_tests::data_dir("colmap_statue") else {
+            return;
+        };
+        let downscale = 4;
+        let options = nerf_colmap::LoadOptions {
+            downscale,
+            ..nerf_colmap::LoadOptions::default()
+        };
+        let data = nerf_colmap::load(&source, &options).unwrap();
+        let config = TrainConfig::fast().set("depth_loss=0.1").unwrap();
+        let trainer = Trainer::new(config, data, &source).unwrap();
+        let model = nerf_colmap::Reconstruction::read(&source.join("sparse/0")).unwrap();
+        assert!(trainer.describe().contains("depth supervision at"));
+        assert_eq!(trainer.depth_pixels.len(), trainer.split.train.len());
+        for (pixels, &view) in trainer.depth_pixels.iter().zip(&trainer.split.train) {
+            let path = &trainer.data.views[view].path;
+            let image = model
+                .images
+                .values()
+                .find(|i| path.ends_with(&i.name))
+                .unwrap();
+            let features: Vec<(f64, f64)> = image
+                .points2d
+                .iter()
+                .filter(|p| p.point3d_id.is_some())
+                .map(|p| (p.x / f64::from(downscale), p.y / f64::from(downscale)))
+                .collect();
+            assert!(
+                features.len() > 50 && pixels.len() * 10 >= features.len() * 9,
+                "{}: {} depth pixels of {} points",
+                image.name,
+                pixels.len(),
+                features.len()
+            );
+            for p in pixels {
+                let (x, y) = (f64::from(p.x) + 0.5, f64::from(p.y) + 0.5);
+                let nearest = features
+                    .iter()
+                    .map(|(u, v)| (u - x).hypot(v - y))
+                    .fold(f64::INFINITY, f64::min);
+                assert!(nearest <= 1.5, "{}: {p:?} is {nearest} px off", image.name);
+                assert!(p.t > 0.0 && p.t.is_finite(), "{p:?}");
+            }
+        }
+    }
+
+    /// The cooldown leaves the rate alone until its last fraction of the budget, then
+    /// falls without a jump, monotonically, to a tenth at the end.
+    #[test]
+    fn the_cooldown_falls_tenfold_over_the_last_fraction() {
+        for p in [0.0, 0.5, 1.0] {
+            assert_eq!(cooldown_factor(0.0, p), 1.0);
+        }
+        assert_eq!(cooldown_factor(0.1, 0.9), 1.0);
+        assert_eq!(cooldown_factor(0.1, 0.2), 1.0);
+        assert!((cooldown_factor(0.1, 1.0) - 0.1).abs() < 1e-12);
+        assert!((cooldown_factor(0.1, 0.95) - 0.1_f64.sqrt()).abs() < 1e-12);
+        let mut last = 1.0;
+        for i in 0..=1000 {
+            let f = cooldown_factor(0.25, f64::from(i) / 1000.0);
+            assert!(f <= last && last - f < 0.01, "step {i}: {last} -> {f}");
+            last = f;
+        }
+    }
 
     fn ring(fars: &[Option<f64>]) -> Dataset {
         let k = Intrinsics::pinhole(50.0, 50.0, 25.0, 25.0, 50, 50);
