@@ -557,7 +557,8 @@ struct DepthPixel {
 /// The [`DepthPixel`]s of each training image of `data` (`train`, in order): its observed
 /// sparse points ([`nerf_colmap::observed_points`] of `source`) projected into it, each kept
 /// where it lands in the image in front of the camera and its pixel's ray passes within a
-/// pixel of it. Empty when `depth_loss` is 0 or the data has no points.
+/// pixel and a half of it (distortion or rounding aside). Empty when `depth_loss` is 0 or
+/// the data has no points.
 fn depth_pixels_for(
     config: &TrainConfig,
     model: &Model,
