@@ -678,22 +678,30 @@ fn cutting_samples_behind_opaque_keeps_loss_and_gradient() {
             ws.coarse.mlp.clone(),
         )
     };
-    let (st_full, g_full, m_full) = run(&full, 1);
-    let (st_cut, g_cut, m_cut) = run(&cut, 1);
-    let (st_cut3, g_cut3, _) = run(&cut, 3);
+    assert_cut_keeps_step(&run(&full, 1), &run(&cut, 1), &run(&cut, 3));
+}
+
+/// A training step's stats, hash gradient and network gradient.
+type CutRun = (nerf_render::StepStats, Vec<f32>, Vec<f32>);
+
+/// A step that left samples out (`cut`, and `cut3` with 3 lanes) against the same step with
+/// every sample (`full`): at least a quarter fewer samples, the loss within 1e-3, the hash
+/// and network gradients within 2e-3 of their largest entry, and the lanes' step the same.
+fn assert_cut_keeps_step(full: &CutRun, cut: &CutRun, cut3: &CutRun) {
+    let ((st_full, g_full, m_full), (st_cut, g_cut, m_cut)) = (full, cut);
     assert!(
         st_cut.samples * 4 < st_full.samples * 3,
         "{} samples cut to {}",
         st_full.samples,
         st_cut.samples
     );
-    assert_eq!(st_cut.loss, st_cut3.loss);
+    assert_eq!(st_cut.loss, cut3.0.loss);
     let rel = (st_cut.loss - st_full.loss).abs() / st_full.loss;
     assert!(rel < 1e-3, "loss {} against {}", st_cut.loss, st_full.loss);
     for (name, a, b) in [
-        ("hash", &g_cut, &g_full),
-        ("mlp", &m_cut, &m_full),
-        ("lanes", &g_cut3, &g_cut),
+        ("hash", g_cut, g_full),
+        ("mlp", m_cut, m_full),
+        ("lanes", &cut3.1, g_cut),
     ] {
         let scale = b.iter().map(|x| x.abs()).fold(0.0_f32, f32::max);
         let worst = a
@@ -745,37 +753,12 @@ fn leaving_out_empty_samples_keeps_loss_and_gradient() {
             ws.coarse.mlp.clone(),
         )
     };
-    let (st_full, g_full, m_full) = run(&full, 1);
+    let full = run(&full, 1);
     let mut samples = Vec::new();
     for cfg in [&empty, &both] {
-        let (st_cut, g_cut, m_cut) = run(cfg, 1);
-        samples.push(st_cut.samples);
-        let (st_cut3, g_cut3, _) = run(cfg, 3);
-        assert!(
-            st_cut.samples * 4 < st_full.samples * 3,
-            "{} samples cut to {}",
-            st_full.samples,
-            st_cut.samples
-        );
-        assert_eq!(st_cut.loss, st_cut3.loss);
-        let rel = (st_cut.loss - st_full.loss).abs() / st_full.loss;
-        assert!(rel < 1e-3, "loss {} against {}", st_cut.loss, st_full.loss);
-        for (name, a, b) in [
-            ("hash", &g_cut, &g_full),
-            ("mlp", &m_cut, &m_full),
-            ("lanes", &g_cut3, &g_cut),
-        ] {
-            let scale = b.iter().map(|x| x.abs()).fold(0.0_f32, f32::max);
-            let worst = a
-                .iter()
-                .zip(b)
-                .map(|(x, y)| (x - y).abs())
-                .fold(0.0_f32, f32::max);
-            assert!(
-                scale > 0.0 && worst <= 2e-3 * scale,
-                "{name}: {worst} of {scale}"
-            );
-        }
+        let cut = run(cfg, 1);
+        samples.push(cut.0.samples);
+        assert_cut_keeps_step(&full, &cut, &run(cfg, 3));
     }
     assert!(samples[1] < samples[0], "both cuts: {samples:?}");
 }
