@@ -76,10 +76,11 @@ fn compare(name: &str, data: &str, extra: &[&str], steps: usize) {
     args.extend_from_slice(&["--set", "random_background=off"]);
     // The fixtures were made with Adam's beta2 at 0.999, `fast`'s until session 18, and
     // with every marched sample trained (`fast` leaves out those behind opaque since
-    // session 19, and the all but empty ones since session 22).
+    // session 19, and the all but empty ones since session 22), and with one colour layer
+    // (`fast` has two since session 23).
     if preset == "fast" {
         args.extend_from_slice(&["--set", "adam_beta2=0.999", "--set", "stop_transmittance=0"]);
-        args.extend_from_slice(&["--set", "min_alpha=0"]);
+        args.extend_from_slice(&["--set", "min_alpha=0", "--set", "colour_depth=1"]);
     }
     args.extend_from_slice(extra);
     ok(&nerf(&args));

@@ -20,8 +20,8 @@ pub enum Init {
 /// the encoded position is concatenated in front of its output (`[position, hidden]`), as the
 /// original does after layer 4. With view directions (`direction_dim > 0`) the trunk feeds a
 /// density head (`width -> 1`) and a colour branch: a linear bottleneck (`width -> width`),
-/// concatenated with the encoded direction (`[bottleneck, direction]`), one ReLU layer of
-/// `colour_width`, then `rgb` (`-> 3`). Without view directions one layer maps the trunk to
+/// concatenated with the encoded direction (`[bottleneck, direction]`), `colour_depth` ReLU
+/// layers of `colour_width` (the original: one; instant-ngp's: two), then `rgb` (`-> 3`). Without view directions one layer maps the trunk to
 /// `[r, g, b, density]`.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct MlpConfig {
@@ -37,6 +37,10 @@ pub struct MlpConfig {
     pub skips: Vec<usize>,
     /// Width of the colour branch's hidden layer (the original: `width / 2`).
     pub colour_width: usize,
+    /// Number of ReLU layers in the colour branch (at least 1 with view directions; files
+    /// written before it existed have one).
+    #[serde(default = "one_colour_layer")]
+    pub colour_depth: usize,
     /// Activation of the rgb output (the original: sigmoid).
     pub rgb_activation: Activation,
     /// Activation of the density output. The original leaves it raw here and applies ReLU in
@@ -44,6 +48,10 @@ pub struct MlpConfig {
     pub density_activation: Activation,
     /// Weight initialisation.
     pub init: Init,
+}
+
+fn one_colour_layer() -> usize {
+    1
 }
 
 impl MlpConfig {
@@ -57,6 +65,7 @@ impl MlpConfig {
             depth: 8,
             skips: vec![4],
             colour_width: 128,
+            colour_depth: 1,
             rgb_activation: Activation::Sigmoid,
             density_activation: Activation::Identity,
             init: Init::GlorotUniform,
@@ -115,6 +124,11 @@ impl MlpConfig {
         if self.uses_directions() && self.colour_width == 0 {
             return fail("colour_width is 0 with view directions".into());
         }
+        if self.uses_directions() && self.colour_depth == 0 {
+            return fail(
+                "colour_depth is 0 with view directions: the colour branch needs a layer".into(),
+            );
+        }
         Ok(())
     }
 
@@ -149,6 +163,10 @@ impl MlpConfig {
                     self.width.checked_add(self.direction_dim)?,
                     self.colour_width,
                 )?)?
+                .checked_add(
+                    dense(self.colour_width, self.colour_width)?
+                        .checked_mul(self.colour_depth.checked_sub(1)?)?,
+                )?
                 .checked_add(dense(self.colour_width, 3)?)?
         } else {
             dense(trunk, 4)?

@@ -12,7 +12,8 @@ use crate::{Activation, Init, MlpConfig, MlpError, Scalar, matmul_into};
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct LayerSpec {
     /// The layer's name (`dense0`..., `alpha`, `bottleneck`, `viewdirs`, `rgb`, or `output`),
-    /// as the original's weights name them.
+    /// as the original's weights name them; a colour branch deeper than the original's adds
+    /// `colour1`... after `viewdirs`.
     pub name: String,
     /// Input width.
     pub fan_in: usize,
@@ -37,7 +38,8 @@ impl LayerSpec {
 /// Indices of the head layers in [`Mlp::layers`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Heads {
-    /// Density from the trunk; colour from bottleneck + direction -> hidden -> rgb.
+    /// Density from the trunk; colour from bottleneck + direction -> hidden layers -> rgb.
+    /// The colour branch's hidden layers are `colour..rgb`, in order.
     Split {
         alpha: usize,
         bottleneck: usize,
@@ -69,8 +71,8 @@ pub struct ForwardCache<T> {
     keeps_trunk: bool,
     /// `[bottleneck, direction]`.
     concat: Array2<T>,
-    /// The colour branch's hidden output.
-    hidden: Array2<T>,
+    /// The colour branch's hidden outputs, one per layer.
+    hidden: Vec<Array2<T>>,
     /// The density head's raw output, or the joint layer's `[r, g, b, density]`.
     joint: Array2<T>,
     /// Activated rgb (`N x 3`) and density (`N`).
@@ -79,7 +81,7 @@ pub struct ForwardCache<T> {
     /// Backward scratch: trunk-level gradients (ping-pong) and the colour branch's.
     scratch: [Array2<T>; 2],
     d_concat: Array2<T>,
-    d_hidden: Array2<T>,
+    d_hidden: [Array2<T>; 2],
 }
 
 impl<T> Default for ForwardCache<T> {
@@ -90,13 +92,13 @@ impl<T> Default for ForwardCache<T> {
             trunk: Vec::new(),
             keeps_trunk: false,
             concat: empty(),
-            hidden: empty(),
+            hidden: Vec::new(),
             joint: empty(),
             rgb: empty(),
             density: Array1::from_vec(Vec::new()),
             scratch: [empty(), empty()],
             d_concat: empty(),
-            d_hidden: empty(),
+            d_hidden: [empty(), empty()],
         }
     }
 }
@@ -195,7 +197,16 @@ impl<T: Scalar> Mlp<T> {
                     config.width + config.direction_dim,
                     config.colour_width,
                 ),
-                rgb: push("rgb".into(), config.colour_width, 3),
+                rgb: {
+                    for k in 1..config.colour_depth {
+                        push(
+                            format!("colour{k}"),
+                            config.colour_width,
+                            config.colour_width,
+                        );
+                    }
+                    push("rgb".into(), config.colour_width, 3)
+                },
             }
         } else {
             Heads::Joint {
@@ -545,7 +556,7 @@ impl<T: Scalar> Mlp<T> {
     }
 
     /// The split heads' colour: bottleneck, then `[bottleneck, direction]` through the colour
-    /// layer and the rgb layer, into `cache.concat`, `cache.hidden` and `cache.rgb`.
+    /// layers and the rgb layer, into `cache.concat`, `cache.hidden` and `cache.rgb`.
     fn colour_branch(
         &self,
         features: &ArrayView2<'_, T>,
@@ -573,17 +584,29 @@ impl<T: Scalar> Mlp<T> {
         if let Some(d) = direction {
             concat.slice_mut(s![.., c.width..]).assign(d);
         }
-        let hidden = ensure(&mut cache.hidden, (n, c.colour_width));
+        let layers = rgb - colour;
+        cache.hidden.resize_with(layers, || Array2::zeros((0, 0)));
+        let first = ensure(&mut cache.hidden[0], (n, c.colour_width));
         self.dense(
             colour,
             &cache.concat.view(),
-            &mut hidden.view_mut(),
+            &mut first.view_mut(),
             Activation::Relu,
         )?;
+        for k in 1..layers {
+            let (input, output) = two_slots(&mut cache.hidden, k - 1, k);
+            let output = ensure(output, (n, c.colour_width));
+            self.dense(
+                colour + k,
+                &input.view(),
+                &mut output.view_mut(),
+                Activation::Relu,
+            )?;
+        }
         let out_rgb = ensure(&mut cache.rgb, (n, 3));
         self.dense(
             rgb,
-            &cache.hidden.view(),
+            &cache.hidden[layers - 1].view(),
             &mut out_rgb.view_mut(),
             c.rgb_activation,
         )
@@ -717,20 +740,45 @@ impl<T: Scalar> Mlp<T> {
                 colour,
                 rgb,
             } => {
-                let d_hidden = ensure(d_hidden, (n, c.colour_width));
+                let layers = rgb - colour;
+                if hidden.len() != layers {
+                    return Err(shape_err(
+                        "forward cache's colour layers",
+                        (n, layers),
+                        (n, hidden.len()),
+                    ));
+                }
+                let [d_a, d_b] = d_hidden;
+                let (mut d_out, mut d_in) = (
+                    ensure(d_a, (n, c.colour_width)),
+                    ensure(d_b, (n, c.colour_width)),
+                );
+                let last = &hidden[layers - 1];
                 self.dense_backward(
                     rgb,
-                    &hidden.view(),
+                    &last.view(),
                     &g_rgb.view(),
                     grads,
-                    &mut d_hidden.view_mut(),
+                    &mut d_out.view_mut(),
                 )?;
-                relu_backward(d_hidden, &hidden.view());
+                relu_backward(d_out, &last.view());
+                for k in (1..layers).rev() {
+                    let x = &hidden[k - 1];
+                    self.dense_backward(
+                        colour + k,
+                        &x.view(),
+                        &d_out.view(),
+                        grads,
+                        &mut d_in.view_mut(),
+                    )?;
+                    relu_backward(d_in, &x.view());
+                    std::mem::swap(&mut d_out, &mut d_in);
+                }
                 let d_concat = ensure(d_concat, (n, c.width + c.direction_dim));
                 self.dense_backward(
                     colour,
                     &concat.view(),
-                    &d_hidden.view(),
+                    &d_out.view(),
                     grads,
                     &mut d_concat.view_mut(),
                 )?;

@@ -110,6 +110,7 @@ impl<T: Scalar> Mlp<T> {
             depth,
             skips,
             colour_width,
+            colour_depth: 1,
             rgb_activation: Activation::Sigmoid,
             density_activation: Activation::Identity,
             init: Init::GlorotUniform,

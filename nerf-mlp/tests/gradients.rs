@@ -117,6 +117,7 @@ fn base(direction_dim: usize) -> MlpConfig {
         depth: 3,
         skips: vec![1],
         colour_width: 4,
+        colour_depth: 1,
         rgb_activation: Activation::Sigmoid,
         density_activation: Activation::Identity,
         init: Init::GlorotUniform,
@@ -210,6 +211,48 @@ fn deeper_and_wider_single_layer_trunk() {
 }
 
 #[test]
+fn deeper_colour_branches() {
+    for (colour_depth, seed) in [(2, 40), (3, 41)] {
+        let config = MlpConfig {
+            colour_depth,
+            colour_width: 5,
+            ..base(4)
+        };
+        let mlp = Mlp::<f64>::zeros(config.clone()).unwrap();
+        let names: Vec<&str> = mlp.layers().iter().map(|l| l.name.as_str()).collect();
+        let mut expected = vec![
+            "dense0",
+            "dense1",
+            "dense2",
+            "alpha",
+            "bottleneck",
+            "viewdirs",
+        ];
+        let extra: Vec<String> = (1..colour_depth).map(|k| format!("colour{k}")).collect();
+        expected.extend(extra.iter().map(String::as_str));
+        expected.push("rgb");
+        assert_eq!(names, expected);
+        check(config, seed);
+    }
+    // Without view directions there is no colour branch to deepen.
+    check(
+        MlpConfig {
+            colour_depth: 3,
+            ..base(0)
+        },
+        42,
+    );
+    assert!(
+        MlpConfig {
+            colour_depth: 0,
+            ..base(4)
+        }
+        .validate()
+        .is_err()
+    );
+}
+
+#[test]
 fn gradients_accumulate_across_calls() {
     let config = base(4);
     let mlp = Mlp::<f64>::new(config.clone(), 5).unwrap();
@@ -274,23 +317,27 @@ fn a_reused_cache_gives_the_same_results() {
         assert_eq!(g1, g2);
         assert_eq!(i1, i2);
     }
-    // A cache from a network of another depth is refused.
-    let other = Mlp::<f64>::new(
+    // A cache from a network of another depth, or another colour depth, is refused.
+    let a = random2(5, 3, &mut rng);
+    for other in [
         MlpConfig {
             depth: 2,
             skips: vec![],
+            ..config.clone()
+        },
+        MlpConfig {
+            colour_depth: 2,
             ..config
         },
-        8,
-    )
-    .unwrap();
-    let a = random2(5, 3, &mut rng);
-    let mut grads = vec![0.0; other.num_params()];
-    assert!(
-        other
-            .backward(&mut cache, &a.view(), &Array1::zeros(5).view(), &mut grads)
-            .is_err()
-    );
+    ] {
+        let other = Mlp::<f64>::new(other, 8).unwrap();
+        let mut grads = vec![0.0; other.num_params()];
+        assert!(
+            other
+                .backward(&mut cache, &a.view(), &Array1::zeros(5).view(), &mut grads)
+                .is_err()
+        );
+    }
 }
 
 /// The presets' layer shapes, counted by hand from the original's `init_nerf_model`:

@@ -12,7 +12,7 @@
 //! use nerf_model::{Model, ModelConfig, NetworkShape};
 //! use nerf_pose::{Intrinsics, pose_spherical};
 //!
-//! let shape = NetworkShape { width: 16, depth: 2, skips: vec![], colour_width: 8, view_directions: true, fine: false };
+//! let shape = NetworkShape { width: 16, depth: 2, skips: vec![], colour_width: 8, colour_depth: 1, view_directions: true, fine: false };
 //! let model = Model::init(ModelConfig::original(), &shape, 0)?;
 //! let k = Intrinsics::pinhole(8.0, 8.0, 4.0, 4.0, 8, 8);
 //! let view = model.render_view(&pose_spherical(0.0, -30.0, 4.0), &k, 1)?;

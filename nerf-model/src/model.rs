@@ -29,8 +29,10 @@ pub struct NetworkShape {
     pub depth: usize,
     /// Trunk layers after which the encoded position is concatenated again.
     pub skips: Vec<usize>,
-    /// Width of the colour branch's hidden layer.
+    /// Width of the colour branch's hidden layers.
     pub colour_width: usize,
+    /// Number of the colour branch's hidden layers.
+    pub colour_depth: usize,
     /// Whether colour depends on the view direction.
     pub view_directions: bool,
     /// Whether a fine network gets hierarchical samples.
@@ -242,6 +244,7 @@ impl Model {
             depth: shape.depth,
             skips: shape.skips.clone(),
             colour_width: shape.colour_width,
+            colour_depth: shape.colour_depth,
             ..MlpConfig::original(0, 0)
         };
         let coarse = Mlp::new(mlp_config.clone(), seed.wrapping_mul(2))?;

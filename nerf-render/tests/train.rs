@@ -28,6 +28,7 @@ fn setup() -> Setup {
     let small = MlpConfig {
         width: 32,
         colour_width: 16,
+        colour_depth: 1,
         ..MlpConfig::small(pos.output_dim(), dir.output_dim())
     };
     let mut coarse = Mlp::<f32>::new(small.clone(), 3).unwrap();
@@ -324,6 +325,7 @@ fn hash_grid_mlp() -> Mlp<f32> {
         width: 16,
         depth: 1,
         colour_width: 16,
+        colour_depth: 1,
         ..MlpConfig::small(8, 16)
     };
     Mlp::<f32>::new(config, 2).unwrap()
@@ -470,6 +472,7 @@ fn appearance_codes_get_their_rays_gradient() {
     let small = MlpConfig {
         width: 32,
         colour_width: 16,
+        colour_depth: 1,
         ..MlpConfig::small(s.pos.output_dim(), s.dir.output_dim() + dim)
     };
     let mlp = Mlp::<f32>::new(small, 5).unwrap();

@@ -102,8 +102,11 @@ pub struct NetworkSettings {
     pub depth: usize,
     /// Trunk layers after which the encoded position is concatenated again.
     pub skips: Vec<usize>,
-    /// Width of the colour branch's hidden layer.
+    /// Width of the colour branch's hidden layers.
     pub colour_width: usize,
+    /// Number of the colour branch's hidden layers (settings from before it: one).
+    #[serde(default = "one_colour_layer")]
+    pub colour_depth: usize,
     /// Whether colour depends on the view direction.
     pub view_directions: bool,
     /// Raw density to sigma.
@@ -178,6 +181,10 @@ pub struct SamplingSettings {
     /// settings from before it: the box).
     #[serde(default)]
     pub forward_map: ForwardMap,
+}
+
+fn one_colour_layer() -> usize {
+    1
 }
 
 fn default_depth_rays() -> f32 {
@@ -423,7 +430,12 @@ pub const FIELDS: &[Field] = &[
     f(
         "network.colour_width",
         "colour_width",
-        "Width of the colour branch's hidden layer (view-direction networks).",
+        "Width of the colour branch's hidden layers (view-direction networks).",
+    ),
+    f(
+        "network.colour_depth",
+        "colour_depth",
+        "Number of the colour branch's hidden layers (view-direction networks; the original: 1, instant-ngp: 2).",
     ),
     f(
         "network.view_directions",
@@ -809,6 +821,7 @@ impl TrainConfig {
                 depth: 2,
                 skips: vec![],
                 colour_width: 64,
+                colour_depth: 1,
                 view_directions: true,
                 density: DensityActivation::Relu,
                 appearance: 0,
@@ -890,11 +903,11 @@ impl TrainConfig {
 
     /// What the scene requires, on a CPU: instant-ngp's hash grid (16 levels x 2 features,
     /// 2^17 entries, resolutions 16 to 512) over a box from the cameras, a one-layer 64-wide
-    /// density network and a colour branch of 64 on degree-4 spherical harmonics, rays
-    /// marched through a 64^3 occupancy grid at a step of one pixel's footprint (measured: at
-    /// lego 200x200, 1/128 of the box diagonal, 3.5 pixels, held out 27.0 dB in 10 minutes;
-    /// the footprint, 29.9 dB), no fine network, 2048 rays per step at a learning rate of
-    /// 1e-2 (instant-ngp's).
+    /// density network and a colour branch of two layers of 64 on degree-4 spherical
+    /// harmonics, rays marched through a 64^3 occupancy grid at a step of one pixel's
+    /// footprint (measured: at lego 200x200, 1/128 of the box diagonal, 3.5 pixels, held out
+    /// 27.0 dB in 10 minutes; the footprint, 29.9 dB), no fine network, 2048 rays per step at
+    /// a learning rate of 1e-2 (instant-ngp's).
     pub fn fast() -> Self {
         let mut c = Self::tiny();
         c.preset = Preset::Fast;
@@ -919,6 +932,12 @@ impl TrainConfig {
         // lego 200x200 at 2,000 steps took 128 s against 167 s (29.25 dB against 28.98 on 25
         // views), and 800x800 made 15,398 steps in 30 minutes against 10,086 (session 22).
         c.occupancy.min_alpha = 1e-4;
+        // instant-ngp's colour network has two hidden layers. lego 200x200 at 2,000 steps
+        // (two seeds, both depths at once, one thread each): 29.34 and 29.31 dB on 25 views
+        // against 28.95 and 28.97, for 8-11% more time per step; 800x800 in 30 minutes 31.15
+        // dB / 0.962 against session 22's 30.25 / 0.960, the glossy views r_9-r_12 up by
+        // 2.4-2.8 dB (session 23).
+        c.network.colour_depth = 2;
         c.schedule.eval_every = 100;
         c.schedule.centre_crop_steps = 0;
         c.schedule.restart_check_step = 0;
@@ -1070,6 +1089,7 @@ impl TrainConfig {
         let positive = [
             ("width", self.network.width),
             ("depth", self.network.depth),
+            ("colour_depth", self.network.colour_depth),
             ("coarse_samples", self.sampling.coarse_samples),
             ("rays_per_step", self.optimizer.rays_per_step),
             ("chunk_rays", self.compute.chunk_rays),

@@ -463,6 +463,7 @@ pub fn network_shape(c: &TrainConfig) -> NetworkShape {
         depth: c.network.depth,
         skips: c.network.skips.clone(),
         colour_width: c.network.colour_width,
+        colour_depth: c.network.colour_depth,
         view_directions: c.network.view_directions,
         fine: c.sampling.fine_samples > 0 && !c.occupancy.enabled,
     }

@@ -288,6 +288,7 @@ fn write_seeds() {
         depth: 2,
         skips: vec![0],
         colour_width: 2,
+        colour_depth: 1,
         ..MlpConfig::small(3, 2)
     };
     let mlp = Mlp::<f32>::new(config, 1).unwrap();

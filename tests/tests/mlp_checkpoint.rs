@@ -51,12 +51,24 @@ fn save_load_is_bit_identical() {
         mlp: Mlp::<f32>::new(MlpConfig::tiny(9), 2).unwrap(),
         adam: None,
     };
+    let deep_colour = NetworkState {
+        name: "deep_colour".into(),
+        mlp: Mlp::<f32>::new(
+            MlpConfig {
+                colour_depth: 3,
+                ..MlpConfig::small(9, 6)
+            },
+            4,
+        )
+        .unwrap(),
+        adam: None,
+    };
     let mut grid_adam = Adam::new(AdamConfig::default(), 5).unwrap();
     grid_adam
         .step(&mut [0.5; 5], &[0.1, -0.2, 0.0, 0.3, 1.0], 1e-2)
         .unwrap();
     let ckpt = Checkpoint {
-        networks: vec![state.clone(), tiny.clone()],
+        networks: vec![state.clone(), tiny.clone(), deep_colour],
         arrays: vec![
             ArrayState {
                 name: "hash_grid".into(),
@@ -92,6 +104,25 @@ fn save_load_is_bit_identical() {
         .map(|e| e.unwrap().file_name())
         .collect();
     assert_eq!(names.len(), 1, "{names:?}");
+}
+
+/// A network written before the colour branch's depth was a setting has the one layer it
+/// was built with.
+#[test]
+fn a_config_without_colour_depth_has_one_colour_layer() {
+    let mut value = serde_json::to_value(MlpConfig {
+        colour_depth: 2,
+        ..MlpConfig::small(9, 6)
+    })
+    .unwrap();
+    value
+        .as_object_mut()
+        .unwrap()
+        .remove("colour_depth")
+        .unwrap();
+    let old: MlpConfig = serde_json::from_value(value).unwrap();
+    assert_eq!(old, MlpConfig::small(9, 6));
+    assert_eq!(old.colour_depth, 1);
 }
 
 #[test]
@@ -278,6 +309,7 @@ proptest::proptest! {
         depth in 1usize..6,
         skips in proptest::collection::vec(0usize..6, 0..3),
         colour_width in 1usize..20,
+        colour_depth in 1usize..4,
     ) {
         let skips: Vec<usize> = skips.into_iter().filter(|&s| s < depth).collect();
         let config = MlpConfig {
@@ -287,6 +319,7 @@ proptest::proptest! {
             depth,
             skips,
             colour_width,
+            colour_depth,
             ..MlpConfig::small(position_dim, direction_dim)
         };
         let built = Mlp::<f32>::zeros(config.clone()).unwrap().num_params();

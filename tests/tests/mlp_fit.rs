@@ -26,6 +26,7 @@ fn config(position_dim: usize, width: usize, depth: usize) -> MlpConfig {
         depth,
         skips: vec![],
         colour_width: 0,
+        colour_depth: 1,
         rgb_activation: Activation::Sigmoid,
         density_activation: Activation::Identity,
         init: Init::GlorotUniform,
