@@ -189,24 +189,23 @@ impl<T: Scalar> Mlp<T> {
         }
         let trunk = config.trunk_output_dim();
         let heads = if config.uses_directions() {
+            // In parameter order: alpha, bottleneck, the colour layers, rgb.
+            let alpha = push("alpha".into(), trunk, 1);
+            let bottleneck = push("bottleneck".into(), trunk, config.width);
+            let colour = push(
+                "viewdirs".into(),
+                config.width + config.direction_dim,
+                config.colour_width,
+            );
+            for k in 1..config.colour_depth {
+                let w = config.colour_width;
+                push(format!("colour{k}"), w, w);
+            }
             Heads::Split {
-                alpha: push("alpha".into(), trunk, 1),
-                bottleneck: push("bottleneck".into(), trunk, config.width),
-                colour: push(
-                    "viewdirs".into(),
-                    config.width + config.direction_dim,
-                    config.colour_width,
-                ),
-                rgb: {
-                    for k in 1..config.colour_depth {
-                        push(
-                            format!("colour{k}"),
-                            config.colour_width,
-                            config.colour_width,
-                        );
-                    }
-                    push("rgb".into(), config.colour_width, 3)
-                },
+                alpha,
+                bottleneck,
+                colour,
+                rgb: push("rgb".into(), config.colour_width, 3),
             }
         } else {
             Heads::Joint {

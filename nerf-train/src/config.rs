@@ -104,7 +104,9 @@ pub struct NetworkSettings {
     pub skips: Vec<usize>,
     /// Width of the colour branch's hidden layers.
     pub colour_width: usize,
-    /// Number of the colour branch's hidden layers (settings from before it: one).
+    /// Number of the colour branch's hidden layers; 0: by the scene's kind
+    /// ([`crate::colour_layers`]: two for an object, one for photos). Settings from before
+    /// it: one.
     #[serde(default = "one_colour_layer")]
     pub colour_depth: usize,
     /// Whether colour depends on the view direction.
@@ -435,7 +437,7 @@ pub const FIELDS: &[Field] = &[
     f(
         "network.colour_depth",
         "colour_depth",
-        "Number of the colour branch's hidden layers (view-direction networks; the original: 1, instant-ngp: 2).",
+        "Number of the colour branch's hidden layers (view-direction networks; the original: 1, instant-ngp: 2). 0: by the scene's kind, two for an object (lego 200x200 at equal steps: +0.35 dB; 800x800 in 30 minutes: 31.15 dB against 30.25) and one for photos (lab360 at 1,000 steps: -0.34 dB with two, and a second seed diverged).",
     ),
     f(
         "network.view_directions",
@@ -932,12 +934,12 @@ impl TrainConfig {
         // lego 200x200 at 2,000 steps took 128 s against 167 s (29.25 dB against 28.98 on 25
         // views), and 800x800 made 15,398 steps in 30 minutes against 10,086 (session 22).
         c.occupancy.min_alpha = 1e-4;
-        // instant-ngp's colour network has two hidden layers. lego 200x200 at 2,000 steps
-        // (two seeds, both depths at once, one thread each): 29.34 and 29.31 dB on 25 views
-        // against 28.95 and 28.97, for 8-11% more time per step; 800x800 in 30 minutes 31.15
-        // dB / 0.962 against session 22's 30.25 / 0.960, the glossy views r_9-r_12 up by
-        // 2.4-2.8 dB (session 23).
-        c.network.colour_depth = 2;
+        // By the scene: instant-ngp's two colour layers for an object (lego 200x200 at 2,000
+        // steps, two seeds, both depths at once, one thread each: 29.34 and 29.31 dB on 25
+        // views against 28.95 and 28.97, for 8-11% more time per step; 800x800 in 30 minutes
+        // 31.15 dB / 0.962 against session 22's 30.25 / 0.960, the glossy views r_9-r_12 up
+        // by 2.4-2.8 dB), one for photos (`colour_layers`; session 23).
+        c.network.colour_depth = 0;
         c.schedule.eval_every = 100;
         c.schedule.centre_crop_steps = 0;
         c.schedule.restart_check_step = 0;
@@ -1089,7 +1091,6 @@ impl TrainConfig {
         let positive = [
             ("width", self.network.width),
             ("depth", self.network.depth),
-            ("colour_depth", self.network.colour_depth),
             ("coarse_samples", self.sampling.coarse_samples),
             ("rays_per_step", self.optimizer.rays_per_step),
             ("chunk_rays", self.compute.chunk_rays),

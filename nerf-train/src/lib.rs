@@ -63,6 +63,6 @@ pub use run::{
 pub use state::{LOG_HEADER, LogRow, LossWatch, TrainState, read_log};
 pub use trainer::{
     Budget, CheckpointEvent, Observer, Progress, Restart, RunSummary, StepReport, Trainer,
-    model_config_for, network_shape,
+    colour_layers, model_config_for, network_shape,
 };
 pub use video::{Motion, PathRequest, VideoPath, video_path};

@@ -456,14 +456,27 @@ fn foreground_box(
     )?)
 }
 
-/// The networks' shape of a configuration.
-pub fn network_shape(c: &TrainConfig) -> NetworkShape {
+/// The colour branch's layers for `scene`: the configuration's, or with `colour_depth = 0`
+/// two for an object and one for photos. Measured at equal steps, both at once, one thread
+/// each (session 23): lego 200x200 +0.34 and +0.39 dB on 25 views over two seeds; lab360
+/// (1,000 steps, `--downscale 2`) 26.82 dB against 27.16 on 6 views, and its second seed
+/// diverged at step 35 with two layers; the clubroom 20.66 against 20.63.
+pub fn colour_layers(c: &TrainConfig, scene: SceneKind) -> usize {
+    match (c.network.colour_depth, scene) {
+        (0, SceneKind::Object) => 2,
+        (0, _) => 1,
+        (d, _) => d,
+    }
+}
+
+/// The networks' shape of a configuration for a scene of the kind given.
+pub fn network_shape(c: &TrainConfig, scene: SceneKind) -> NetworkShape {
     NetworkShape {
         width: c.network.width,
         depth: c.network.depth,
         skips: c.network.skips.clone(),
         colour_width: c.network.colour_width,
-        colour_depth: c.network.colour_depth,
+        colour_depth: colour_layers(c, scene),
         view_directions: c.network.view_directions,
         fine: c.sampling.fine_samples > 0 && !c.occupancy.enabled,
     }
@@ -692,7 +705,8 @@ impl Trainer {
         } else {
             rayon::current_num_threads()
         };
-        let model = Model::init(model_config, &network_shape(&config), config.schedule.seed)?;
+        let shape = network_shape(&config, model_config.scene);
+        let model = Model::init(model_config, &shape, config.schedule.seed)?;
         let depth_pixels = depth_pixels_for(&config, &model, &data, &split.train, &source)?;
         let optimizers = fresh_optimizers(&config, &model)?;
         let workspace = workspace_for(&model, lanes);
@@ -804,6 +818,20 @@ impl Trainer {
             ),
             None => String::new(),
         };
+        let colour = match (
+            self.state.config.network.colour_depth,
+            self.model.coarse().config().colour_depth,
+        ) {
+            (0, 1) => format!(
+                ", one colour layer ({} scenes)",
+                self.model.config().scene.name()
+            ),
+            (0, d) => format!(
+                ", {d} colour layers ({} scenes)",
+                self.model.config().scene.name()
+            ),
+            _ => String::new(),
+        };
         let poses = if self.model.pose_corrections().is_empty() {
             ""
         } else {
@@ -819,7 +847,7 @@ impl Trainer {
             ),
         };
         format!(
-            "{} training and {} held-out views of {w}x{h}, near {near} far {far}{scale}, {} lanes{codes}{poses}{depth}",
+            "{} training and {} held-out views of {w}x{h}, near {near} far {far}{scale}, {} lanes{codes}{colour}{poses}{depth}",
             self.split.train.len(),
             self.split.test.len(),
             self.state.lanes,
@@ -1416,7 +1444,7 @@ impl Trainer {
         let seed = self.state.seed();
         self.model = Model::init(
             self.model.config().clone(),
-            &network_shape(&self.state.config),
+            &network_shape(&self.state.config, self.model.config().scene),
             seed,
         )?;
         self.optimizers = fresh_optimizers(&self.state.config, &self.model)?;
@@ -1555,6 +1583,27 @@ impl Trainer {
 mod tests {
     use super::*;
     use nerf_pose::{Intrinsics, pose_spherical};
+
+    /// `fast`'s colour branch follows the scene (two layers for an object, one for photos);
+    /// a depth that is set is kept whatever the scene.
+    #[test]
+    fn the_colour_layers_follow_the_scene_unless_set() {
+        let fast = TrainConfig::fast();
+        assert_eq!(fast.network.colour_depth, 0);
+        let kinds = [
+            (SceneKind::Object, 2),
+            (SceneKind::Unbounded, 1),
+            (SceneKind::Forward, 1),
+            (SceneKind::Walk, 1),
+        ];
+        for (kind, layers) in kinds {
+            assert_eq!(colour_layers(&fast, kind), layers, "{kind:?}");
+            assert_eq!(network_shape(&fast, kind).colour_depth, layers, "{kind:?}");
+            let set = fast.clone().set("colour_depth=3").unwrap();
+            assert_eq!(colour_layers(&set, kind), 3, "{kind:?}");
+        }
+        assert_eq!(colour_layers(&TrainConfig::tiny(), SceneKind::Object), 1);
+    }
 
     /// Depth supervision on the statue: nearly every sparse point a training image sees
     /// becomes a depth pixel, each within a pixel and a half of the COLMAP feature that
@@ -1763,7 +1812,7 @@ mod tests {
         );
         // The model builds its marcher from it: the average camera's axis maps to the centre
         // line of the cube, its near plane to the front.
-        let model = Model::init(c.clone(), &network_shape(&ndc), 0).unwrap();
+        let model = Model::init(c.clone(), &network_shape(&ndc, c.scene), 0).unwrap();
         let m = model.marcher().unwrap().contraction().unwrap();
         assert!(m.is_perspective());
         let q = m.contract([p.origin[0], p.origin[1], -p.near]);
