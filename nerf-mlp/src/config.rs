@@ -21,8 +21,8 @@ pub enum Init {
 /// original does after layer 4. With view directions (`direction_dim > 0`) the trunk feeds a
 /// density head (`width -> 1`) and a colour branch: a linear bottleneck (`width -> width`),
 /// concatenated with the encoded direction (`[bottleneck, direction]`), `colour_depth` ReLU
-/// layers of `colour_width` (the original: one; instant-ngp's: two), then `rgb` (`-> 3`). Without view directions one layer maps the trunk to
-/// `[r, g, b, density]`.
+/// layers of `colour_width` (the original: one; instant-ngp's: two), then `rgb` (`-> 3`).
+/// Without view directions one layer maps the trunk to `[r, g, b, density]`.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct MlpConfig {
     /// Columns of the encoded position input.
@@ -35,7 +35,7 @@ pub struct MlpConfig {
     pub depth: usize,
     /// Trunk layers after which the position is concatenated in front of the features.
     pub skips: Vec<usize>,
-    /// Width of the colour branch's hidden layer (the original: `width / 2`).
+    /// Width of the colour branch's hidden layers (the original: `width / 2`).
     pub colour_width: usize,
     /// Number of ReLU layers in the colour branch (at least 1 with view directions; files
     /// written before it existed have one).

@@ -905,11 +905,11 @@ impl TrainConfig {
 
     /// What the scene requires, on a CPU: instant-ngp's hash grid (16 levels x 2 features,
     /// 2^17 entries, resolutions 16 to 512) over a box from the cameras, a one-layer 64-wide
-    /// density network and a colour branch of two layers of 64 on degree-4 spherical
-    /// harmonics, rays marched through a 64^3 occupancy grid at a step of one pixel's
-    /// footprint (measured: at lego 200x200, 1/128 of the box diagonal, 3.5 pixels, held out
-    /// 27.0 dB in 10 minutes; the footprint, 29.9 dB), no fine network, 2048 rays per step at
-    /// a learning rate of 1e-2 (instant-ngp's).
+    /// density network and a colour branch of 64-wide layers (two for an object, one for
+    /// photos) on degree-4 spherical harmonics, rays marched through a 64^3 occupancy grid at
+    /// a step of one pixel's footprint (measured: at lego 200x200, 1/128 of the box
+    /// diagonal, 3.5 pixels, held out 27.0 dB in 10 minutes; the footprint, 29.9 dB), no fine
+    /// network, 2048 rays per step at a learning rate of 1e-2 (instant-ngp's).
     pub fn fast() -> Self {
         let mut c = Self::tiny();
         c.preset = Preset::Fast;
