@@ -26,6 +26,11 @@ fn config() -> TrainConfig {
         // bound below.
         .set("random_background=off")
         .unwrap()
+        // Photos get one colour layer; this object would get two, and with them (300 steps)
+        // the turned camera stayed 1.03 degrees off: a deeper view-dependent branch explains
+        // part of a pose error as colour that changes with the view.
+        .set("colour_depth=1")
+        .unwrap()
 }
 
 fn steps(n: u64) -> Budget {
