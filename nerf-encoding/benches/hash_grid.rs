@@ -1,8 +1,8 @@
 //! The hash grid's encode and parameter backward on samples laid out as a training chunk
 //! sees them (rays in random directions through the box, samples in order along each), for
 //! the `fast` preset's grid (16 levels x 2 features, 2^17 entries, resolutions 16 to 512),
-//! today's level-major passes (SIMD where the CPU has AVX-512, and the portable ones) next
-//! to the point-major ones they replaced, in one run.
+//! today's level-major passes (SIMD where the CPU has AVX-512 or AVX2, and the portable
+//! ones) next to the point-major ones they replaced, in one run.
 //! Throughput is in samples.
 //!
 //! Run: `cargo bench -p nerf-encoding --bench hash_grid`.

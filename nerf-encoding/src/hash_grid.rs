@@ -77,7 +77,7 @@ pub struct HashGrid<T> {
     levels: Vec<Level>,
     params: Vec<T>,
     /// Whether the level passes take the SIMD kernels (`f32`, two features, a CPU with
-    /// AVX-512); [`HashGrid::set_simd`] turns them off, for tests and benchmarks.
+    /// AVX-512 or AVX2); [`HashGrid::set_simd`] turns them off, for tests and benchmarks.
     simd: bool,
 }
 
