@@ -10,7 +10,8 @@ use anyhow::{Context, Result};
 use indicatif::ProgressBar;
 use nerf_model::checkpoint_path;
 use nerf_train::{
-    Budget, CheckpointEvent, LogRow, Observer, ObserverError, Preset, Progress, Restart, Trainer,
+    Budget, CheckpointEvent, LogRow, Observer, ObserverError, Preset, Progress, Restart,
+    RestartCause, Trainer,
 };
 
 #[derive(Debug, clap::Args)]
@@ -168,10 +169,16 @@ impl Observer for Cli {
 
     fn on_restart(&mut self, r: &Restart) -> Result<(), ObserverError> {
         self.bar.suspend(|| {
-            eprintln!(
-                "held-out PSNR {:.2} dB < {} dB after {} steps: restarting from seed {}",
-                r.psnr, r.min_psnr, r.step, r.next_seed
-            );
+            match &r.cause {
+                RestartCause::LowPsnr { psnr, min_psnr } => eprintln!(
+                    "held-out PSNR {psnr:.2} dB < {min_psnr} dB after {} steps: restarting from seed {}",
+                    r.step, r.next_seed
+                ),
+                RestartCause::Diverged { cause } => eprintln!(
+                    "training diverged at step {}: {cause}; no checkpoint of this start had been written: restarting from seed {}",
+                    r.step, r.next_seed
+                ),
+            }
         });
         Ok(())
     }

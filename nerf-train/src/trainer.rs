@@ -77,17 +77,33 @@ impl std::fmt::Display for Progress {
     }
 }
 
-/// A restart: held-out PSNR below the configured floor at the check step.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// A restart from fresh networks and the next seed.
+#[derive(Debug, Clone, PartialEq)]
 pub struct Restart {
-    /// The check step.
+    /// The step (of the restart that ends) where it was decided.
     pub step: u64,
-    /// The held-out PSNR seen.
-    pub psnr: f64,
-    /// The floor it missed.
-    pub min_psnr: f64,
+    /// Why.
+    pub cause: RestartCause,
     /// The seed the fresh initialisation uses.
     pub next_seed: u64,
+}
+
+/// Why a run started again.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RestartCause {
+    /// Held-out PSNR below the configured floor at the check step.
+    LowPsnr {
+        /// The held-out PSNR seen.
+        psnr: f64,
+        /// The floor it missed.
+        min_psnr: f64,
+    },
+    /// The run diverged before its first checkpoint (a later divergence stops it with
+    /// [`TrainError::Diverged`]).
+    Diverged {
+        /// What was seen: the loss watch's finding, a non-finite value.
+        cause: String,
+    },
 }
 
 /// A checkpoint written, or deferred while the loss is rising.
@@ -1435,6 +1451,16 @@ impl Trainer {
         Ok(())
     }
 
+    /// Whether a divergence now starts the run again from the next seed rather than
+    /// stopping it: while restarts are left (`max_restarts`) and before this restart has a
+    /// checkpoint (one written, or the one a resumed run came from), so that nothing trained
+    /// is thrown away. An early blow-up depends on the initialisation (lab360 with two
+    /// colour layers diverged at step 35 with seed 1 and trained with seeds 0 and 2).
+    fn may_restart_after_divergence(&self) -> bool {
+        let checkpointed = matches!(self.saved, Some((r, _)) if r == self.state.restarts);
+        !checkpointed && self.state.restarts < self.state.config.schedule.max_restarts
+    }
+
     /// Fresh networks from the next seed.
     fn restart(&mut self) -> Result<(), TrainError> {
         self.state.restarts += 1;
@@ -1490,7 +1516,24 @@ impl Trainer {
                 interrupted = true;
                 break;
             }
-            let report = self.step()?;
+            let report = match self.step() {
+                Ok(report) => report,
+                Err(TrainError::Diverged { step, cause, .. })
+                    if self.may_restart_after_divergence() =>
+                {
+                    obs(observer.on_restart(&Restart {
+                        step,
+                        cause: RestartCause::Diverged { cause },
+                        next_seed: self.state.seed() + 1,
+                    }))?;
+                    self.restart()?;
+                    window.clear();
+                    last_heldout = None;
+                    evaluated = None;
+                    continue;
+                }
+                Err(e) => return Err(e),
+            };
             window.push(report.seconds);
             if window.len() > RATE_WINDOW {
                 window.remove(0);
@@ -1543,8 +1586,10 @@ impl Trainer {
                 {
                     obs(observer.on_restart(&Restart {
                         step,
-                        psnr: p,
-                        min_psnr: s.restart_min_psnr,
+                        cause: RestartCause::LowPsnr {
+                            psnr: p,
+                            min_psnr: s.restart_min_psnr,
+                        },
                         next_seed: self.state.seed() + 1,
                     }))?;
                     self.restart()?;
