@@ -175,7 +175,7 @@ impl Observer for Cli {
                     r.step, r.next_seed
                 ),
                 RestartCause::Diverged { cause } => eprintln!(
-                    "training diverged at step {}: {cause}; no checkpoint of this start had been written: restarting from seed {}",
+                    "diverged at step {} before this start's first checkpoint ({cause}): restarting from seed {}",
                     r.step, r.next_seed
                 ),
             }

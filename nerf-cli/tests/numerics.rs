@@ -190,6 +190,7 @@ fn a_learning_rate_100x_too_high_is_caught_with_the_step_and_the_last_good_check
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(!out.status.success(), "{preset}: {err}");
         assert!(!err.contains("panicked"), "{err}");
+        // The final error (a divergence before the first checkpoint restarts first).
         let at: u64 = err
             .split("training diverged at step ")
             .nth(1)
@@ -205,6 +206,9 @@ fn a_learning_rate_100x_too_high_is_caught_with_the_step_and_the_last_good_check
         if !run.join("checkpoint.npz").is_file() {
             assert!(err.contains("no checkpoint had been written yet"), "{err}");
             assert!(at <= 12, "{preset}: no checkpoint, caught at {at}");
+            // Each start before the last was restarted from the next seed (max_restarts 5).
+            assert_eq!(err.matches("restarting from seed").count(), 5, "{err}");
+            assert!(err.contains("(restart 5)"), "{err}");
             continue;
         }
         assert!(err.contains("last good checkpoint"), "{preset}: {err}");

@@ -495,7 +495,11 @@ mod tests {
                 assert_eq!(bits(&got), bits(&want), "{isa:?} encode, {level:?}");
                 let mut table = vec![0.25f32; level.size * 2];
                 scatter_level_f2_with(Some(isa), l, &level, &units, &g, width, &mut table);
-                assert_eq!(bits(&table), bits(&want_table), "{isa:?} scatter, {level:?}");
+                assert_eq!(
+                    bits(&table),
+                    bits(&want_table),
+                    "{isa:?} scatter, {level:?}"
+                );
             }
         }
     }
