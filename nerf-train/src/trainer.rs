@@ -1478,13 +1478,16 @@ impl Trainer {
     }
 
     /// Trains until `budget` is spent or the observer asks to stop: log rows, held-out
-    /// evaluations every `eval_every` steps, the restart check, checkpoints every
-    /// `checkpoint_every` steps (deferred while the loss is rising) and at the end; then the
-    /// final held-out PSNR.
+    /// evaluations every `eval_every` steps, the restart check, a restart from the next seed
+    /// when a step diverges before this start's first checkpoint (up to `max_restarts`;
+    /// [`Trainer::step`] alone never restarts), checkpoints every `checkpoint_every` steps
+    /// (deferred while the loss is rising) and at the end; then the final held-out PSNR. A
+    /// seconds budget counts across restarts, a steps budget starts again with each.
     ///
     /// # Errors
     /// [`TrainError::Config`] for a budget with neither steps nor seconds, the step's
-    /// errors (the last good checkpoint is kept), and the observer's.
+    /// errors (a divergence once no restart is left or after a checkpoint: the last good
+    /// checkpoint is kept), and the observer's.
     pub fn run(
         &mut self,
         budget: Budget,
