@@ -507,16 +507,32 @@ fn encode_level<T: Float>(
     let mut w = [[T::zero(); BLOCK]; 8];
     for (block, rows) in units.chunks(BLOCK).zip(out.chunks_mut(BLOCK * width)) {
         block_corners(level, block, &mut idx, &mut w);
-        for (j, row) in rows.chunks_exact_mut(width).enumerate() {
-            let mut acc = [T::zero(); MAX_FEATURES];
-            for k in 0..8 {
-                let at = idx[k][j] as usize * f;
-                for (a, &p) in acc[..f].iter_mut().zip(&params[at..at + f]) {
-                    *a = *a + w[k][j] * p;
-                }
+        gather_block(f, l, &idx, &w, params, rows, width);
+    }
+}
+
+/// Writes one block's level-`l` features (`f` values of each of `rows`, `width` each) from
+/// `params` through the points' corners `idx[k][j]` and weights `w[k][j]`, summed corner by
+/// corner: the one interpolation of the portable and the AVX2 passes.
+#[inline(always)]
+fn gather_block<T: Float, const B: usize>(
+    f: usize,
+    l: usize,
+    idx: &[[u32; B]; 8],
+    w: &[[T; B]; 8],
+    params: &[T],
+    rows: &mut [T],
+    width: usize,
+) {
+    for (j, row) in rows.chunks_exact_mut(width).enumerate() {
+        let mut acc = [T::zero(); MAX_FEATURES];
+        for k in 0..8 {
+            let at = idx[k][j] as usize * f;
+            for (a, &p) in acc[..f].iter_mut().zip(&params[at..at + f]) {
+                *a = *a + w[k][j] * p;
             }
-            row[l * f..(l + 1) * f].copy_from_slice(&acc[..f]);
         }
+        row[l * f..(l + 1) * f].copy_from_slice(&acc[..f]);
     }
 }
 

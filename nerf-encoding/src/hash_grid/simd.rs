@@ -360,16 +360,7 @@ mod x86 {
         for (block, rows) in units.chunks_exact(8).zip(out.chunks_exact_mut(8 * width)) {
             let (vi, vw) = corners8_avx2(level, block);
             store8(vi, vw, &mut idx, &mut w);
-            for (j, row) in rows.chunks_exact_mut(width).enumerate() {
-                let mut acc = [0.0f32; 2];
-                for k in 0..8 {
-                    let at = idx[k][j] as usize * 2;
-                    let e = &params[at..at + 2];
-                    acc[0] += w[k][j] * e[0];
-                    acc[1] += w[k][j] * e[1];
-                }
-                row[2 * l..2 * l + 2].copy_from_slice(&acc);
-            }
+            super::super::gather_block(2, l, &idx, &w, params, rows, width);
         }
     }
 
