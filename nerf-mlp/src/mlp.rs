@@ -414,6 +414,12 @@ impl<T: Scalar> Mlp<T> {
         self.run(position, direction, cache, true)
     }
 
+    /// Whether the density comes from its own head before the colour branch, so that
+    /// [`Mlp::forward_density`] gives it without the colour.
+    pub fn has_separate_density(&self) -> bool {
+        matches!(self.heads, Heads::Split { .. })
+    }
+
     /// Inference in two parts, for callers that need colour only where it will be seen: the
     /// density of every sample and the trunk's features, which [`Mlp::forward_colour`] turns
     /// into colour for any subset of the rows. `None` for a network whose one output layer

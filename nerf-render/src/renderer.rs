@@ -1,7 +1,7 @@
 //! Rendering batches of rays through a coarse and an optional fine network, in parallel over
 //! chunks of rays (rayon), each chunk one batched network call per pass.
 
-use ndarray::{Array2, ArrayView2};
+use ndarray::{Array2, ArrayView2, ArrayViewMut2, s};
 use nerf_encoding::Encoding;
 use nerf_mlp::{ForwardCache, Mlp, reshape_buffer};
 use rand_chacha::ChaCha8Rng;
@@ -179,7 +179,7 @@ pub struct RenderConfig {
 /// Inference stops marching a ray once this little light is left.
 pub const EARLY_STOP_TRANSMITTANCE: f32 = 1e-4;
 /// Samples per ray evaluated per round of early-terminated marching.
-const MARCH_ROUND: usize = 16;
+pub(crate) const MARCH_ROUND: usize = 16;
 
 /// At inference a sample whose weight in its pixel (its round's weight times the ray's
 /// transmittance before the round) is below this gets no colour: the colour branch, most of
@@ -256,47 +256,68 @@ impl SampleRows {
         t: &[Vec<f32>],
         config: &RenderConfig,
     ) -> Result<(), RenderError> {
-        let total: usize = t.iter().map(Vec::len).sum();
-        let points = reshape_buffer(&mut self.points, (total, 3));
-        let dirs = reshape_buffer(&mut self.dirs, (total, 3));
-        fill_samples(rays, t, points, dirs, config);
-        let encoded = reshape_buffer(
-            &mut self.encoded,
-            (total, field.position_encoding.output_dim()),
-        );
-        if total > 0 {
-            field
-                .position_encoding
-                .encode_into(&self.points.view(), &mut encoded.view_mut())?;
+        self.clear(field);
+        self.append(field, rays, t, config).map(|_| ())
+    }
+
+    /// No rows, as wide as `field` encodes.
+    pub(crate) fn clear(&mut self, field: &Field<'_>) {
+        reshape_buffer(&mut self.points, (0, 3));
+        reshape_buffer(&mut self.dirs, (0, 3));
+        reshape_buffer(&mut self.encoded, (0, field.position_encoding.output_dim()));
+    }
+
+    /// Appends the rows of the samples at depths `t[r]` along `rays[r]`, encoded by `field`
+    /// (the rows before stay as they are), and returns the first new row.
+    pub(crate) fn append(
+        &mut self,
+        field: &Field<'_>,
+        rays: &[Ray],
+        t: &[Vec<f32>],
+        config: &RenderConfig,
+    ) -> Result<usize, RenderError> {
+        let width = field.position_encoding.output_dim();
+        if self.encoded.ncols() != width {
+            self.clear(field);
         }
-        Ok(())
+        let first = self.len();
+        let total = first + t.iter().map(Vec::len).sum::<usize>();
+        reshape_buffer(&mut self.points, (total, 3));
+        reshape_buffer(&mut self.dirs, (total, 3));
+        reshape_buffer(&mut self.encoded, (total, width));
+        fill_samples(
+            rays,
+            t,
+            &mut self.points.slice_mut(s![first.., ..]),
+            &mut self.dirs.slice_mut(s![first.., ..]),
+            config,
+        );
+        if total > first {
+            field.position_encoding.encode_into(
+                &self.points.slice(s![first.., ..]),
+                &mut self.encoded.slice_mut(s![first.., ..]),
+            )?;
+        }
+        Ok(first)
+    }
+
+    /// These rows become `from`'s rows `rows`, in that order.
+    pub(crate) fn gather(&mut self, from: &SampleRows, rows: &[usize]) {
+        for (out, from) in [
+            (&mut self.points, &from.points),
+            (&mut self.dirs, &from.dirs),
+            (&mut self.encoded, &from.encoded),
+        ] {
+            let out = reshape_buffer(out, (rows.len(), from.ncols()));
+            for (mut to, &r) in out.rows_mut().into_iter().zip(rows) {
+                to.assign(&from.row(r));
+            }
+        }
     }
 
     /// The number of rows.
     pub(crate) fn len(&self) -> usize {
         self.points.nrows()
-    }
-
-    /// Keeps, of each ray's `(rows, keep)` in order, the first `keep` of its `rows` rows,
-    /// moving them up in place (nothing is recomputed or reallocated).
-    /// Keeps the rows `rows` (increasing) in their order and drops the others.
-    pub(crate) fn keep_rows(&mut self, rows: &[usize]) {
-        for a in [&mut self.points, &mut self.dirs, &mut self.encoded] {
-            if !a.is_standard_layout() {
-                // Not one of ours (they are filled row-major); row-major first.
-                *a = a.as_standard_layout().into_owned();
-            }
-            let width = a.ncols();
-            let Some(v) = a.as_slice_mut() else {
-                continue;
-            };
-            for (to, &from) in rows.iter().enumerate() {
-                if from != to {
-                    v.copy_within(from * width..(from + 1) * width, to * width);
-                }
-            }
-            reshape_buffer(a, (rows.len(), width));
-        }
     }
 }
 
@@ -305,8 +326,8 @@ impl SampleRows {
 fn fill_samples(
     rays: &[Ray],
     t: &[Vec<f32>],
-    points: &mut Array2<f32>,
-    dirs: &mut Array2<f32>,
+    points: &mut ArrayViewMut2<'_, f32>,
+    dirs: &mut ArrayViewMut2<'_, f32>,
     config: &RenderConfig,
 ) {
     let contraction = config.march.as_ref().and_then(|m| m.contraction().copied());
@@ -878,14 +899,14 @@ mod tests {
         );
     }
 
-    /// Keeping some rows: the rows kept are those asked for, in order, whether the buffers
-    /// are contiguous (moved in place) or not.
+    /// Gathering rows: the rows are those asked for, in order, whether the source is
+    /// row-major or not.
     #[test]
     #[allow(clippy::unwrap_used)]
-    fn keeping_rows_keeps_those_rows_in_order() {
-        // Seven rows; keep a prefix of the first ray's, the last ray's from inside, and the
-        // last row. Row r's values are r, r + 0.5, ...
-        let expected: Vec<usize> = vec![0, 1, 4, 6];
+    fn gathering_rows_takes_those_rows_in_that_order() {
+        // Seven rows; take rows out of order, one twice, the last one. Row r's values are
+        // r, r + 0.5, ...
+        let expected: Vec<usize> = vec![4, 0, 1, 6, 1];
         let filled = |width: usize, fortran: bool| {
             let shape = (7, width);
             let f = |(r, c): (usize, usize)| r as f32 + 0.5 * c as f32;
@@ -896,12 +917,18 @@ mod tests {
             }
         };
         for fortran in [false, true] {
-            let mut rows = SampleRows {
+            let from = SampleRows {
                 points: filled(3, fortran),
                 dirs: filled(3, fortran),
                 encoded: filled(5, fortran),
             };
-            rows.keep_rows(&expected);
+            // Into buffers of another shape, which the gather reshapes.
+            let mut rows = SampleRows {
+                points: filled(3, false),
+                dirs: Array2::zeros((2, 3)),
+                encoded: Array2::zeros((0, 0)),
+            };
+            rows.gather(&from, &expected);
             assert_eq!(rows.len(), expected.len());
             for a in [&rows.points, &rows.dirs, &rows.encoded] {
                 for (i, &r) in expected.iter().enumerate() {

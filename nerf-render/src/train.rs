@@ -11,7 +11,7 @@
 //! gradient and the lanes are summed in order. Ray `i` draws its samples from
 //! `ray_rng(seed, i)`, so a step is a deterministic function of its inputs and the lane count.
 
-use ndarray::{Array1, Array2, ArrayView2};
+use ndarray::{Array1, Array2, ArrayView2, s};
 use nerf_mlp::ForwardCache;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -21,8 +21,9 @@ use crate::composite::{
     RaySamples, composite, composite_backward_weights, depth_loss, distortion_loss,
     samples_before_opaque,
 };
-use crate::renderer::{Field, RenderConfig, SampleRows, encode_directions, validate};
-use crate::sampling::{add_raw_noise, hierarchical, plan_samples, ray_rng};
+use crate::occupancy::{MarchState, Marcher};
+use crate::renderer::{Field, MARCH_ROUND, RenderConfig, SampleRows, encode_directions, validate};
+use crate::sampling::{PlannedSamples, add_raw_noise, hierarchical, plan_samples, ray_rng};
 use crate::{Ray, RenderError};
 
 /// A batch's target colours, with each pixel's alpha where the images have one.
@@ -477,86 +478,159 @@ struct Lane {
 #[derive(Debug, Default)]
 struct StopBuffers {
     density: ForwardCache<f32>,
+    /// The densities of the rows of a round.
     raw: Vec<f32>,
-    /// The sample rows kept, increasing.
+    /// Where the kept rows are gathered.
+    kept: SampleRows,
+    /// The kept rows, in ray order.
     rows: Vec<usize>,
 }
 
 impl StopBuffers {
-    /// Cuts each ray's marched samples `t[r]` and `steps[r]`, and their rows in `samples`
-    /// (filled for them), where its transmittance falls below
-    /// `config.train_stop_transmittance`, and drops those before with an opacity below
-    /// `config.train_min_alpha`, by the density of every sample (no colour, no gradient).
-    /// The kept rows keep their encodings, so the training pass encodes nothing again.
-    /// Nothing changes for a network whose density comes with its colour.
-    fn cut_opaque(
+    /// Marches `rays` (each drawing its jitter from its `rngs`) and keeps each ray's
+    /// samples up to where its transmittance falls below `config.train_stop_transmittance`,
+    /// less those before with an opacity below `config.train_min_alpha`, by the density of
+    /// every sample (no colour, no gradient). Returns the kept depths and steps of each ray,
+    /// with `samples` holding their rows, encoded (the training pass encodes nothing again).
+    ///
+    /// The rays are marched in rounds of [`MARCH_ROUND`] samples, and a ray that has turned
+    /// opaque is not marched on, so the samples behind a surface are neither marched nor
+    /// encoded. The samples and their densities are those of marching every ray to its end,
+    /// so the samples kept are the same too (except that a NaN density behind the point where
+    /// a ray turned opaque is not looked at; one before it keeps the whole ray, for the
+    /// training pass to report).
+    fn march_and_cut(
         &mut self,
         field: &Field<'_>,
+        marcher: &Marcher,
         rays: &[Ray],
-        t: &mut [Vec<f32>],
-        steps: &mut [Vec<f32>],
+        rngs: &mut [ChaCha8Rng],
         config: &RenderConfig,
         samples: &mut SampleRows,
-    ) -> Result<(), RenderError> {
-        if samples.len() == 0 {
-            return Ok(());
+    ) -> Result<PlannedSamples, RenderError> {
+        let n = rays.len();
+        let mut states: Vec<MarchState> = rays
+            .iter()
+            .zip(rngs.iter_mut())
+            .map(|(ray, rng)| {
+                marcher.start(ray, config.near, config.far, config.perturb.then_some(rng))
+            })
+            .collect();
+        let mut t = vec![Vec::new(); n];
+        let mut dts = vec![Vec::new(); n];
+        // Each ray's densities, and its rows in `samples` as (first, count) per round.
+        let mut raw = vec![Vec::new(); n];
+        let mut segments: Vec<Vec<(usize, usize)>> = vec![Vec::new(); n];
+        let stop = config.train_stop_transmittance;
+        samples.clear(field);
+        let mut alive: Vec<usize> = (0..n).collect();
+        while !alive.is_empty() {
+            let mut round_t = vec![Vec::new(); alive.len()];
+            let mut round_dts = vec![Vec::new(); alive.len()];
+            for ((&r, ts), ds) in alive.iter().zip(&mut round_t).zip(&mut round_dts) {
+                marcher.advance(&rays[r], &mut states[r], MARCH_ROUND, ts, ds);
+            }
+            let round_rays: Vec<Ray> = alive.iter().map(|&r| rays[r]).collect();
+            let mut row = samples.append(field, &round_rays, &round_t, config)?;
+            densities(field, samples, row, &mut self.density, &mut self.raw)?;
+            let mut at = 0;
+            let mut next = Vec::with_capacity(alive.len());
+            for ((&r, ts), ds) in alive.iter().zip(&round_t).zip(&round_dts) {
+                let len = ts.len();
+                if len == 0 {
+                    continue;
+                }
+                segments[r].push((row, len));
+                raw[r].extend_from_slice(&self.raw[at..at + len]);
+                t[r].extend_from_slice(ts);
+                dts[r].extend_from_slice(ds);
+                row += len;
+                at += len;
+                let opaque = stop > 0.0
+                    && samples_before_opaque(
+                        &raw[r],
+                        &dts[r],
+                        rays[r].direction_norm(),
+                        config.density_activation,
+                        stop,
+                    ) < raw[r].len();
+                if !opaque && !states[r].done() {
+                    next.push(r);
+                }
+            }
+            alive = next;
         }
-        let Some((density, _)) = field
-            .mlp
-            .forward_density_into(&samples.encoded.view(), &mut self.density)?
-        else {
-            return Ok(());
-        };
-        self.raw.clear();
-        self.raw.extend(density.iter());
-        self.rows.clear();
+
         // alpha < a  <=>  sigma dl < -ln(1 - a).
         let min_depth = -(1.0 - f64::from(config.train_min_alpha)).ln();
-        let mut offset = 0;
-        for ((ray, ts), dts) in rays.iter().zip(t.iter_mut()).zip(steps.iter_mut()) {
-            let n = ts.len();
-            let raw = &self.raw[offset..offset + n];
-            let keep = if config.train_stop_transmittance > 0.0 {
+        self.rows.clear();
+        for (r, ray) in rays.iter().enumerate() {
+            let (ts, ds, raw) = (&mut t[r], &mut dts[r], &raw[r]);
+            let keep = if stop > 0.0 {
                 samples_before_opaque(
                     raw,
-                    dts,
+                    ds,
                     ray.direction_norm(),
                     config.density_activation,
-                    config.train_stop_transmittance,
+                    stop,
                 )
             } else {
-                n
+                raw.len()
             };
-            let first = self.rows.len();
-            if min_depth > 0.0 {
-                let norm = f64::from(ray.direction_norm());
-                self.rows.extend((0..keep).filter(|&i| {
+            let norm = f64::from(ray.direction_norm());
+            let rows = segments[r]
+                .iter()
+                .flat_map(|&(first, len)| first..first + len);
+            let mut kept = 0;
+            for (i, row) in rows.take(keep).enumerate() {
+                if min_depth > 0.0 {
                     let depth = config.density_activation.apply(f64::from(raw[i]))
-                        * f64::from(dts[i]).max(0.0)
+                        * f64::from(ds[i]).max(0.0)
                         * norm;
                     // NaN is kept, for the training pass to report.
-                    depth.is_nan() || depth >= min_depth
-                }));
-                let kept = &self.rows[first..];
-                for (to, &from) in kept.iter().enumerate() {
-                    ts[to] = ts[from];
-                    dts[to] = dts[from];
+                    if !(depth.is_nan() || depth >= min_depth) {
+                        continue;
+                    }
                 }
-                ts.truncate(kept.len());
-                dts.truncate(kept.len());
-                self.rows[first..].iter_mut().for_each(|r| *r += offset);
-            } else {
-                self.rows.extend(offset..offset + keep);
-                ts.truncate(keep);
-                dts.truncate(keep);
+                self.rows.push(row);
+                ts[kept] = ts[i];
+                ds[kept] = ds[i];
+                kept += 1;
             }
-            offset += n;
+            ts.truncate(kept);
+            ds.truncate(kept);
         }
-        if self.rows.len() < offset {
-            samples.keep_rows(&self.rows);
-        }
-        Ok(())
+        self.kept.gather(samples, &self.rows);
+        std::mem::swap(samples, &mut self.kept);
+        Ok(PlannedSamples {
+            t,
+            steps: Some(dts),
+        })
     }
+}
+
+/// The density of each of `samples`' rows from `first` on into `out`.
+fn densities(
+    field: &Field<'_>,
+    samples: &SampleRows,
+    first: usize,
+    cache: &mut ForwardCache<f32>,
+    out: &mut Vec<f32>,
+) -> Result<(), RenderError> {
+    out.clear();
+    if samples.len() <= first {
+        return Ok(());
+    }
+    let Some((density, _)) = field
+        .mlp
+        .forward_density_into(&samples.encoded.slice(s![first.., ..]), cache)?
+    else {
+        return Err(RenderError::Invalid(
+            "a density-only pass needs a network whose density has its own head".into(),
+        ));
+    };
+    out.extend(density.iter());
+    Ok(())
 }
 
 /// A lane's sample positions and the gradients of the position encoding's outputs, rows in
@@ -726,22 +800,27 @@ fn lane_step(
         let mut rngs: Vec<ChaCha8Rng> = (0..rays.len())
             .map(|i| ray_rng(seed, (first + i) as u64))
             .collect();
-        let plan = plan_samples(config, rays, &mut rngs);
-        let (mut t_coarse, mut steps) = (plan.t, plan.steps);
-        lane.coarse.samples.fill(coarse, rays, &t_coarse, config)?;
-        if let Some(steps) = steps.as_mut()
-            && (config.train_stop_transmittance > 0.0 || config.train_min_alpha > 0.0)
-            && config.raw_noise_std == 0.0
-        {
-            lane.stop.cut_opaque(
+        let cut = config.march.as_deref().filter(|_| {
+            (config.train_stop_transmittance > 0.0 || config.train_min_alpha > 0.0)
+                && config.raw_noise_std == 0.0
+                && coarse.mlp.has_separate_density()
+        });
+        let plan = match cut {
+            Some(marcher) => lane.stop.march_and_cut(
                 coarse,
+                marcher,
                 rays,
-                &mut t_coarse,
-                steps,
+                &mut rngs,
                 config,
                 &mut lane.coarse.samples,
-            )?;
-        }
+            )?,
+            None => {
+                let plan = plan_samples(config, rays, &mut rngs);
+                lane.coarse.samples.fill(coarse, rays, &plan.t, config)?;
+                plan
+            }
+        };
+        let (t_coarse, steps) = (plan.t, plan.steps);
         lane.samples += t_coarse.iter().map(Vec::len).sum::<usize>();
         let (se, weights) = lane.coarse.run(
             coarse,
@@ -954,4 +1033,174 @@ pub fn loss(
         samples,
         depth_loss: 0.0,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::occupancy::{Aabb, OccupancyGrid};
+    use nerf_encoding::{Encoding, HashGrid, HashGridConfig, SphericalHarmonics};
+    use nerf_mlp::{Mlp, MlpConfig};
+    use rand::SeedableRng;
+
+    /// Marching in rounds and stopping each ray once it is opaque keeps exactly the samples,
+    /// steps and encoded rows of marching every ray to its end and cutting it afterwards
+    /// (the densities computed in one batch), and leaves every ray's generator where
+    /// marching it whole does. The rays turn opaque in the first round, in later ones, or
+    /// never.
+    #[test]
+    #[allow(clippy::unwrap_used)]
+    fn marching_in_rounds_keeps_the_samples_of_marching_whole_rays() {
+        let mut grid = HashGrid::<f32>::new(
+            HashGridConfig {
+                levels: 4,
+                features: 2,
+                log2_table_size: 10,
+                base_resolution: 4,
+                finest_resolution: 16,
+                aabb_min: [-1.5; 3],
+                aabb_max: [1.5; 3],
+            },
+            1,
+        )
+        .unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for p in grid.params_mut() {
+            *p = rng.random_range(-0.5..0.5);
+        }
+        let sh = SphericalHarmonics::new(4).unwrap();
+        let config = MlpConfig {
+            width: 16,
+            depth: 1,
+            colour_width: 16,
+            colour_depth: 1,
+            ..MlpConfig::small(8, 16)
+        };
+        let mut mlp = Mlp::<f32>::new(config, 2).unwrap();
+        let alpha = mlp.layers().iter().position(|l| l.name == "alpha").unwrap();
+        // Raw densities spread over tens of units: empty and opaque samples.
+        mlp.layer_params_mut(alpha).0.mapv_inplace(|w| w * 40.0);
+        let aabb = Aabb {
+            min: [-1.5; 3],
+            max: [1.5; 3],
+        };
+        let mut occupancy = OccupancyGrid::new(aabb, 8, 0.01).unwrap();
+        let dens: Vec<f32> = (0..512).map(|i| f32::from(i % 3 != 0)).collect();
+        occupancy.update(&dens, 0.9).unwrap();
+        let marcher = Marcher::new(occupancy, 0.03, 512).unwrap();
+        let rays: Vec<Ray> = (0..48)
+            .map(|_| {
+                let to: [f32; 3] = std::array::from_fn(|_| rng.random_range(-1.2..1.2));
+                let origin = [0.3, -4.0, 0.2];
+                Ray {
+                    origin,
+                    direction: std::array::from_fn(|k| (to[k] - origin[k]) * 0.25),
+                }
+            })
+            .collect();
+        let mut rounds_past_first = 0;
+        let mut cut_in_first = 0;
+        let mut dropped_empty = 0;
+        // Around -1 rays turn opaque after the first round, around 30 in it.
+        for (bias, stop, min_alpha) in [
+            (-1.0, 1e-4, 0.0),
+            (-1.0, 0.0, 1e-4),
+            (-1.0, 1e-3, 1e-3),
+            (30.0, 1e-4, 1e-4),
+        ] {
+            mlp.layer_params_mut(alpha).1.fill(bias);
+            let field = Field {
+                mlp: &mlp,
+                position_encoding: &grid,
+                direction_encoding: Some(&sh as &dyn Encoding<f32>),
+                appearance: None,
+            };
+            let config = RenderConfig {
+                near: 0.5,
+                far: 12.0,
+                perturb: true,
+                density_activation: crate::DensityActivation::Softplus,
+                train_stop_transmittance: stop,
+                train_min_alpha: min_alpha,
+                march: Some(std::sync::Arc::new(marcher.clone())),
+                ..RenderConfig::default()
+            };
+            let fresh =
+                || -> Vec<ChaCha8Rng> { (0..rays.len()).map(|i| ray_rng(7, i as u64)).collect() };
+
+            // Whole rays, then the cut.
+            let mut whole_rngs = fresh();
+            let plan = plan_samples(&config, &rays, &mut whole_rngs);
+            let steps = plan.steps.unwrap();
+            let mut whole = SampleRows::default();
+            whole.fill(&field, &rays, &plan.t, &config).unwrap();
+            let (density, _) = mlp.forward_density(&whole.encoded.view()).unwrap().unwrap();
+            let mut expected_rows = Vec::new();
+            let mut expected = Vec::new();
+            let mut first = 0;
+            for (r, ray) in rays.iter().enumerate() {
+                let n = plan.t[r].len();
+                let raw: Vec<f32> = density.iter().skip(first).take(n).copied().collect();
+                let keep = samples_before_opaque(
+                    &raw,
+                    &steps[r],
+                    ray.direction_norm(),
+                    config.density_activation,
+                    stop,
+                );
+                if keep > MARCH_ROUND && keep < n {
+                    rounds_past_first += 1;
+                }
+                if keep <= MARCH_ROUND && keep < n {
+                    cut_in_first += 1;
+                }
+                let mut kept = (Vec::new(), Vec::new());
+                for i in 0..keep {
+                    let opacity = 1.0
+                        - (-config.density_activation.apply(f64::from(raw[i]))
+                            * f64::from(steps[r][i])
+                            * f64::from(ray.direction_norm()))
+                        .exp();
+                    if opacity < f64::from(min_alpha) {
+                        dropped_empty += 1;
+                        continue;
+                    }
+                    kept.0.push(plan.t[r][i]);
+                    kept.1.push(steps[r][i]);
+                    expected_rows.push(first + i);
+                }
+                expected.push(kept);
+                first += n;
+            }
+
+            let mut rngs = fresh();
+            let mut samples = SampleRows::default();
+            let cut = StopBuffers::default()
+                .march_and_cut(&field, &marcher, &rays, &mut rngs, &config, &mut samples)
+                .unwrap();
+            let (t, dts) = (cut.t, cut.steps.unwrap());
+            for (r, (want_t, want_dts)) in expected.iter().enumerate() {
+                assert_eq!(&t[r], want_t, "stop {stop}, min alpha {min_alpha}: ray {r}");
+                assert_eq!(&dts[r], want_dts, "ray {r}'s steps");
+            }
+            assert_eq!(samples.len(), expected_rows.len());
+            for (row, &want) in expected_rows.iter().enumerate() {
+                for (a, b) in [
+                    (&samples.points, &whole.points),
+                    (&samples.dirs, &whole.dirs),
+                    (&samples.encoded, &whole.encoded),
+                ] {
+                    assert_eq!(a.row(row), b.row(want), "row {row}");
+                }
+            }
+            for (a, b) in rngs.iter_mut().zip(&mut whole_rngs) {
+                assert_eq!(a.random::<u64>(), b.random::<u64>());
+            }
+        }
+        assert!(
+            rounds_past_first > 0 && cut_in_first > 0 && dropped_empty > 0,
+            "rays cut past the first round {rounds_past_first}, in it {cut_in_first}; \
+             empty samples dropped {dropped_empty}"
+        );
+    }
 }
