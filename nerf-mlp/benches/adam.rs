@@ -1,4 +1,4 @@
-//! The optimizer's pass over a hash grid's table, the serial part of a `fast` step: 12.2M
+//! The optimizer's pass over a hash grid's table (in parallel chunks of 2^16 entries): 12.2M
 //! parameters (16 levels of up to 2^19 two-feature entries, lego 800x800's grid) with a
 //! gradient shaped as a late 800x800 step's was measured (`nerf train --resume` on session
 //! 19's run): 19% of the entries non-zero, in half of the 16-entry blocks. Three ways in one

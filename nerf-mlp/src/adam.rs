@@ -1,5 +1,6 @@
 //! Adam, as TensorFlow/Keras implement it, and the original NeRF's learning-rate decay.
 
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::{MlpError, Scalar};
@@ -188,52 +189,23 @@ impl<T: Scalar> Adam<T> {
             eps: cast(c.epsilon),
             lr_t: cast(lr_t),
         };
-        if !lazy {
-            for (((p, &g), m), v) in params
-                .iter_mut()
-                .zip(grads)
-                .zip(&mut self.m)
-                .zip(&mut self.v)
-            {
-                (*p, *m, *v) = k.update(*p, g, *m, *v);
-            }
-            return Ok(());
-        }
-        // Blocks: one whose gradients are all zero is skipped whole; in the others every
-        // entry is computed and those with a zero gradient keep their values, without a
-        // branch per entry (a hash grid's step touches scattered entries, and that branch
-        // mispredicted). The same arithmetic per entry, so the same bits, as a plain loop.
-        let mut blocks = params
-            .chunks_exact_mut(LAZY_BLOCK)
-            .zip(grads.chunks_exact(LAZY_BLOCK))
-            .zip(self.m.chunks_exact_mut(LAZY_BLOCK))
-            .zip(self.v.chunks_exact_mut(LAZY_BLOCK));
-        for (((p, g), m), v) in &mut blocks {
-            if g.iter().fold(true, |all, &g| all & (g == T::zero())) {
-                continue;
-            }
-            for i in 0..LAZY_BLOCK {
-                let (np, nm, nv) = k.update(p[i], g[i], m[i], v[i]);
-                let keep = g[i] == T::zero();
-                p[i] = T::keep_or(keep, p[i], np);
-                m[i] = T::keep_or(keep, m[i], nm);
-                v[i] = T::keep_or(keep, v[i], nv);
-            }
-        }
-        let done = n - n % LAZY_BLOCK;
-        for (((p, &g), m), v) in params[done..]
-            .iter_mut()
-            .zip(&grads[done..])
-            .zip(&mut self.m[done..])
-            .zip(&mut self.v[done..])
-        {
-            if g != T::zero() {
-                (*p, *m, *v) = k.update(*p, g, *m, *v);
-            }
+        // Every entry's update is its own, so the chunks give the bits of one pass.
+        if n >= 2 * PARALLEL_CHUNK {
+            params
+                .par_chunks_mut(PARALLEL_CHUNK)
+                .zip(grads.par_chunks(PARALLEL_CHUNK))
+                .zip(self.m.par_chunks_mut(PARALLEL_CHUNK))
+                .zip(self.v.par_chunks_mut(PARALLEL_CHUNK))
+                .for_each(|(((p, g), m), v)| k.update_all(p, g, m, v, lazy));
+        } else {
+            k.update_all(params, grads, &mut self.m, &mut self.v, lazy);
         }
         Ok(())
     }
 }
+
+/// Entries per parallel task of an update of a large table (a multiple of [`LAZY_BLOCK`]).
+const PARALLEL_CHUNK: usize = 1 << 16;
 
 /// Entries per block of a lazy update.
 const LAZY_BLOCK: usize = 16;
@@ -250,6 +222,50 @@ struct Coefficients<T> {
 }
 
 impl<T: Scalar> Coefficients<T> {
+    /// Updates every entry of `p`, `m` and `v` by `g`; with `lazy`, entries whose gradient
+    /// is exactly zero are left alone.
+    fn update_all(&self, p: &mut [T], g: &[T], m: &mut [T], v: &mut [T], lazy: bool) {
+        if !lazy {
+            for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m).zip(v) {
+                (*p, *m, *v) = self.update(*p, g, *m, *v);
+            }
+            return;
+        }
+        // Blocks: one whose gradients are all zero is skipped whole; in the others every
+        // entry is computed and those with a zero gradient keep their values, without a
+        // branch per entry (a hash grid's step touches scattered entries, and that branch
+        // mispredicted). The same arithmetic per entry, so the same bits, as a plain loop.
+        let n = p.len();
+        let mut blocks = p
+            .chunks_exact_mut(LAZY_BLOCK)
+            .zip(g.chunks_exact(LAZY_BLOCK))
+            .zip(m.chunks_exact_mut(LAZY_BLOCK))
+            .zip(v.chunks_exact_mut(LAZY_BLOCK));
+        for (((p, g), m), v) in &mut blocks {
+            if g.iter().fold(true, |all, &g| all & (g == T::zero())) {
+                continue;
+            }
+            for i in 0..LAZY_BLOCK {
+                let (np, nm, nv) = self.update(p[i], g[i], m[i], v[i]);
+                let keep = g[i] == T::zero();
+                p[i] = T::keep_or(keep, p[i], np);
+                m[i] = T::keep_or(keep, m[i], nm);
+                v[i] = T::keep_or(keep, v[i], nv);
+            }
+        }
+        let done = n - n % LAZY_BLOCK;
+        for (((p, &g), m), v) in p[done..]
+            .iter_mut()
+            .zip(&g[done..])
+            .zip(&mut m[done..])
+            .zip(&mut v[done..])
+        {
+            if g != T::zero() {
+                (*p, *m, *v) = self.update(*p, g, *m, *v);
+            }
+        }
+    }
+
     /// The parameter and moments `(p, m, v)` after gradient `g`.
     #[inline(always)]
     fn update(&self, p: T, g: T, m: T, v: T) -> (T, T, T) {
@@ -262,6 +278,18 @@ impl<T: Scalar> Coefficients<T> {
 /// The index of the first value of `x` that is not finite: a branch-free scan per block of
 /// 256 (it vectorises), then the block that has one searched.
 fn first_non_finite<T: Scalar>(x: &[T]) -> Option<usize> {
+    if x.len() >= 2 * PARALLEL_CHUNK {
+        let chunk = x
+            .par_chunks(PARALLEL_CHUNK)
+            .position_first(|c| first_non_finite_serial(c).is_some())?;
+        let start = chunk * PARALLEL_CHUNK;
+        return first_non_finite_serial(&x[start..]).map(|i| start + i);
+    }
+    first_non_finite_serial(x)
+}
+
+/// [`first_non_finite`] on one thread.
+fn first_non_finite_serial<T: Scalar>(x: &[T]) -> Option<usize> {
     const BLOCK: usize = 256;
     let block = x
         .chunks(BLOCK)
@@ -392,12 +420,75 @@ mod tests {
         }
     }
 
+    /// A table large enough to be updated in parallel chunks (several, and a tail that is
+    /// not a whole block): the lazy step has the bits of updating entry by entry, and the
+    /// dense step those of the same arithmetic on every entry.
+    #[test]
+    fn parallel_chunks_give_the_bits_of_one_pass() {
+        use rand::{Rng, SeedableRng};
+        let n = 3 * PARALLEL_CHUNK + 5;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let config = AdamConfig {
+            beta2: 0.99,
+            ..AdamConfig::default()
+        };
+        let bits = |x: &[f32]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        let start: Vec<f32> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let (mut sparse, mut dense) = (
+            Adam::<f32>::new(config, n).unwrap(),
+            Adam::new(config, n).unwrap(),
+        );
+        let (mut p, mut pd) = (start.clone(), start.clone());
+        let (mut q, mut m, mut v) = (start.clone(), vec![0.0; n], vec![0.0; n]);
+        let (mut qd, mut md, mut vd) = (start, vec![0.0; n], vec![0.0; n]);
+        for t in 1..=2 {
+            let g: Vec<f32> = (0..n)
+                .map(|i| {
+                    if (i + t as usize).is_multiple_of(7) || i == n - 1 {
+                        rng.random_range(-1.0..1.0)
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            sparse.step_sparse(&mut p, &g, 1e-2).unwrap();
+            reference_sparse(&mut q, &g, &mut m, &mut v, &config, 1e-2, t);
+            assert_eq!(bits(&p), bits(&q), "lazy step {t}");
+            assert_eq!(bits(sparse.moments().1), bits(&v));
+            // Dense: every entry moves, a zero gradient too (its moments decay).
+            dense.step(&mut pd, &g, 1e-2).unwrap();
+            let tf = t as f64;
+            let lr_t = (1e-2 * (1.0 - config.beta2.powf(tf)).sqrt() / (1.0 - config.beta1.powf(tf)))
+                as f32;
+            let (b1, b2, eps) = (
+                config.beta1 as f32,
+                config.beta2 as f32,
+                config.epsilon as f32,
+            );
+            for i in 0..n {
+                md[i] = b1 * md[i] + (1.0 - b1) * g[i];
+                vd[i] = b2 * vd[i] + (1.0 - b2) * g[i] * g[i];
+                qd[i] -= lr_t * md[i] / (vd[i].sqrt() + eps);
+            }
+            assert_eq!(bits(&pd), bits(&qd), "dense step {t}");
+            assert_eq!(bits(dense.moments().0), bits(&md));
+        }
+    }
+
     #[test]
     fn the_first_non_finite_gradient_is_named_in_any_block() {
         for at in [0, 255, 256, 300, 999] {
             let mut g = vec![0.5_f32; 1000];
             g[at] = f32::INFINITY;
             g[999] = f32::NAN;
+            assert_eq!(first_non_finite(&g), Some(at));
+        }
+        // Tables searched in parallel chunks: the first one still, in any chunk.
+        let n = 3 * PARALLEL_CHUNK + 5;
+        for at in [1, PARALLEL_CHUNK + 3, n - 1] {
+            let mut g = vec![0.5_f32; n];
+            g[at] = f32::NAN;
+            g[n - 1] = f32::INFINITY;
             assert_eq!(first_non_finite(&g), Some(at));
         }
         assert_eq!(first_non_finite(&[0.5_f64; 700]), None);
