@@ -209,6 +209,56 @@ pub(crate) fn samples_before_opaque(
     raw.len()
 }
 
+/// A ray's optical depth summed a round of samples at a time, to decide whether to march it
+/// on: it is opaque once [`samples_before_opaque`] of all its samples so far would be fewer
+/// than them (the same sums in the same order), and never after a NaN density.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct OpacityScan {
+    depth: f64,
+    limit: f64,
+    norm: f64,
+    activation: DensityActivation,
+    opaque: bool,
+    nan: bool,
+}
+
+impl OpacityScan {
+    /// No samples yet, along a ray of `direction_norm`, opaque below transmittance `stop`.
+    pub(crate) fn new(direction_norm: f32, activation: DensityActivation, stop: f32) -> Self {
+        Self {
+            depth: 0.0,
+            limit: -f64::from(stop).ln(),
+            norm: f64::from(direction_norm),
+            activation,
+            opaque: false,
+            nan: false,
+        }
+    }
+
+    /// Adds the ray's next samples: raw densities and their steps.
+    pub(crate) fn extend(&mut self, raw: &[f32], steps: &[f32]) {
+        for (&d, &dt) in raw.iter().zip(steps) {
+            self.nan |= d.is_nan();
+            if self.opaque || self.nan {
+                continue;
+            }
+            if self.depth > self.limit {
+                self.opaque = true;
+                continue;
+            }
+            let dl = f64::from(dt).max(0.0) * self.norm;
+            if dl > 0.0 {
+                self.depth += self.activation.apply(f64::from(d)) * dl;
+            }
+        }
+    }
+
+    /// Whether the samples added leave light behind the last of them below the threshold.
+    pub(crate) fn opaque(&self) -> bool {
+        self.opaque && !self.nan
+    }
+}
+
 /// Composites one ray on `background`. `ray` only labels errors.
 ///
 /// # Errors

@@ -18,7 +18,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 use crate::composite::{
-    RaySamples, composite, composite_backward_weights, depth_loss, distortion_loss,
+    OpacityScan, RaySamples, composite, composite_backward_weights, depth_loss, distortion_loss,
     samples_before_opaque,
 };
 use crate::occupancy::{MarchState, Marcher};
@@ -493,8 +493,8 @@ impl StopBuffers {
     /// every sample (no colour, no gradient). Returns the kept depths and steps of each ray,
     /// with `samples` holding their rows, encoded (the training pass encodes nothing again).
     ///
-    /// The rays are marched in rounds of [`MARCH_ROUND`] samples, and a ray that has turned
-    /// opaque is not marched on, so the samples behind a surface are neither marched nor
+    /// The rays are marched in rounds ([`MARCH_ROUND`] samples, then as many again, then
+    /// twice the last, up to 32 times), and a ray that has turned opaque is not marched on, so the samples behind a surface are neither marched nor
     /// encoded. The samples and their densities are those of marching every ray to its end,
     /// so the samples kept are the same too (except that a NaN density behind the point where
     /// a ray turned opaque is not looked at; one before it keeps the whole ray, for the
@@ -522,13 +522,21 @@ impl StopBuffers {
         let mut raw = vec![Vec::new(); n];
         let mut segments: Vec<Vec<(usize, usize)>> = vec![Vec::new(); n];
         let stop = config.train_stop_transmittance;
+        let mut scans: Vec<OpacityScan> = rays
+            .iter()
+            .map(|ray| OpacityScan::new(ray.direction_norm(), config.density_activation, stop))
+            .collect();
         samples.clear(field);
         let mut alive: Vec<usize> = (0..n).collect();
+        // Rounds of 16, 16, 32, 64... samples: few rounds for the long rays that stay clear.
+        let mut round = 0_u32;
         while !alive.is_empty() {
+            let limit = MARCH_ROUND << round.saturating_sub(1).min(5);
+            round += 1;
             let mut round_t = vec![Vec::new(); alive.len()];
             let mut round_dts = vec![Vec::new(); alive.len()];
             for ((&r, ts), ds) in alive.iter().zip(&mut round_t).zip(&mut round_dts) {
-                marcher.advance(&rays[r], &mut states[r], MARCH_ROUND, ts, ds);
+                marcher.advance(&rays[r], &mut states[r], limit, ts, ds);
             }
             let round_rays: Vec<Ray> = alive.iter().map(|&r| rays[r]).collect();
             let mut row = samples.append(field, &round_rays, &round_t, config)?;
@@ -546,15 +554,8 @@ impl StopBuffers {
                 dts[r].extend_from_slice(ds);
                 row += len;
                 at += len;
-                let opaque = stop > 0.0
-                    && samples_before_opaque(
-                        &raw[r],
-                        &dts[r],
-                        rays[r].direction_norm(),
-                        config.density_activation,
-                        stop,
-                    ) < raw[r].len();
-                if !opaque && !states[r].done() {
+                scans[r].extend(&self.raw[at - len..at], ds);
+                if !scans[r].opaque() && !states[r].done() {
                     next.push(r);
                 }
             }
