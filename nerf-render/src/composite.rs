@@ -182,7 +182,9 @@ fn optics(
 /// How many of a marched ray's samples come before its transmittance falls below `stop`:
 /// the samples `0..n` with `T_i >= stop`, `T_i` the light left before sample `i` from raw
 /// densities `raw` over intervals `steps` (as [`composite`] has it). A NaN density keeps
-/// every sample (the step's own pass then reports it).
+/// every sample (the step's own pass then reports it). [`OpacityScan`] over all the samples
+/// at once, for the tests.
+#[cfg(test)]
 pub(crate) fn samples_before_opaque(
     raw: &[f32],
     steps: &[f32],
@@ -190,35 +192,24 @@ pub(crate) fn samples_before_opaque(
     activation: DensityActivation,
     stop: f32,
 ) -> usize {
-    if raw.iter().any(|d| d.is_nan()) {
-        return raw.len();
-    }
-    // T_i >= stop  <=>  optical depth before i <= -ln(stop).
-    let limit = -f64::from(stop).ln();
-    let norm = f64::from(direction_norm);
-    let mut depth = 0.0_f64;
-    for (i, (&d, &dt)) in raw.iter().zip(steps).enumerate() {
-        if depth > limit {
-            return i;
-        }
-        let dl = f64::from(dt).max(0.0) * norm;
-        if dl > 0.0 {
-            depth += activation.apply(f64::from(d)) * dl;
-        }
-    }
-    raw.len()
+    let mut scan = OpacityScan::new(direction_norm, activation, stop);
+    scan.extend(raw, steps);
+    scan.kept(raw.len())
 }
 
-/// A ray's optical depth summed a round of samples at a time, to decide whether to march it
-/// on: it is opaque once [`samples_before_opaque`] of all its samples so far would be fewer
-/// than them (the same sums in the same order), and never after a NaN density.
+/// A ray's optical depth summed a round of samples at a time (training decides from it
+/// whether to march a ray on, and where to cut it): opaque before the first sample in front
+/// of which the optical depth exceeds `-ln(stop)`, and never after a NaN density.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct OpacityScan {
     depth: f64,
     limit: f64,
     norm: f64,
     activation: DensityActivation,
-    opaque: bool,
+    /// The samples before the opaque point, once there is one.
+    opaque: Option<usize>,
+    /// The samples added.
+    seen: usize,
     nan: bool,
 }
 
@@ -230,7 +221,8 @@ impl OpacityScan {
             limit: -f64::from(stop).ln(),
             norm: f64::from(direction_norm),
             activation,
-            opaque: false,
+            opaque: None,
+            seen: 0,
             nan: false,
         }
     }
@@ -239,11 +231,13 @@ impl OpacityScan {
     pub(crate) fn extend(&mut self, raw: &[f32], steps: &[f32]) {
         for (&d, &dt) in raw.iter().zip(steps) {
             self.nan |= d.is_nan();
-            if self.opaque || self.nan {
+            self.seen += 1;
+            if self.opaque.is_some() || self.nan {
                 continue;
             }
+            // T_i >= stop  <=>  optical depth before i <= -ln(stop).
             if self.depth > self.limit {
-                self.opaque = true;
+                self.opaque = Some(self.seen - 1);
                 continue;
             }
             let dl = f64::from(dt).max(0.0) * self.norm;
@@ -255,7 +249,17 @@ impl OpacityScan {
 
     /// Whether the samples added leave light behind the last of them below the threshold.
     pub(crate) fn opaque(&self) -> bool {
-        self.opaque && !self.nan
+        self.opaque.is_some() && !self.nan
+    }
+
+    /// How many of the `len` samples added come before the ray is opaque: all of them
+    /// without an opaque point, or with a NaN density anywhere (kept, for the caller to
+    /// report).
+    pub(crate) fn kept(&self, len: usize) -> usize {
+        match self.opaque {
+            Some(i) if !self.nan => i,
+            _ => len,
+        }
     }
 }
 

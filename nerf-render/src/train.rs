@@ -19,7 +19,6 @@ use rayon::prelude::*;
 
 use crate::composite::{
     OpacityScan, RaySamples, composite, composite_backward_weights, depth_loss, distortion_loss,
-    samples_before_opaque,
 };
 use crate::occupancy::{MarchState, Marcher};
 use crate::renderer::{Field, MARCH_ROUND, RenderConfig, SampleRows, encode_directions, validate};
@@ -494,8 +493,8 @@ impl StopBuffers {
     /// with `samples` holding their rows, encoded (the training pass encodes nothing again).
     ///
     /// The rays are marched in rounds ([`MARCH_ROUND`] samples, then as many again, then
-    /// twice the last, up to 32 times), and a ray that has turned opaque is not marched on, so the samples behind a surface are neither marched nor
-    /// encoded. The samples and their densities are those of marching every ray to its end,
+    /// twice the last, up to 32 times), and a ray that has turned opaque is not marched on,
+    /// so the samples behind a surface are neither marched nor encoded. The samples and their densities are those of marching every ray to its end,
     /// so the samples kept are the same too (except that a NaN density behind the point where
     /// a ray turned opaque is not looked at; one before it keeps the whole ray, for the
     /// training pass to report).
@@ -567,17 +566,7 @@ impl StopBuffers {
         self.rows.clear();
         for (r, ray) in rays.iter().enumerate() {
             let (ts, ds, raw) = (&mut t[r], &mut dts[r], &raw[r]);
-            let keep = if stop > 0.0 {
-                samples_before_opaque(
-                    raw,
-                    ds,
-                    ray.direction_norm(),
-                    config.density_activation,
-                    stop,
-                )
-            } else {
-                raw.len()
-            };
+            let keep = scans[r].kept(raw.len());
             let norm = f64::from(ray.direction_norm());
             let rows = segments[r]
                 .iter()
@@ -1039,6 +1028,7 @@ pub fn loss(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::composite::samples_before_opaque;
     use crate::occupancy::{Aabb, OccupancyGrid};
     use nerf_encoding::{Encoding, HashGrid, HashGridConfig, SphericalHarmonics};
     use nerf_mlp::{Mlp, MlpConfig};
