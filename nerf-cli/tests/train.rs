@@ -410,6 +410,10 @@ fn fast_preset_learns_resumes_and_the_grid_matches_dense_sampling() {
         "eval_every=0",
         "--set",
         "lanes=2",
+        // The split run's first leg has a budget of 22 steps, and the cooldown follows the
+        // budget (nerf-train's `schedule.rs` resumes a run inside its cooldown).
+        "--set",
+        "cooldown=0",
     ];
     let run = |dir: &Path, extra: &[&str]| {
         let mut args = vec!["train", "--data", &scene, "--out"];

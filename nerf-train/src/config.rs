@@ -638,7 +638,7 @@ pub const FIELDS: &[Field] = &[
     f(
         "optimizer.cooldown",
         "cooldown",
-        "The last this fraction of the budget (--steps or --minutes), the learning rate falls a further tenfold by the run's end, so that the final model settles instead of being a snapshot of a noisy walk; 0: none.",
+        "The last this fraction of the budget (--steps or --minutes), the learning rate falls a further tenfold by the run's end, so that the final model settles instead of being a snapshot of a noisy walk; 0: none (fast: 0.25, +0.36 dB on lego 200x200 at 6,000 steps). A run resumed with a longer budget cools down again at its new end.",
     ),
     f(
         "optimizer.adam_beta2",
@@ -926,6 +926,11 @@ impl TrainConfig {
         // (SSIM 0.879 against 0.876), the statue at 1,000 steps 20.16 against 20.29 (within
         // its noise); the README's issue-16 section has the commands.
         c.optimizer.adam_beta2 = 0.99;
+        // The last quarter of the budget cools down tenfold (session 26, at equal steps, the
+        // runs side by side, one thread each): lego 200x200 at 6,000 steps 31.93 dB on 25
+        // views against 31.57 without (a half: 31.69), the clubroom at 2,000 steps 21.13
+        // against 20.98 on 6, every view as high or higher.
+        c.optimizer.cooldown = 0.25;
         // instant-ngp's compaction: at equal steps the same model (the clubroom, 600 steps:
         // 20.46 dB against 20.37), 11% faster per step by then (57 samples per ray trained
         // against 78), slower by the density pass (5%) while nothing is opaque yet.

@@ -31,6 +31,10 @@ fn config() -> TrainConfig {
         // part of a pose error as colour that changes with the view.
         .set("colour_depth=1")
         .unwrap()
+        // The resume below compares 3 steps of a 3-step budget with the first 3 of 6, which a
+        // cooldown (it follows the budget) would tell apart; `schedule.rs` resumes inside one.
+        .set("cooldown=0")
+        .unwrap()
 }
 
 fn steps(n: u64) -> Budget {

@@ -1,6 +1,8 @@
 //! The learning rate decays over the run's budget when `lr_decay_steps = 0`: from
 //! `learning_rate` at the first step to `lr_decay_rate` times it at the end, following the
-//! budget given to `Trainer::run` (not the preset's `minutes`).
+//! budget given to `Trainer::run` (not the preset's `minutes`). The `fast` preset's cooldown
+//! takes the last quarter of the budget a further tenfold down, and a run resumed inside it
+//! with the same budget repeats the uninterrupted run.
 #![allow(clippy::unwrap_used)]
 
 use nerf_train::{Budget, LogRow, Observer, ObserverError, Preset, TrainConfig, Trainer};
@@ -30,18 +32,24 @@ fn config(decay_steps: f64) -> TrainConfig {
         .unwrap()
         .set(&format!("lr_decay_steps={decay_steps}"))
         .unwrap()
+        // The decay alone; the preset's cooldown has its own tests below.
+        .set("cooldown=0")
+        .unwrap()
 }
 
-fn rates(config: TrainConfig, budget: Budget) -> Vec<(u64, f64)> {
-    let scene = nerf_scene::SceneConfig {
+fn scene() -> nerf_scene::SceneConfig {
+    nerf_scene::SceneConfig {
         width: 8,
         height: 8,
         train_views: 4,
         test_views: 1,
         supersample: 1,
         ..Default::default()
-    };
-    let mut trainer = Trainer::new(config, nerf_scene::dataset(&scene), "procedural").unwrap();
+    }
+}
+
+fn rates(config: TrainConfig, budget: Budget) -> Vec<(u64, f64)> {
+    let mut trainer = Trainer::new(config, nerf_scene::dataset(&scene()), "procedural").unwrap();
     let mut rates = Rates::default();
     trainer.run(budget, &mut rates).unwrap();
     rates.0
@@ -108,4 +116,55 @@ fn a_negative_or_infinite_decay_is_refused() {
         let e = Preset::Fast.config().set(bad).unwrap_err().to_string();
         assert!(e.contains("lr_decay"), "{bad}: {e}");
     }
+}
+
+#[test]
+fn the_fast_preset_cools_down_over_the_last_quarter() {
+    assert_eq!(Preset::Fast.config().optimizer.cooldown, 0.25);
+    let lr = Preset::Fast.config().optimizer.learning_rate;
+    let got = rates(config(100.0).set("cooldown=0.25").unwrap(), steps(20));
+    assert_eq!(got.len(), 20);
+    for &(step, rate) in &got {
+        let spent = (step - 1) as f64 / 20.0;
+        let decay = lr * 0.1_f64.powf((step - 1) as f64 / 100.0);
+        // Untouched up to 3/4 of the budget, then down to a tenth at its end.
+        let cool = 0.1_f64.powf(((spent - 0.75) / 0.25).max(0.0));
+        approx::assert_relative_eq!(rate, decay * cool, max_relative = 1e-9);
+    }
+    let (last, before) = (got[19].1, got[15].1);
+    assert!(last < 0.2 * before, "{before} -> {last}");
+}
+
+/// The cooldown follows the run's budget, and a checkpoint keeps it: stopped inside the
+/// cooldown and resumed with the same budget, a run takes the uninterrupted run's rates and
+/// ends with its parameters.
+#[test]
+fn a_run_resumed_inside_its_cooldown_repeats_the_uninterrupted_one() {
+    let c = config(100.0)
+        .set("cooldown=0.5")
+        .unwrap()
+        .set("steps=8")
+        .unwrap();
+    let data = nerf_scene::dataset(&scene());
+    let mut straight = Trainer::new(c.clone(), data.clone(), "procedural").unwrap();
+    let mut all = Rates::default();
+    straight.run(steps(8), &mut all).unwrap();
+    // Six steps of the same 8-step budget (two into the cooldown), saved, resumed.
+    let mut first = Trainer::new(c, data.clone(), "procedural").unwrap();
+    for _ in 0..6 {
+        first.step().unwrap();
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("checkpoint.npz");
+    first.save(&path).unwrap();
+    let saved = nerf_model::Model::load_checkpoint(&path).unwrap();
+    let mut resumed = Trainer::resume(saved, data).unwrap();
+    let mut rest = Rates::default();
+    resumed.run(steps(8), &mut rest).unwrap();
+    assert_eq!(rest.0, all.0[6..], "the rates of steps 7 and 8");
+    assert!(rest.0[1].1 < 0.8 * all.0[3].1, "no cooldown: {:?}", all.0);
+    assert_eq!(
+        resumed.model().coarse().params(),
+        straight.model().coarse().params()
+    );
 }
