@@ -929,7 +929,9 @@ impl TrainConfig {
         // The last quarter of the budget cools down tenfold (session 26, at equal steps, the
         // runs side by side, one thread each): lego 200x200 at 6,000 steps 31.93 dB on 25
         // views against 31.57 without (a half: 31.69), the clubroom at 2,000 steps 21.13
-        // against 20.98 on 6 (every view higher), lab360 at 3,000 steps 29.26 against 29.09.
+        // against 20.98 on 6 (every view higher), lab360 at 3,000 steps 29.26 against 29.09,
+        // fern at 3,000 25.20 against 25.05; the statue (data-bound) at 2,000 20.20 against
+        // 20.27 on its 3 views.
         c.optimizer.cooldown = 0.25;
         // instant-ngp's compaction: at equal steps the same model (the clubroom, 600 steps:
         // 20.46 dB against 20.37), 11% faster per step by then (57 samples per ray trained
