@@ -77,10 +77,12 @@ fn compare(name: &str, data: &str, extra: &[&str], steps: usize) {
     // The fixtures were made with Adam's beta2 at 0.999, `fast`'s until session 18, and
     // with every marched sample trained (`fast` leaves out those behind opaque since
     // session 19, and the all but empty ones since session 22), and with one colour layer
-    // (`fast` has two since session 23).
+    // (`fast` has two since session 23), and without a cooldown at the end of the budget
+    // (`fast` cools its last quarter down since session 26: these runs' steps 9-11).
     if preset == "fast" {
         args.extend_from_slice(&["--set", "adam_beta2=0.999", "--set", "stop_transmittance=0"]);
         args.extend_from_slice(&["--set", "min_alpha=0", "--set", "colour_depth=1"]);
+        args.extend_from_slice(&["--set", "cooldown=0"]);
     }
     args.extend_from_slice(extra);
     ok(&nerf(&args));
