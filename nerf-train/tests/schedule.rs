@@ -120,9 +120,12 @@ fn a_negative_or_infinite_decay_is_refused() {
 
 #[test]
 fn the_fast_preset_cools_down_over_the_last_quarter() {
-    assert_eq!(Preset::Fast.config().optimizer.cooldown, 0.25);
-    let lr = Preset::Fast.config().optimizer.learning_rate;
-    let got = rates(config(100.0).set("cooldown=0.25").unwrap(), steps(20));
+    let fast = Preset::Fast.config().optimizer;
+    assert_eq!(fast.cooldown, 0.25);
+    let lr = fast.learning_rate;
+    // The helper's config pins the cooldown to 0; this takes the preset's back.
+    let cooled = config(100.0).set(&format!("cooldown={}", fast.cooldown));
+    let got = rates(cooled.unwrap(), steps(20));
     assert_eq!(got.len(), 20);
     for &(step, rate) in &got {
         let spent = (step - 1) as f64 / 20.0;
