@@ -15,8 +15,8 @@ use plotters::prelude::*;
 #[derive(Debug, clap::Args)]
 pub struct BenchArgs {
     /// The dataset.
-    #[arg(long)]
-    data: PathBuf,
+    #[arg(long, required_unless_present = "merge")]
+    data: Option<PathBuf>,
     /// Presets, comma-separated.
     #[arg(
         long,
@@ -47,6 +47,11 @@ pub struct BenchArgs {
     /// Output folder (runs, bench.csv, bench.md, bench.png).
     #[arg(long, default_value = "bench")]
     out: PathBuf,
+    /// Train nothing: merge the tables of benches run apart into one bench.csv, bench.md
+    /// and bench.png in --out. Each `SUFFIX=PATH` is a bench.csv whose labels get ` SUFFIX`
+    /// (`--merge 100x100=b8/bench.csv --merge 200x200=b4/bench.csv`); repeatable.
+    #[arg(long, value_name = "SUFFIX=PATH", conflicts_with_all = ["data", "sweep"])]
+    merge: Vec<String>,
 }
 
 /// Runs `nerf ARGS` as a child, polling its peak resident memory (VmHWM).
@@ -90,13 +95,16 @@ fn child(args: &[&str]) -> Result<(String, f64)> {
 
 pub fn run(args: &BenchArgs) -> Result<()> {
     crate::files::create_dir(&args.out)?;
+    let Some(data) = &args.data else {
+        return merge(args);
+    };
     let mut rows = Vec::new();
     for v in nerf_train::bench_variants(&args.presets, args.sweep.as_deref(), &args.set)? {
         for &m in &args.minutes {
             let name = format!("{}_{m}min", v.label.replace([' ', '=', '/'], "_"));
             let run = args.out.join(&name);
             eprintln!("bench: {} for {m} min -> {}", v.label, run.display());
-            let (data, out) = (args.data.display().to_string(), run.display().to_string());
+            let (data_arg, out) = (data.display().to_string(), run.display().to_string());
             let (minutes, down, seed) = (
                 m.to_string(),
                 args.downscale.to_string(),
@@ -105,7 +113,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             let mut train = vec![
                 "train",
                 "--data",
-                &data,
+                &data_arg,
                 "--out",
                 &out,
                 "--preset",
@@ -125,27 +133,53 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                 row.label, row.steps, row.psnr, row.ssim
             );
             rows.push(row);
-            write_outputs(&args.out, &rows, args)?;
+            let caption = format!(
+                "Held-out PSNR/SSIM on the first {} test views of `{}` at downscale {}, seed {}.",
+                args.eval_views,
+                data.display(),
+                args.downscale,
+                args.seed
+            );
+            write_outputs(&args.out, &rows, &caption)?;
         }
     }
-    println!(
-        "wrote {}, {} and {}",
-        args.out.join("bench.csv").display(),
-        args.out.join("bench.md").display(),
-        args.out.join("bench.png").display()
-    );
+    print_written(&args.out);
     Ok(())
 }
 
-fn write_outputs(dir: &Path, rows: &[BenchRow], args: &BenchArgs) -> Result<()> {
-    let caption = format!(
-        "Held-out PSNR/SSIM on the first {} test views of `{}` at downscale {}, seed {}.",
-        args.eval_views,
-        args.data.display(),
-        args.downscale,
-        args.seed
+fn print_written(dir: &Path) {
+    println!(
+        "wrote {}, {} and {}",
+        dir.join("bench.csv").display(),
+        dir.join("bench.md").display(),
+        dir.join("bench.png").display()
     );
-    let md = nerf_train::bench_markdown(&caption, rows);
+}
+
+/// `--merge`: the rows of several bench.csv files, each label with its suffix, as one table.
+fn merge(args: &BenchArgs) -> Result<()> {
+    let mut rows = Vec::new();
+    let mut sources = Vec::new();
+    for entry in &args.merge {
+        let (suffix, path) = entry
+            .split_once('=')
+            .with_context(|| format!("--merge {entry:?}: expected SUFFIX=PATH"))?;
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("--merge {entry:?}: cannot read {path}"))?;
+        rows.extend(nerf_train::read_bench_csv(&text, path, suffix.trim())?);
+        sources.push(format!("`{path}` as {:?}", suffix.trim()));
+    }
+    let caption = format!(
+        "Merged by `nerf bench --merge` from {}.",
+        sources.join(", ")
+    );
+    write_outputs(&args.out, &rows, &caption)?;
+    print_written(&args.out);
+    Ok(())
+}
+
+fn write_outputs(dir: &Path, rows: &[BenchRow], caption: &str) -> Result<()> {
+    let md = nerf_train::bench_markdown(caption, rows);
     crate::files::write_atomically(
         &dir.join("bench.csv"),
         nerf_train::bench_csv(rows).as_bytes(),

@@ -1067,7 +1067,11 @@ impl Dataset {
                     )
                 })
                 .collect(),
-            ..self.clone()
+            splits: self.splits.clone(),
+            near: self.near,
+            far: self.far,
+            background: self.background,
+            transparent: self.transparent,
         }
     }
 

@@ -145,6 +145,69 @@ pub fn bench_csv(rows: &[BenchRow]) -> String {
     csv
 }
 
+/// The rows of a `bench.csv` that [`bench_csv`] wrote (as rounded there), each label with
+/// ` suffix` appended when `suffix` is not empty, so that benches run apart (another
+/// resolution, another machine) can be merged into one table and plot.
+///
+/// # Errors
+/// [`TrainError::Data`] naming `source` and the line: another header, a wrong number of
+/// cells or a cell that is not a number.
+pub fn read_bench_csv(text: &str, source: &str, suffix: &str) -> Result<Vec<BenchRow>, TrainError> {
+    let bad = |line: usize, m: String| TrainError::Data(format!("{source}, line {line}: {m}"));
+    let mut lines = text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty());
+    let header = bench_csv(&[]);
+    match lines.next() {
+        Some((_, h)) if h == header.trim_end() => {}
+        Some((i, h)) => {
+            return Err(bad(
+                i + 1,
+                format!("not the header of a nerf bench table: {h:?}"),
+            ));
+        }
+        None => return Err(bad(1, "empty: no header".into())),
+    }
+    lines
+        .map(|(i, line)| {
+            let cells: Vec<&str> = line.split(',').map(str::trim).collect();
+            if cells.len() != 9 {
+                return Err(bad(
+                    i + 1,
+                    format!("{} cells where the header has 9", cells.len()),
+                ));
+            }
+            let number = |k: usize| {
+                cells[k].parse::<f64>().map_err(|_| {
+                    bad(
+                        i + 1,
+                        format!("cell {} is not a number: {:?}", k + 1, cells[k]),
+                    )
+                })
+            };
+            let steps = cells[2]
+                .parse::<u64>()
+                .map_err(|_| bad(i + 1, format!("cell 3 is not a step count: {:?}", cells[2])))?;
+            let label = match suffix {
+                "" => cells[0].to_owned(),
+                s => format!("{} {s}", cells[0]),
+            };
+            Ok(BenchRow {
+                label,
+                minutes: number(1)?,
+                steps,
+                samples_per_ray: number(3)?,
+                psnr: number(4)?,
+                ssim: number(5)?,
+                peak_rss_mib: number(6)?,
+                rays_per_s: number(7)?,
+                render_s: number(8)?,
+            })
+        })
+        .collect()
+}
+
 /// `bench.md`: `caption`, then a Markdown table of the rows.
 pub fn bench_markdown(caption: &str, rows: &[BenchRow]) -> String {
     let mut md = format!(
@@ -196,10 +259,45 @@ mod tests {
             csv.lines().nth(1),
             Some("tiny,1,10,64.0,20.123,0.8123,100,5000,0.250")
         );
+        let back = read_bench_csv(&csv, "bench.csv", "100x100").unwrap();
+        assert_eq!(back.len(), 2);
+        assert_eq!(back[0].label, "tiny 100x100");
+        assert_eq!(
+            (back[0].minutes, back[0].steps, back[0].psnr, back[0].ssim),
+            (1.0, 10, 20.123, 0.8123)
+        );
+        assert_eq!(
+            bench_csv(&back[..1]).lines().nth(1),
+            csv.lines()
+                .nth(1)
+                .map(|l| l.replacen("tiny", "tiny 100x100", 1))
+                .as_deref()
+        );
         let md = bench_markdown("caption", &[row]);
         assert!(
             md.ends_with("| tiny | 1 | 10 | 64.0 | 20.12 | 0.812 | 100 | 5000 | 0.25 |\n"),
             "{md}"
         );
+    }
+
+    #[test]
+    fn a_table_that_is_not_a_bench_is_refused_with_its_line() {
+        let header = bench_csv(&[]);
+        for (text, wanted) in [
+            (String::new(), "line 1: empty"),
+            ("a,b\n1,2\n".to_string(), "line 1: not the header"),
+            (format!("{header}tiny,1,10\n"), "line 2: 3 cells"),
+            (
+                format!("{header}tiny,1,ten,64,20,0.8,100,5000,0.25\n"),
+                "line 2: cell 3",
+            ),
+            (
+                format!("{header}\ntiny,1,10,64,x,0.8,100,5000,0.25\n"),
+                "line 3: cell 5",
+            ),
+        ] {
+            let e = read_bench_csv(&text, "b.csv", "").unwrap_err().to_string();
+            assert!(e.contains("b.csv") && e.contains(wanted), "{text:?}: {e}");
+        }
     }
 }

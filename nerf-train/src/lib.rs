@@ -44,7 +44,9 @@ mod state;
 mod trainer;
 mod video;
 
-pub use bench::{BenchRow, BenchVariant, bench_csv, bench_markdown, bench_variants};
+pub use bench::{
+    BenchRow, BenchVariant, bench_csv, bench_markdown, bench_variants, read_bench_csv,
+};
 pub use capture::{check_capture, view_names};
 pub use config::{
     ComputeSettings, DirectionKind, EncodingSettings, FIELDS, Field, ForwardMap, NetworkSettings,
