@@ -94,10 +94,10 @@ fn child(args: &[&str]) -> Result<(String, f64)> {
 }
 
 pub fn run(args: &BenchArgs) -> Result<()> {
-    crate::files::create_dir(&args.out)?;
     let Some(data) = &args.data else {
         return merge(args);
     };
+    crate::files::create_dir(&args.out)?;
     let mut rows = Vec::new();
     for v in nerf_train::bench_variants(&args.presets, args.sweep.as_deref(), &args.set)? {
         for &m in &args.minutes {
@@ -140,7 +140,8 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                 args.downscale,
                 args.seed
             );
-            write_outputs(&args.out, &rows, &caption)?;
+            let md = nerf_train::bench_markdown(&caption, &rows);
+            write_outputs(&args.out, &rows, &md)?;
         }
     }
     print_written(&args.out);
@@ -173,13 +174,15 @@ fn merge(args: &BenchArgs) -> Result<()> {
         "Merged by `nerf bench --merge` from {}.",
         sources.join(", ")
     );
-    write_outputs(&args.out, &rows, &caption)?;
+    crate::files::create_dir(&args.out)?;
+    let md = nerf_train::bench_markdown_as_read(&caption, &rows);
+    write_outputs(&args.out, &rows, &md)?;
     print_written(&args.out);
     Ok(())
 }
 
-fn write_outputs(dir: &Path, rows: &[BenchRow], caption: &str) -> Result<()> {
-    let md = nerf_train::bench_markdown(caption, rows);
+/// bench.csv, the Markdown `md` as bench.md, and bench.png.
+fn write_outputs(dir: &Path, rows: &[BenchRow], md: &str) -> Result<()> {
     crate::files::write_atomically(
         &dir.join("bench.csv"),
         nerf_train::bench_csv(rows).as_bytes(),

@@ -48,7 +48,7 @@ fn merged_benches_make_one_table_and_plot() {
         ["fast 100x100", "fast 100x100", "fast 200x200"],
         "{md}"
     );
-    assert!(md.contains("| 29.50 |"), "{md}");
+    assert!(md.contains("| 29.500 |"), "{md}");
     let csv = std::fs::read_to_string(out.join("bench.csv")).unwrap();
     assert_eq!(csv.lines().count(), 4, "{csv}");
     let png = image::open(out.join("bench.png")).unwrap();
@@ -86,4 +86,8 @@ fn a_bad_merge_entry_names_itself() {
             "{entry}: {err}"
         );
     }
+    assert!(
+        !dir.path().join("o").exists(),
+        "a failed merge left its folder"
+    );
 }

@@ -210,13 +210,23 @@ pub fn read_bench_csv(text: &str, source: &str, suffix: &str) -> Result<Vec<Benc
 
 /// `bench.md`: `caption`, then a Markdown table of the rows.
 pub fn bench_markdown(caption: &str, rows: &[BenchRow]) -> String {
+    markdown(caption, rows, (2, 3, 2))
+}
+
+/// [`bench_markdown`] with the decimals of [`bench_csv`]: for rows read back from a CSV
+/// ([`read_bench_csv`]), which are rounded already and would round a second time.
+pub fn bench_markdown_as_read(caption: &str, rows: &[BenchRow]) -> String {
+    markdown(caption, rows, (3, 4, 3))
+}
+
+fn markdown(caption: &str, rows: &[BenchRow], (p, s, r): (usize, usize, usize)) -> String {
     let mut md = format!(
         "{caption}\n\n\
          | preset | minutes | steps | samples/ray | PSNR (dB) | SSIM | peak RSS (MiB) | train rays/s | render s/image |\n\
          | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n"
     );
-    for r in rows {
-        md.push_str(&format!("| {} |\n", r.cells(2, 3, 2).join(" | ")));
+    for row in rows {
+        md.push_str(&format!("| {} |\n", row.cells(p, s, r).join(" | ")));
     }
     md
 }
@@ -273,6 +283,9 @@ mod tests {
                 .map(|l| l.replacen("tiny", "tiny 100x100", 1))
                 .as_deref()
         );
+        assert!(bench_markdown_as_read("c", &back[..1]).ends_with(
+            "| tiny 100x100 | 1 | 10 | 64.0 | 20.123 | 0.8123 | 100 | 5000 | 0.250 |\n"
+        ));
         let md = bench_markdown("caption", &[row]);
         assert!(
             md.ends_with("| tiny | 1 | 10 | 64.0 | 20.12 | 0.812 | 100 | 5000 | 0.25 |\n"),

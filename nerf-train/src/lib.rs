@@ -45,7 +45,8 @@ mod trainer;
 mod video;
 
 pub use bench::{
-    BenchRow, BenchVariant, bench_csv, bench_markdown, bench_variants, read_bench_csv,
+    BenchRow, BenchVariant, bench_csv, bench_markdown, bench_markdown_as_read, bench_variants,
+    read_bench_csv,
 };
 pub use capture::{check_capture, view_names};
 pub use config::{
