@@ -98,6 +98,13 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         return merge(args);
     };
     crate::files::create_dir(&args.out)?;
+    let caption = format!(
+        "Held-out PSNR/SSIM on the first {} test views of `{}` at downscale {}, seed {}.",
+        args.eval_views,
+        data.display(),
+        args.downscale,
+        args.seed
+    );
     let mut rows = Vec::new();
     for v in nerf_train::bench_variants(&args.presets, args.sweep.as_deref(), &args.set)? {
         for &m in &args.minutes {
@@ -133,13 +140,6 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                 row.label, row.steps, row.psnr, row.ssim
             );
             rows.push(row);
-            let caption = format!(
-                "Held-out PSNR/SSIM on the first {} test views of `{}` at downscale {}, seed {}.",
-                args.eval_views,
-                data.display(),
-                args.downscale,
-                args.seed
-            );
             let md = nerf_train::bench_markdown(&caption, &rows);
             write_outputs(&args.out, &rows, &md)?;
         }

@@ -118,7 +118,15 @@ impl BenchRow {
     }
 
     /// The cells, formatted with `psnr_digits` and `ssim_digits` decimals.
-    fn cells(&self, psnr_digits: usize, ssim_digits: usize, render_digits: usize) -> [String; 9] {
+    /// The number of cells of a row, in [`bench_csv`] and [`bench_markdown`].
+    const COLUMNS: usize = 9;
+
+    fn cells(
+        &self,
+        psnr_digits: usize,
+        ssim_digits: usize,
+        render_digits: usize,
+    ) -> [String; Self::COLUMNS] {
         [
             self.label.clone(),
             self.minutes.to_string(),
@@ -172,10 +180,14 @@ pub fn read_bench_csv(text: &str, source: &str, suffix: &str) -> Result<Vec<Benc
     lines
         .map(|(i, line)| {
             let cells: Vec<&str> = line.split(',').map(str::trim).collect();
-            if cells.len() != 9 {
+            if cells.len() != BenchRow::COLUMNS {
                 return Err(bad(
                     i + 1,
-                    format!("{} cells where the header has 9", cells.len()),
+                    format!(
+                        "{} cells where the header has {}",
+                        cells.len(),
+                        BenchRow::COLUMNS
+                    ),
                 ));
             }
             let number = |k: usize| {
