@@ -224,17 +224,23 @@ fn plot(path: &Path, rows: &[BenchRow]) -> Result<()> {
         .min(1.0)
         * 0.8;
     let xmax = rows.iter().map(|r| r.minutes).fold(0.0, f64::max).max(1.0) * 1.25;
+    // Ticks at the benched budgets: a log axis's own key points can round to the same label
+    // ("10.0" twice near 10 minutes).
+    let mut ticks: Vec<f64> = rows.iter().map(|r| r.minutes).collect();
+    ticks.sort_by(f64::total_cmp);
+    ticks.dedup();
     crate::plot::png(path, (900, 600), |root| {
         let mut chart = ChartBuilder::on(&root)
             .caption("held-out PSNR against training time", ("sans-serif", 22))
             .margin(15)
             .x_label_area_size(40)
             .y_label_area_size(55)
-            .build_cartesian_2d((xmin..xmax).log_scale(), lo..hi)
+            .build_cartesian_2d((xmin..xmax).log_scale().with_key_points(ticks), lo..hi)
             .map_err(err)?;
         chart
             .configure_mesh()
             .x_desc("training minutes (log)")
+            .x_label_formatter(&|m| format!("{m}"))
             .y_desc("PSNR (dB)")
             .draw()
             .map_err(err)?;
