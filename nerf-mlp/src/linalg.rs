@@ -147,9 +147,10 @@ pub fn gemm_kernel() -> &'static str {
 }
 
 /// Gives `slot` the shape `shape`, keeping its allocation: a reused buffer's elements are
-/// left as they were (only new ones are zero), so it is for buffers written before they are
-/// read. Batches of varying size (samples per chunk differ) then allocate and zero nothing
-/// once the largest has been seen.
+/// left as they were (only elements past the longest shape it has had are zero), so it is for
+/// buffers written before they are read. Batches of varying size (samples per chunk differ)
+/// then allocate and zero nothing once the largest has been seen: a smaller shape views the
+/// front of the same vector (C order, contiguous) and keeps the rest for the next larger one.
 pub fn reshape_buffer<T: Clone + num_traits::Zero>(
     slot: &mut Array2<T>,
     shape: (usize, usize),
@@ -157,12 +158,13 @@ pub fn reshape_buffer<T: Clone + num_traits::Zero>(
     if slot.dim() != shape {
         let (mut v, _) = std::mem::replace(slot, Array2::zeros((0, 0))).into_raw_vec_and_offset();
         let len = shape.0 * shape.1;
-        if v.len() > len {
-            v.truncate(len);
-        } else {
+        if v.len() < len {
             v.resize(len, T::zero());
         }
-        *slot = Array2::from_shape_vec(shape, v).unwrap_or_else(|_| Array2::zeros(shape));
+        // Explicit C-order strides let the vector be longer than the shape needs.
+        let strides = (shape.1.max(1), 1);
+        *slot = Array2::from_shape_vec(ndarray::ShapeBuilder::strides(shape, strides), v)
+            .unwrap_or_else(|_| Array2::zeros(shape));
     }
     slot
 }
@@ -293,5 +295,19 @@ mod tests {
         assert!(a.iter().skip(400).all(|&v| v == 0.0));
         reshape_buffer(&mut a, (0, 3));
         assert_eq!(a.dim(), (0, 3));
+        // Shrinking and growing again within the longest length seen zeroes nothing and
+        // keeps the allocation: the elements are the ones written before.
+        let mut b = Array2::<f32>::from_elem((64, 8), 3.0);
+        let p = b.as_ptr();
+        reshape_buffer(&mut b, (10, 8)).fill(5.0);
+        assert!(b.is_standard_layout() && b.as_slice().is_some_and(|s| s.len() == 80));
+        reshape_buffer(&mut b, (60, 8));
+        assert_eq!((b.dim(), b.as_ptr()), ((60, 8), p));
+        assert!(b.iter().take(80).all(|&v| v == 5.0));
+        assert!(b.iter().skip(80).all(|&v| v == 3.0));
+        // A shape with no columns, then a full one again.
+        reshape_buffer(&mut b, (5, 0));
+        assert_eq!(b.dim(), (5, 0));
+        assert_eq!(reshape_buffer(&mut b, (64, 8)).as_ptr(), p);
     }
 }

@@ -756,6 +756,27 @@ fn field_of(key: &str) -> Option<&'static Field> {
     FIELDS.iter().find(|f| f.path == key || f.flat == key)
 }
 
+/// The setting and TOML value of one `key=value` (`width=64`, `skips=[2]`,
+/// `density="softplus"`; a bare word is taken as a string).
+fn parse_assignment(assignment: &str) -> Result<(&'static Field, toml::Value), TrainError> {
+    let quoted = |m: String| config_error(format!("--set {assignment:?}: {m}"));
+    let Some((key, value)) = assignment.split_once('=') else {
+        return Err(quoted("expected key=value".into()));
+    };
+    let (key, value) = (key.trim(), value.trim());
+    let field = field_of(key).ok_or_else(|| quoted(unknown(key).to_string()))?;
+    let parse = |v: String| {
+        format!("v = {v}")
+            .parse::<toml::Table>()
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+    };
+    let value = parse(value.to_owned())
+        .or_else(|| parse(format!("{value:?}")))
+        .ok_or_else(|| quoted("not a TOML value".into()))?;
+    Ok((field, value))
+}
+
 fn config_error(m: String) -> TrainError {
     TrainError::Config(m)
 }
@@ -1015,7 +1036,32 @@ impl TrainConfig {
         if let Some(file) = file {
             config = config.merge_file(file)?;
         }
-        sets.iter().try_fold(config, |c, s| c.set(s))
+        config.set_all(sets)
+    }
+
+    /// Applies every `key=value` of `sets` (as [`TrainConfig::set`], the later of two for
+    /// the same key winning), then checks the result once: settings that only fit together
+    /// (`view_directions=false` with `appearance=0`) are taken in either order.
+    ///
+    /// # Errors
+    /// [`TrainError::Config`] quoting the assignment that is not `key=value`, names no
+    /// setting or holds no TOML value; or, quoting all of them, a combination
+    /// [`TrainConfig::validate`] refuses.
+    pub fn set_all(self, sets: &[String]) -> Result<Self, TrainError> {
+        match sets {
+            [] => Ok(self),
+            [one] => self.set(one),
+            _ => {
+                let overrides = sets
+                    .iter()
+                    .map(|a| parse_assignment(a))
+                    .collect::<Result<Vec<_>, _>>()?;
+                self.apply(overrides).map_err(|e| {
+                    let all: Vec<String> = sets.iter().map(|a| format!("--set {a:?}")).collect();
+                    config_error(format!("{}: {e}", all.join(" ")))
+                })
+            }
+        }
     }
 
     /// Applies a TOML file's settings (sectioned as `config.toml`, or flat) over this one.
@@ -1038,23 +1084,9 @@ impl TrainConfig {
     /// # Errors
     /// [`TrainError::Config`] quoting the assignment.
     pub fn set(self, assignment: &str) -> Result<Self, TrainError> {
-        let quoted = |m: String| config_error(format!("--set {assignment:?}: {m}"));
-        let Some((key, value)) = assignment.split_once('=') else {
-            return Err(quoted("expected key=value".into()));
-        };
-        let (key, value) = (key.trim(), value.trim());
-        let field = field_of(key).ok_or_else(|| quoted(unknown(key).to_string()))?;
-        let parse = |v: String| {
-            format!("v = {v}")
-                .parse::<toml::Table>()
-                .ok()
-                .and_then(|mut t| t.remove("v"))
-        };
-        let value = parse(value.to_owned())
-            .or_else(|| parse(format!("{value:?}")))
-            .ok_or_else(|| quoted("not a TOML value".into()))?;
-        self.apply(vec![(field, value)])
-            .map_err(|e| quoted(e.to_string()))
+        let parsed = parse_assignment(assignment)?;
+        self.apply(vec![parsed])
+            .map_err(|e| config_error(format!("--set {assignment:?}: {e}")))
     }
 
     fn merge(self, overrides: toml::Table) -> Result<Self, TrainError> {
@@ -1338,6 +1370,43 @@ mod tests {
         assert!(TrainConfig::tiny().set("density=sigmoid").is_err());
         assert!(TrainConfig::tiny().set("width=0").is_err());
         assert!(Preset::from_name("huge").is_err());
+    }
+
+    #[test]
+    fn settings_that_only_fit_together_are_taken_in_either_order() {
+        let sets = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        let both = ["network.view_directions=false", "network.appearance=0"];
+        // One at a time, the first of these is refused (the codes need the colour branch).
+        assert!(TrainConfig::fast().set(both[0]).is_err());
+        for order in [both, [both[1], both[0]]] {
+            let c = TrainConfig::fast().set_all(&sets(&order)).unwrap();
+            assert_eq!(
+                (c.network.view_directions, c.network.appearance),
+                (false, 0)
+            );
+        }
+        // The later of two values for one key wins, as one --set after another.
+        let c = TrainConfig::fast()
+            .set_all(&sets(&["width=32", "network.width=48"]))
+            .unwrap();
+        assert_eq!(c.network.width, 48);
+        // A combination still refused quotes every assignment.
+        let err = TrainConfig::fast()
+            .set_all(&sets(&["view_directions=false", "width=32"]))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("--set \"view_directions=false\" --set \"width=32\"")
+                && err.contains("view_directions"),
+            "{err}"
+        );
+        // A malformed one is named alone, and none of the settings applies.
+        let err = TrainConfig::fast()
+            .set_all(&sets(&["width=32", "widht=64"]))
+            .unwrap_err()
+            .to_string();
+        assert!(err.starts_with("--set \"widht=64\""), "{err}");
+        assert!(TrainConfig::fast().set_all(&[]).is_ok());
     }
 
     #[test]
