@@ -30,7 +30,8 @@ pub struct TrainArgs {
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// One setting, `key=value` or `section.key=value` (repeatable), over the preset and
-    /// --config.
+    /// --config; all of them are applied before the result is checked, so settings that
+    /// only fit together may come in any order.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
     /// Image downscale factor.
