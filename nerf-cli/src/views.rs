@@ -386,7 +386,7 @@ pub fn render(args: &RenderArgs) -> Result<()> {
     )?;
     let train = data.train_test_split().train;
     let base_k = data.views[*train.first().context("the dataset has no views")?].intrinsics;
-    let (near, far) = lr.model.depth_range();
+    let (near, far) = nerf_train::depth_colour_range(&lr.model, &data, &train);
     let codes = nerf_train::ViewCodes::of_training_views(&lr.model, &data, args.appearance.into())?;
     let write_view = |dir: &Path, name: &str, c2w: &CameraToWorld, k: &Intrinsics| {
         let code = codes.as_ref().map(|c| c.code(c2w));

@@ -436,6 +436,25 @@ fn object_far(data: &Dataset, train_views: &[usize]) -> f64 {
     fars[at].min(data.far)
 }
 
+/// The depths a depth map's colours span for `model`'s renders of `data`, world units:
+/// [`Model::depth_range`], its far end brought in to the 90th percentile of the training
+/// views' own far bounds where the format gives them (COLMAP's, from the points each image
+/// sees). Without that, a walk-through's colours reach twice its foreground box's diagonal
+/// (about 67 units on the clubroom, whose photos see 2.7-10.5), and its depth maps are
+/// nearly one colour.
+pub fn depth_colour_range(model: &Model, data: &Dataset, train_views: &[usize]) -> (f32, f32) {
+    let (near, far) = model.depth_range();
+    let bounded = train_views
+        .iter()
+        .all(|&i| data.views.get(i).is_some_and(|v| v.far.is_some()));
+    let seen = object_far(data, train_views) as f32;
+    if bounded && !train_views.is_empty() && seen.is_finite() && seen > near {
+        (near, far.min(seen))
+    } else {
+        (near, far)
+    }
+}
+
 /// The foreground of a contracted scene (model units): for a forward-facing capture, what
 /// half the cameras see between near and 2.5 x near (farther depths are contracted, so that
 /// samples thin out in disparity, as NDC spaces them); otherwise the cameras' own box grown by
@@ -1905,6 +1924,33 @@ mod tests {
             c.march
                 .and_then(|m| m.contraction)
                 .is_none_or(|c| c.perspective.is_none())
+        );
+    }
+
+    #[test]
+    fn depth_colours_span_what_the_training_views_see() {
+        // 19 views see out to 5.0-5.9; two see stray points at 40 and 50.
+        let mut fars: Vec<Option<f64>> = (0..19).map(|i| Some(5.0 + 0.05 * i as f64)).collect();
+        fars.extend([Some(40.0), Some(50.0)]);
+        let model_of = |data: &Dataset, views: &[usize]| {
+            let c = TrainConfig::fast();
+            let mc = model_config_for(&c, data, views).unwrap();
+            Model::init(mc, &network_shape(&c, SceneKind::Unbounded), 0).unwrap()
+        };
+        let all: Vec<usize> = (0..fars.len()).collect();
+        let seen = ring(&fars);
+        let model = model_of(&seen, &all);
+        let (near, far) = model.depth_range();
+        let (n, f) = depth_colour_range(&model, &seen, &all);
+        assert_eq!(n, near);
+        assert!(f < far && (5.8..=6.0).contains(&f), "{f} of {near}..{far}");
+        // Without per-view bounds the model's range stays.
+        let blind = ring(&[None; 12]);
+        let twelve: Vec<usize> = (0..12).collect();
+        let model = model_of(&blind, &twelve);
+        assert_eq!(
+            depth_colour_range(&model, &blind, &twelve),
+            model.depth_range()
         );
     }
 
