@@ -1048,20 +1048,17 @@ impl TrainConfig {
     /// setting or holds no TOML value; or, quoting all of them, a combination
     /// [`TrainConfig::validate`] refuses.
     pub fn set_all(self, sets: &[String]) -> Result<Self, TrainError> {
-        match sets {
-            [] => Ok(self),
-            [one] => self.set(one),
-            _ => {
-                let overrides = sets
-                    .iter()
-                    .map(|a| parse_assignment(a))
-                    .collect::<Result<Vec<_>, _>>()?;
-                self.apply(overrides).map_err(|e| {
-                    let all: Vec<String> = sets.iter().map(|a| format!("--set {a:?}")).collect();
-                    config_error(format!("{}: {e}", all.join(" ")))
-                })
-            }
+        if sets.is_empty() {
+            return Ok(self);
         }
+        let overrides = sets
+            .iter()
+            .map(|a| parse_assignment(a))
+            .collect::<Result<Vec<_>, _>>()?;
+        self.apply(overrides).map_err(|e| {
+            let all: Vec<String> = sets.iter().map(|a| format!("--set {a:?}")).collect();
+            config_error(format!("{}: {e}", all.join(" ")))
+        })
     }
 
     /// Applies a TOML file's settings (sectioned as `config.toml`, or flat) over this one.
@@ -1084,9 +1081,7 @@ impl TrainConfig {
     /// # Errors
     /// [`TrainError::Config`] quoting the assignment.
     pub fn set(self, assignment: &str) -> Result<Self, TrainError> {
-        let parsed = parse_assignment(assignment)?;
-        self.apply(vec![parsed])
-            .map_err(|e| config_error(format!("--set {assignment:?}: {e}")))
+        self.set_all(&[assignment.to_owned()])
     }
 
     fn merge(self, overrides: toml::Table) -> Result<Self, TrainError> {

@@ -423,17 +423,23 @@ const MAX_NDC_FINEST: u32 = 8192;
 /// (15 against 10) and a third of the steps in a fixed budget. An object's far only has to
 /// reach past the object, which nearly every view's own bounds already do.
 fn object_far(data: &Dataset, train_views: &[usize]) -> f64 {
+    views_far(data, train_views).unwrap_or(data.far)
+}
+
+/// The 90th percentile of the training views' own far bounds (at most the dataset's), where
+/// every view has one: COLMAP's and LLFF's, not Blender's.
+fn views_far(data: &Dataset, train_views: &[usize]) -> Option<f64> {
     let mut fars: Vec<f64> = train_views
         .iter()
         .filter_map(|&i| data.views[i].far)
         .filter(|f| f.is_finite() && *f > data.near)
         .collect();
-    if fars.len() < train_views.len().max(1) {
-        return data.far;
+    if fars.is_empty() || fars.len() < train_views.len() {
+        return None;
     }
     fars.sort_by(f64::total_cmp);
     let at = ((fars.len() - 1) as f64 * 0.9).round() as usize;
-    fars[at].min(data.far)
+    Some(fars[at].min(data.far))
 }
 
 /// The depths a depth map's colours span for `model`'s renders of `data`, world units:
@@ -444,14 +450,9 @@ fn object_far(data: &Dataset, train_views: &[usize]) -> f64 {
 /// nearly one colour.
 pub fn depth_colour_range(model: &Model, data: &Dataset, train_views: &[usize]) -> (f32, f32) {
     let (near, far) = model.depth_range();
-    let bounded = train_views
-        .iter()
-        .all(|&i| data.views.get(i).is_some_and(|v| v.far.is_some()));
-    let seen = object_far(data, train_views) as f32;
-    if bounded && !train_views.is_empty() && seen.is_finite() && seen > near {
-        (near, far.min(seen))
-    } else {
-        (near, far)
+    match views_far(data, train_views).map(|f| f as f32) {
+        Some(seen) if seen > near => (near, far.min(seen)),
+        _ => (near, far),
     }
 }
 
