@@ -82,17 +82,77 @@ pub fn centre_of_attention(poses: &[CameraToWorld]) -> Result<Point3<f64>, PoseE
     Ok(Point3::from(p))
 }
 
-/// The normalised sum of the cameras' up vectors: the scene's up direction for a capture
-/// taken upright.
+/// The least part of the scene's up that must lie in a camera's image plane (the sine of the
+/// angle between the up and the view axis) for [`mean_up`] to read the camera's roll: a
+/// camera looking within 30 degrees of straight up or down keeps its own up vector.
+const ROLL_MIN_IN_PLANE: f64 = 0.5;
+
+/// How near a quarter or half turn a camera's roll must be for [`mean_up`] to take it as a
+/// photo stored turned, round by round (degrees): first 40, since the plain sum leans toward
+/// the turned cameras' up vectors; then 25, a quarter turn give or take a hand's tilt, from
+/// a sum that no longer leans. A camera rolled 60 degrees (one of the clubroom's) is not a
+/// turned photo: the second round gives it back its own up.
+const TURNED_WITHIN: [f64; 4] = [40.0, 25.0, 25.0, 25.0];
+
+/// The scene's up direction for a capture taken upright: the normalised sum of the cameras'
+/// up vectors, where a camera that lies on its side or stands on its head counts with its
+/// axis that points up.
+///
+/// A photo stored turned (COLMAP models images as their pixels lie and ignores EXIF
+/// rotation) gives a camera whose right, left or down axis is the scene's up, and its own up
+/// vector would tilt the sum. A camera is taken as turned when its roll about its view axis,
+/// measured from the sum's direction, is near a quarter or half turn (within 40 degrees in the
+/// first round, 25 after; its view axis at least 30 degrees from straight up or down); the
+/// sum is taken again with those cameras' axes until no camera changes (at most four
+/// rounds). A capture without such cameras gets the plain sum, exactly.
 ///
 /// # Errors
 /// [`PoseError::TooFew`] for no poses, [`PoseError::ZeroVector`] when the up vectors cancel.
 pub fn mean_up(poses: &[CameraToWorld]) -> Result<Unit<Vector3<f64>>, PoseError> {
     require(poses, 1, "camera poses")?;
-    let sum = poses
-        .iter()
-        .fold(Vector3::zeros(), |a, p| a + p.up().into_inner());
-    unit(&sum, "sum of the camera up vectors")
+    let axes = |p: &CameraToWorld| {
+        let (up, right) = (p.up().into_inner(), p.right().into_inner());
+        [up, right, -right, -up]
+    };
+    // The axis of `axes` that counts as each camera's up.
+    let pointing_up = |p: &CameraToWorld, up: &Vector3<f64>, within: f64| {
+        let (along_up, along_right) = (p.up().dot(up), p.right().dot(up));
+        if along_up.hypot(along_right) < ROLL_MIN_IN_PLANE {
+            return 0;
+        }
+        // 0 upright, a quarter turn where its right axis points up.
+        let roll = along_right.atan2(along_up);
+        let quarters = (roll / std::f64::consts::FRAC_PI_2).round();
+        if (roll - quarters * std::f64::consts::FRAC_PI_2).abs() > within.to_radians() {
+            return 0;
+        }
+        match quarters as i32 {
+            1 => 1,
+            -1 => 2,
+            2 | -2 => 3,
+            _ => 0,
+        }
+    };
+    let mut chosen = vec![0_usize; poses.len()];
+    let mut up = unit(
+        &poses
+            .iter()
+            .fold(Vector3::zeros(), |a, p| a + p.up().into_inner()),
+        "sum of the camera up vectors",
+    )?;
+    for within in TURNED_WITHIN {
+        let again: Vec<usize> = poses.iter().map(|p| pointing_up(p, &up, within)).collect();
+        if again == chosen {
+            break;
+        }
+        chosen = again;
+        let sum = poses
+            .iter()
+            .zip(&chosen)
+            .fold(Vector3::zeros(), |a, (p, &k)| a + axes(p)[k]);
+        up = unit(&sum, "sum of the camera up vectors")?;
+    }
+    Ok(up)
 }
 
 /// The average pose: the mean camera centre with the chordal L2 mean of the rotations (the

@@ -3,14 +3,14 @@
 //! capture is the real statue with every third photo made a portrait camera: its image turned
 //! a quarter turn and its camera, pose and features turned with it, so the same rays and the
 //! same scene. In a phone's capture the portrait photos' content stands upright; here it lies
-//! on its side, which only the capture's mean up direction notices (the loader's world frame
-//! turns by about 7 degrees), so rays are compared in a camera's own frame.
+//! on its side, as in photos stored turned (COLMAP ignores EXIF rotation), and the loader's
+//! world frame must still be the original's.
 #![allow(clippy::unwrap_used)]
 
 use std::f64::consts::FRAC_PI_2;
 use std::path::Path;
 
-use nalgebra::{Point3, UnitQuaternion, Vector3};
+use nalgebra::{UnitQuaternion, Vector3};
 use nerf_colmap::{Camera, CameraModel, Dataset, LoadOptions, Reconstruction};
 use nerf_pose::Intrinsics;
 use nerf_train::{Preset, Trainer};
@@ -106,17 +106,6 @@ fn load(dir: &Path, downscale: u32, cameras_only: bool) -> Dataset {
     nerf_colmap::load(dir, &options).unwrap()
 }
 
-/// `ray` in the camera frame of `of`: its origin and direction there. The loader turns and
-/// scales the whole capture by its cameras (the mean up vector, the centre of attention), and
-/// upright cameras move the mean up, so rays are compared in another camera's frame.
-fn in_frame(of: &nerf_pose::CameraToWorld, ray: &nerf_render::Ray) -> (Point3<f64>, Vector3<f64>) {
-    let w2c = of.inverse();
-    let o = Point3::from(ray.origin.map(f64::from));
-    let d = Vector3::from(ray.direction.map(f64::from));
-    let p = w2c.world_to_camera(&o);
-    (p, w2c.world_to_camera(&(o + d)) - p)
-}
-
 #[test]
 fn portrait_and_landscape_views_load_train_and_render_at_their_own_sizes() {
     let Some(source) = nerf_tests::data_dir("colmap_statue") else {
@@ -132,14 +121,16 @@ fn portrait_and_landscape_views_load_train_and_render_at_their_own_sizes() {
     assert_eq!(given.views.len(), mixed.views.len());
     let (upright_views, landscape_views) = split_by(&mixed, &stems);
     assert_eq!(upright_views.len(), stems.len());
-    // A camera left as it was, the same view in both (file order is by name in both).
-    let reference = landscape_views[0];
-    assert_eq!(stem(&given, reference), stem(&mixed, reference));
+    // The loader's frame (centred, turned so that the cameras' mean up is +z, scaled) is the
+    // original's: turned cameras count with their axis that points up.
+    for &i in &landscape_views {
+        assert_eq!(stem(&given, i), stem(&mixed, i));
+        let gap = (given.views[i].c2w.to_matrix() - mixed.views[i].c2w.to_matrix()).amax();
+        assert!(gap < 1e-9, "{}: poses differ by {gap}", stem(&mixed, i));
+    }
     for &i in &upright_views {
-        let j = (0..given.views.len())
-            .find(|&j| stem(&given, j) == stem(&mixed, i))
-            .unwrap();
-        let (a, b) = (&mixed.views[i], &given.views[j]);
+        let (a, b) = (&mixed.views[i], &given.views[i]);
+        assert_eq!(stem(&given, i), stem(&mixed, i));
         assert_eq!(
             (a.intrinsics.width, a.intrinsics.height),
             (b.intrinsics.height, b.intrinsics.width)
@@ -153,11 +144,15 @@ fn portrait_and_landscape_views_load_train_and_render_at_their_own_sizes() {
             let turned = nerf_render::pixel_ray(&a.c2w, &a.intrinsics, x, y, 0.5).unwrap();
             let original =
                 nerf_render::pixel_ray(&b.c2w, &b.intrinsics, y, h - 1 - x, 0.5).unwrap();
-            let (p, d) = in_frame(&mixed.views[reference].c2w, &turned);
-            let (q, e) = in_frame(&given.views[reference].c2w, &original);
+            let gap = (0..3)
+                .map(|k| {
+                    (turned.origin[k] - original.origin[k]).abs()
+                        + (turned.direction[k] - original.direction[k]).abs()
+                })
+                .fold(0.0_f32, f32::max);
             assert!(
-                (p - q).norm() < 1e-4 && (d - e).norm() < 1e-5,
-                "{}: pixel ({x}, {y}): {p} {d} against {q} {e}",
+                gap < 1e-5,
+                "{}: pixel ({x}, {y}): {turned:?} against {original:?}",
                 stem(&mixed, i)
             );
         }

@@ -174,6 +174,39 @@ proptest! {
         prop_assert!((mean - 4.0).abs() < 1e-9);
     }
 
+    /// Cameras on a ring within 20 degrees of the horizon keep their mean up when up to a
+    /// fifth of them lie on their side or stand on their head (photos stored turned, as
+    /// COLMAP models them): each such camera counts with its axis that points up.
+    #[test]
+    fn turned_cameras_keep_the_mean_up(
+        ring in prop::collection::vec((0.0..std::f64::consts::TAU, -20.0..20.0_f64, 2.0..6.0_f64), 5..30),
+        turns in prop::collection::vec(prop::sample::select(vec![0_u8, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 1, 2, 3]), 30),
+    ) {
+        let poses: Vec<CameraToWorld> = ring
+            .iter()
+            .map(|&(azimuth, elevation, r)| {
+                let e = elevation.to_radians();
+                let at = Point3::new(r * e.cos() * azimuth.cos(), r * e.cos() * azimuth.sin(), r * e.sin());
+                look_at(&at, &Point3::origin(), &Vector3::z()).unwrap()
+            })
+            .collect();
+        let turns = &turns[..poses.len()];
+        prop_assume!(5 * turns.iter().filter(|&&k| k > 0).count() <= poses.len());
+        let turned: Vec<CameraToWorld> = poses
+            .iter()
+            .zip(turns)
+            .map(|(p, &k)| {
+                let roll = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), f64::from(k) * std::f64::consts::FRAC_PI_2);
+                CameraToWorld::from_parts(p.rotation() * roll, p.translation())
+            })
+            .collect();
+        let (upright, found) = (mean_up(&poses).unwrap(), mean_up(&turned).unwrap());
+        prop_assert!((upright.into_inner() - found.into_inner()).norm() < 1e-9, "{upright:?} against {found:?}");
+        // Upright cameras: the plain sum of their up vectors.
+        let sum = poses.iter().fold(Vector3::zeros(), |a, p| a + p.up().into_inner());
+        prop_assert!((upright.into_inner() - sum.normalize()).norm() < 1e-15);
+    }
+
     /// rotation_aligning maps `from` onto `to`, including opposite vectors.
     #[test]
     fn rotation_aligning_maps_directions(a in prop::array::uniform3(-1.0..1.0_f64), b in prop::array::uniform3(-1.0..1.0_f64), opposite in any::<bool>()) {
