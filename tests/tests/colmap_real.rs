@@ -257,3 +257,39 @@ fn exported_geometry_goes_back_to_colmaps_frame() {
         );
     }
 }
+
+/// The real captures' cameras are upright, so the scene's up is the plain sum of their up
+/// vectors, exactly as before cameras stored turned were told apart. (The clubroom's are
+/// rolled up to 60 degrees: near enough a quarter turn for the first round, not after it.)
+#[test]
+fn upright_captures_keep_the_plain_sum_of_their_up_vectors() {
+    for name in [
+        "colmap_statue",
+        "colmap_lab360",
+        "colmap_clubroom",
+        "lego_colmap",
+    ] {
+        let Some(dir) = data_dir(name) else { continue };
+        let model = Reconstruction::read(&dir.join("sparse/0")).unwrap();
+        let poses: Vec<nerf_pose::CameraToWorld> = model
+            .images
+            .values()
+            .map(|image| {
+                image
+                    .world_to_camera()
+                    .unwrap()
+                    .inverse()
+                    .convert_axes(nerf_pose::CameraAxes::OpenCv, nerf_pose::CameraAxes::OpenGl)
+            })
+            .collect();
+        let sum = poses
+            .iter()
+            .fold(nalgebra::Vector3::zeros(), |a, p| a + p.up().into_inner());
+        // As `mean_up` has always normalised: scaled by the largest component first.
+        assert_eq!(
+            nerf_pose::mean_up(&poses).unwrap().into_inner(),
+            (sum / sum.amax()).normalize(),
+            "{name}"
+        );
+    }
+}
