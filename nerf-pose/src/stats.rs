@@ -133,24 +133,23 @@ pub fn mean_up(poses: &[CameraToWorld]) -> Result<Unit<Vector3<f64>>, PoseError>
             _ => 0,
         }
     };
-    let mut chosen = vec![0_usize; poses.len()];
-    let mut up = unit(
-        &poses
+    let sum_of = |chosen: &[usize]| {
+        let sum = poses
             .iter()
-            .fold(Vector3::zeros(), |a, p| a + p.up().into_inner()),
-        "sum of the camera up vectors",
-    )?;
+            .zip(chosen)
+            .fold(Vector3::zeros(), |a, (p, &k)| a + axes(p)[k]);
+        unit(&sum, "sum of the camera up vectors")
+    };
+    // Every camera's own up first: the plain sum.
+    let mut chosen = vec![0_usize; poses.len()];
+    let mut up = sum_of(&chosen)?;
     for within in TURNED_WITHIN {
         let again: Vec<usize> = poses.iter().map(|p| pointing_up(p, &up, within)).collect();
         if again == chosen {
             break;
         }
         chosen = again;
-        let sum = poses
-            .iter()
-            .zip(&chosen)
-            .fold(Vector3::zeros(), |a, (p, &k)| a + axes(p)[k]);
-        up = unit(&sum, "sum of the camera up vectors")?;
+        up = sum_of(&chosen)?;
     }
     Ok(up)
 }
