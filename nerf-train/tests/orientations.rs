@@ -122,7 +122,17 @@ fn portrait_and_landscape_views_load_train_and_render_at_their_own_sizes() {
     let (upright_views, landscape_views) = split_by(&mixed, &stems);
     assert_eq!(upright_views.len(), stems.len());
     // The loader's frame (centred, turned so that the cameras' mean up is +z, scaled) is the
-    // original's: turned cameras count with their axis that points up.
+    // original's: turned cameras count with their axis that points up. The plain sum of the
+    // up vectors would lean about 7 degrees (7.2 by numpy from the two models' images.bin).
+    let plain = mixed
+        .views
+        .iter()
+        .fold(Vector3::zeros(), |a, v| a + v.c2w.up().into_inner());
+    let lean = plain.normalize().z.clamp(-1.0, 1.0).acos().to_degrees();
+    assert!(
+        (6.0..8.5).contains(&lean),
+        "the plain sum leans {lean} degrees"
+    );
     for &i in &landscape_views {
         assert_eq!(stem(&given, i), stem(&mixed, i));
         let gap = (given.views[i].c2w.to_matrix() - mixed.views[i].c2w.to_matrix()).amax();
