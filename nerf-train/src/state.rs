@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::{TrainConfig, TrainError};
+use crate::{CooldownPlan, TrainConfig, TrainError};
 
 /// The trainer's state, stored in the checkpoint beside the model.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -27,6 +27,9 @@ pub struct TrainState {
     pub excluded: Vec<String>,
     /// The loss watch of the current (re)start.
     pub watch: LossWatch,
+    /// Where a time budget's cooldown lies in steps, once the run has reached it (none
+    /// before, and with a step budget, whose cooldown starts at a fixed step).
+    pub cooldown: Option<CooldownPlan>,
 }
 
 /// The stored form, whose configuration may be flat (checkpoints before sections).
@@ -42,6 +45,8 @@ struct StoredState {
     excluded: Vec<String>,
     #[serde(default)]
     watch: LossWatch,
+    #[serde(default)]
+    cooldown: Option<CooldownPlan>,
 }
 
 impl TrainState {
@@ -66,6 +71,7 @@ impl TrainState {
             data: stored.data,
             excluded: stored.excluded,
             watch: stored.watch,
+            cooldown: stored.cooldown,
         })
     }
 

@@ -171,3 +171,64 @@ fn a_run_resumed_inside_its_cooldown_repeats_the_uninterrupted_one() {
         straight.model().coarse().params()
     );
 }
+
+/// With a time budget the cooldown's steps are fixed when the run first reaches it
+/// (`CooldownPlan`) and kept in the checkpoint: saved inside its cooldown and resumed with
+/// the same budget, a run takes the rates of the run that went on, step for step, and ends
+/// with its parameters, however long its steps took.
+#[test]
+fn a_time_budget_fixes_its_cooldown_in_steps_and_a_resume_repeats_it() {
+    let c = config(100.0)
+        .set("cooldown=0.5")
+        .unwrap()
+        .set("steps=0")
+        .unwrap()
+        // Half a second: the cooldown starts after a quarter of a second of steps.
+        .set(&format!("minutes={}", 0.5 / 60.0))
+        .unwrap();
+    let data = nerf_scene::dataset(&scene());
+    let mut straight = Trainer::new(c, data.clone(), "procedural").unwrap();
+    let mut before = Vec::new();
+    while straight.state().cooldown.is_none() {
+        before.push(straight.step().unwrap().learning_rate);
+        assert!(before.len() < 1_000_000, "no cooldown planned");
+    }
+    let plan = straight.state().cooldown.unwrap();
+    assert_eq!(plan.budget.seconds, 0.5);
+    assert!(plan.start >= 1 && plan.end > plan.start, "{plan:?}");
+    // Up to the plan's first step the rate is the decay's alone.
+    assert_eq!(plan.start, before.len() as u64 - 1);
+    let decay = |step: u64| 1e-2 * 0.1_f64.powf(step as f64 / 100.0);
+    for (i, &rate) in before.iter().enumerate() {
+        approx::assert_relative_eq!(rate, decay(i as u64), max_relative = 1e-9);
+    }
+    for _ in 0..3 {
+        straight.step().unwrap();
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("checkpoint.npz");
+    straight.save(&path).unwrap();
+    let went_on: Vec<f64> = (0..5)
+        .map(|_| straight.step().unwrap().learning_rate)
+        .collect();
+    let saved = nerf_model::Model::load_checkpoint(&path).unwrap();
+    let mut resumed = Trainer::resume(saved, data).unwrap();
+    assert_eq!(resumed.state().cooldown, Some(plan));
+    let again: Vec<f64> = (0..5)
+        .map(|_| resumed.step().unwrap().learning_rate)
+        .collect();
+    assert_eq!(again, went_on);
+    // Inside the cooldown: below the decay's rate, by the plan's factor (the plan's first
+    // step, three more, then these).
+    let step = plan.start + 4;
+    approx::assert_relative_eq!(
+        went_on[0],
+        decay(step) * plan.factor(step),
+        max_relative = 1e-9
+    );
+    assert!(plan.factor(step + 1) < 1.0);
+    assert_eq!(
+        resumed.model().coarse().params(),
+        straight.model().coarse().params()
+    );
+}
