@@ -11,17 +11,14 @@ use ndarray::Array3;
 use nerf_pose::{Action, CameraToWorld, Flight, Intrinsics, Move, Turn};
 
 use crate::files::write_png;
-use nerf_colmap::{CameraPathFile, PoseFile};
+use nerf_colmap::{FlightRecorder, PoseFile};
 use nerf_model::{Model, Rendered};
 
 #[derive(Debug, clap::Args)]
 pub struct ExploreArgs {
-    /// The run folder.
-    #[arg(long)]
-    run: PathBuf,
-    /// The dataset whose first training camera starts the flight (default: the run's).
-    #[arg(long)]
-    data: Option<PathBuf>,
+    /// The run, and the dataset whose first training camera starts the flight.
+    #[command(flatten)]
+    run: crate::runs::RunArgs,
     /// Headless: apply these keys in turn (w a s d q e, j l yaw, i k pitch, + - step, r reset)
     /// and write one frame and its pose JSON per key into --out.
     #[arg(long)]
@@ -54,55 +51,34 @@ pub struct ExploreArgs {
     fps: f64,
 }
 
-/// The poses of a flight, for `--record`.
-struct Recorder {
-    poses: Vec<CameraToWorld>,
-    keyframes: bool,
-}
-
-impl Recorder {
-    /// Records a pose the camera moved to (ignored when recording keyframes).
-    fn moved(&mut self, pose: &CameraToWorld) {
-        if !self.keyframes && self.poses.last() != Some(pose) {
-            self.poses.push(*pose);
-        }
+/// Writes the flight `--record` asks for.
+fn write_recording(rec: &FlightRecorder, args: &ExploreArgs, k: &Intrinsics) -> Result<()> {
+    let Some(path) = &args.record else {
+        return Ok(());
+    };
+    if !(args.fps.is_finite() && args.fps > 0.0) {
+        bail!("--fps {}: use a positive number", args.fps);
     }
-
-    /// Marks a keyframe (with every-pose recording, the pose is already there).
-    fn mark(&mut self, pose: &CameraToWorld) {
-        if self.keyframes {
-            self.poses.push(*pose);
-        }
-    }
-
-    fn write(&self, args: &ExploreArgs, k: &Intrinsics) -> Result<()> {
-        let Some(path) = &args.record else {
-            return Ok(());
-        };
-        if self.poses.is_empty() {
-            bail!(
-                "--record {}: no keyframe was marked (Space in the window, ' ' in --keys); nothing written",
-                path.display()
-            );
-        }
-        if !(args.fps.is_finite() && args.fps > 0.0) {
-            bail!("--fps {}: use a positive number", args.fps);
-        }
-        let mut file = CameraPathFile::new(&self.poses, k, args.fps);
-        if self.keyframes {
-            file.seconds = (2.0 * (self.poses.len() as f64 - 1.0)).max(1.0);
-        }
-        file.write(path)?;
-        println!(
-            "recorded {} {} into {} ({:.1} s at {} fps; render it with nerf render --path)",
-            self.poses.len(),
-            if self.keyframes { "keyframes" } else { "poses" },
-            path.display(),
-            file.seconds,
-            args.fps
+    let Some(file) = rec.camera_path(k, args.fps) else {
+        bail!(
+            "--record {}: no keyframe was marked (Space in the window, ' ' in --keys); nothing written",
+            path.display()
         );
-        Ok(())
-    }
+    };
+    file.write(path)?;
+    println!(
+        "recorded {} {} into {} ({:.1} s at {} fps; render it with nerf render --path)",
+        rec.poses().len(),
+        if rec.keyframes() {
+            "keyframes"
+        } else {
+            "poses"
+        },
+        path.display(),
+        file.seconds,
+        args.fps
+    );
+    Ok(())
 }
 
 struct Setup {
@@ -125,11 +101,9 @@ impl Setup {
 }
 
 fn setup(args: &ExploreArgs) -> Result<Setup> {
-    let loaded = nerf_train::TrainedRun::open(&args.run)?;
-    let data_path = loaded.data_path(args.data.as_deref())?;
-    let downscale = loaded.downscale(args.downscale);
-    let data = crate::progress::load_run(&loaded, &data_path, downscale, [1.0; 3], true)?;
-    let model = loaded.model;
+    let open = args.run.open(args.downscale, false)?;
+    let (data, downscale) = (open.data, open.downscale);
+    let model = open.run.model;
     let train_views = data.train_test_split().train;
     let first = &data.views[*train_views.first().context("the dataset has no views")?];
     let codes =
@@ -145,19 +119,16 @@ fn setup(args: &ExploreArgs) -> Result<Setup> {
 
 pub fn run(args: &ExploreArgs) -> Result<()> {
     let mut s = setup(args)?;
-    let mut recorder = Recorder {
-        poses: Vec::new(),
-        keyframes: args.keyframes,
-    };
+    let mut recorder = FlightRecorder::new(args.keyframes);
     recorder.moved(&s.flight.pose);
     match &args.keys {
         Some(keys) => headless(args, &mut s, keys, &mut recorder)?,
         None => window(args, &mut s, &mut recorder)?,
     }
-    recorder.write(args, &s.k)
+    write_recording(&recorder, args, &s.k)
 }
 
-fn headless(args: &ExploreArgs, s: &mut Setup, keys: &str, rec: &mut Recorder) -> Result<()> {
+fn headless(args: &ExploreArgs, s: &mut Setup, keys: &str, rec: &mut FlightRecorder) -> Result<()> {
     crate::files::create_dir(&args.out)?;
     let mut written = 0;
     for (i, c) in keys.chars().enumerate() {
@@ -200,7 +171,7 @@ fn to_buffer(rgb: &Array3<f32>, w: usize, h: usize, out: &mut [u32]) {
 /// Draws the status line into the top of the buffer (plotters text on an RGB copy).
 fn overlay(buffer: &mut [u32], w: usize, h: usize, text: &str) -> Result<()> {
     use plotters::prelude::*;
-    crate::plot::ensure_font()?;
+    nerf_plot::ensure_font()?;
     let band = 18.min(h);
     let mut rgb = vec![0u8; w * band * 3];
     {
@@ -223,7 +194,7 @@ fn overlay(buffer: &mut [u32], w: usize, h: usize, text: &str) -> Result<()> {
     Ok(())
 }
 
-fn window(args: &ExploreArgs, s: &mut Setup, rec: &mut Recorder) -> Result<()> {
+fn window(args: &ExploreArgs, s: &mut Setup, rec: &mut FlightRecorder) -> Result<()> {
     use minifb::{Key, KeyRepeat, Window, WindowOptions};
     let (w, h) = (s.k.width as usize, s.k.height as usize);
     let scale = (640 / w.max(1)).clamp(1, 8);

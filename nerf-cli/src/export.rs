@@ -1,6 +1,7 @@
 //! `nerf mesh` and `nerf points`: a trained scene's surface as a mesh, and its rendered depth
 //! as a coloured point cloud, in the dataset's own frame.
 
+use crate::runs::RunArgs;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
@@ -15,9 +16,8 @@ const CALIBRATION_WIDTH: u32 = 200;
 
 #[derive(Debug, clap::Args)]
 pub struct MeshArgs {
-    /// The run folder.
-    #[arg(long)]
-    run: PathBuf,
+    #[command(flatten)]
+    run: RunArgs,
     /// The mesh file: .ply (binary little-endian) or .obj.
     #[arg(long)]
     out: PathBuf,
@@ -41,16 +41,12 @@ pub struct MeshArgs {
     /// Write ASCII PLY instead of binary.
     #[arg(long)]
     ascii: bool,
-    /// The dataset (default: the one the run was trained on).
-    #[arg(long)]
-    data: Option<PathBuf>,
 }
 
 #[derive(Debug, clap::Args)]
 pub struct PointsArgs {
-    /// The run folder.
-    #[arg(long)]
-    run: PathBuf,
+    #[command(flatten)]
+    run: RunArgs,
     /// The point cloud file (.ply).
     #[arg(long)]
     out: PathBuf,
@@ -72,9 +68,6 @@ pub struct PointsArgs {
     /// Write ASCII PLY instead of binary.
     #[arg(long)]
     ascii: bool,
-    /// The dataset (default: the one the run was trained on).
-    #[arg(long)]
-    data: Option<PathBuf>,
 }
 
 fn parse_threshold(text: &str) -> Result<Threshold> {
@@ -116,12 +109,9 @@ fn write(path: &Path, mesh: &Mesh, ascii: bool) -> Result<()> {
 }
 
 /// The run, its dataset's cameras (at the training resolution) and its path.
-fn open(run: &Path, data: Option<&Path>, images: bool) -> Result<(TrainedRun, Dataset, PathBuf)> {
-    let lr = TrainedRun::open(run)?;
-    let path = lr.data_path(data)?;
-    let bg = lr.model.config().background;
-    let data = crate::progress::load_run(&lr, &path, lr.downscale(None), bg, !images)?;
-    Ok((lr, data, path))
+fn open(run: &RunArgs, images: bool) -> Result<(TrainedRun, Dataset, PathBuf)> {
+    let open = run.open(None, images)?;
+    Ok((open.run, open.data, open.data_path))
 }
 
 /// Up to `n` views of `split`, evenly spread, each at most `width` pixels wide: the poses,
@@ -155,7 +145,7 @@ pub fn mesh(args: &MeshArgs) -> Result<()> {
     ) {
         bail!("--out {}: write .ply or .obj", args.out.display());
     }
-    let (lr, data, data_path) = open(&args.run, args.data.as_deref(), false)?;
+    let (lr, data, data_path) = open(&args.run, false)?;
     let scale = lr.model.config().scene_scale as f32;
     let train = data.split("train", &data_path)?;
     let (views, view_downscale) = spread_views(&data, &train, 8, CALIBRATION_WIDTH);
@@ -216,7 +206,7 @@ pub fn points(args: &PointsArgs) -> Result<()> {
             args.out.display()
         );
     }
-    let (lr, data, data_path) = open(&args.run, args.data.as_deref(), args.check.is_some())?;
+    let (lr, data, data_path) = open(&args.run, args.check.is_some())?;
     let downscale = args.downscale.unwrap_or(1).max(1);
     let split = data.split(&args.views, &data_path)?;
     let views: Vec<(CameraToWorld, Intrinsics)> = split

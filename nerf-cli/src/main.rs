@@ -9,9 +9,9 @@ mod demo;
 mod explore;
 mod export;
 mod files;
-mod plot;
 mod poses;
 mod progress;
+mod runs;
 mod train;
 mod views;
 
@@ -62,6 +62,7 @@ enum Command {
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
+    nerf_plot::prefer_font(std::env::var_os("NERF_FONT").map(std::path::PathBuf::from));
     let result = match cli.command {
         Command::Demo(args) => demo::run(&args),
         Command::Info => info(),

@@ -24,6 +24,33 @@ pub fn seconds_bar(total_seconds: u64, message: &'static str) -> ProgressBar {
     bar
 }
 
+/// A bar over the images a load reads (`cameras_only`: the cameras alone), and the
+/// [`nerf_colmap::LoadOptions`] reporting to it.
+fn loading<'a>(
+    cameras_only: bool,
+    downscale: u32,
+    background: [f32; 3],
+    report: &'a (dyn Fn(usize, usize) + Sync),
+) -> nerf_colmap::LoadOptions<'a> {
+    nerf_colmap::LoadOptions {
+        downscale,
+        background,
+        progress: Some(report),
+        cameras_only,
+    }
+}
+
+fn load_bar(cameras_only: bool) -> ProgressBar {
+    bar(
+        0,
+        if cameras_only {
+            "loading cameras"
+        } else {
+            "loading images"
+        },
+    )
+}
+
 /// `nerf_colmap::load` with a bar over the images (`cameras_only`: the cameras alone).
 pub fn load(
     path: &std::path::Path,
@@ -31,31 +58,18 @@ pub fn load(
     background: [f32; 3],
     cameras_only: bool,
 ) -> anyhow::Result<nerf_colmap::Dataset> {
-    let bar = bar(
-        0,
-        if cameras_only {
-            "loading cameras"
-        } else {
-            "loading images"
-        },
-    );
+    let bar = load_bar(cameras_only);
     let report = |done: usize, total: usize| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
     };
-    let options = nerf_colmap::LoadOptions {
-        downscale,
-        background,
-        progress: Some(&report),
-        cameras_only,
-    };
-    let data = nerf_colmap::load(path, &options)?;
+    let data = nerf_colmap::load(path, &loading(cameras_only, downscale, background, &report))?;
     bar.finish_and_clear();
     Ok(data)
 }
 
-/// [`load`] for a trained run: its dataset less the images it left out (`--exclude`), so that
-/// the splits are the ones it was trained and held out with.
+/// [`load`] for a trained run: [`nerf_train::TrainedRun::dataset`], its dataset less the
+/// images it left out.
 pub fn load_run(
     run: &nerf_train::TrainedRun,
     path: &std::path::Path,
@@ -63,9 +77,12 @@ pub fn load_run(
     background: [f32; 3],
     cameras_only: bool,
 ) -> anyhow::Result<nerf_colmap::Dataset> {
-    let data = load(path, downscale, background, cameras_only)?;
-    if run.excluded().is_empty() {
-        return Ok(data);
-    }
-    Ok(data.exclude(run.excluded(), path)?)
+    let bar = load_bar(cameras_only);
+    let report = |done: usize, total: usize| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    };
+    let data = run.dataset(path, &loading(cameras_only, downscale, background, &report))?;
+    bar.finish_and_clear();
+    Ok(data)
 }

@@ -1,7 +1,6 @@
 //! `nerf train`: arguments, loading, and the observers of `nerf_train::Trainer::run` (the
 //! progress bar, `log.csv`, `curve.png`, messages) with Ctrl-C.
 
-use std::io::Write;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -11,7 +10,7 @@ use indicatif::ProgressBar;
 use nerf_model::checkpoint_path;
 use nerf_train::{
     Budget, CheckpointEvent, LogRow, Observer, ObserverError, Preset, Progress, Restart,
-    RestartCause, Trainer,
+    RestartCause, RunDir, RunLog, Trainer,
 };
 
 #[derive(Debug, clap::Args)]
@@ -121,14 +120,12 @@ pub fn prepare(args: &TrainArgs) -> Result<Trainer> {
     Ok(trainer.with_checkpoint(ckpt))
 }
 
-/// The CLI's observer: the progress bar, `log.csv` (appended row by row), `curve.png` at
-/// every held-out evaluation, messages, and Ctrl-C.
+/// The CLI's observer: the progress bar, `log.csv` (through the run's [`RunLog`]),
+/// `curve.png` at every held-out evaluation, messages, and Ctrl-C.
 struct Cli {
     bar: ProgressBar,
     by_steps: bool,
-    log: Vec<LogRow>,
-    log_file: std::fs::File,
-    log_path: PathBuf,
+    log: RunLog,
     curve: PathBuf,
     stop: Arc<AtomicBool>,
 }
@@ -145,14 +142,11 @@ impl Observer for Cli {
     }
 
     fn on_log(&mut self, row: &LogRow) -> Result<(), ObserverError> {
-        writeln!(self.log_file, "{}", row.to_csv())
-            .with_context(|| format!("{}: cannot write", self.log_path.display()))?;
-        self.log.push(row.clone());
-        Ok(())
+        self.log.on_log(row)
     }
 
     fn on_evaluation(&mut self, p: &Progress) -> Result<(), ObserverError> {
-        crate::plot::training_curves(&self.curve, &self.log)?;
+        nerf_plot::training_curves(&self.curve, self.log.rows())?;
         self.bar.suspend(|| {
             eprintln!(
                 "step {} ({:.0} s): loss {:.5}, train PSNR {:.2} dB, held-out PSNR {:.2} dB, {:.0} rays/s, {:.1} samples/ray",
@@ -211,26 +205,24 @@ fn summary(config_text: &str) -> String {
 
 pub fn run(args: &TrainArgs) -> Result<()> {
     let mut t = prepare(args)?;
-    let dir = args.out.clone();
-    crate::files::create_dir(&dir)?;
-    let config_text = t.config().to_documented_toml()?;
-    crate::files::write_atomically(&dir.join("config.toml"), config_text.as_bytes())?;
+    let dir = RunDir::create(&args.out)?;
+    let config_text = dir.write_config(t.config())?;
     let (step, restart) = (t.state().step, t.state().restarts);
     let verb = match args.resume {
         true => format!("resuming from step {step} (restart {restart}) in"),
         false => "training".into(),
     };
-    eprintln!("{verb} {}: {}", dir.display(), t.describe());
+    eprintln!("{verb} {}: {}", dir.root().display(), t.describe());
     eprintln!("scene: {}", t.scene_summary());
     eprintln!(
         "config ({}): {}",
-        dir.join("config.toml").display(),
+        dir.config_file().display(),
         summary(&config_text)
     );
     if !args.resume {
-        let poses = dir.join("poses.png");
+        let poses = dir.poses_file();
         if let Err(e) =
-            crate::poses::scene_of(&args.data).and_then(|s| crate::poses::write(&poses, &s))
+            crate::poses::scene_of(&args.data).and_then(|s| Ok(nerf_plot::poses_plot(&poses, &s)?))
         {
             eprintln!("warning: {}: {e:#}", poses.display());
         }
@@ -252,40 +244,27 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         0 => crate::progress::seconds_bar(budget.seconds as u64, "training"),
         steps => crate::progress::bar(steps, "training").with_position(t.state().step),
     };
-    // The log of a resumed run keeps its rows up to the checkpoint.
-    let log_path = dir.join("log.csv");
-    let (restarts, step) = (t.state().restarts, t.state().step);
-    if !args.resume {
-        crate::files::write_atomically(&log_path, b"")?;
-    }
-    let log = nerf_train::log_up_to(&log_path, restarts, step)?;
-    let log_file = std::fs::OpenOptions::new()
-        .append(true)
-        .open(&log_path)
-        .with_context(|| format!("{}: cannot open", log_path.display()))?;
     let mut cli = Cli {
         bar,
         by_steps: c.schedule.steps > 0,
-        log,
-        log_file,
-        log_path: log_path.clone(),
-        curve: dir.join("curve.png"),
+        log: dir.log(t.state())?,
+        curve: dir.curve_file(),
         stop,
     };
     let result = t.run(budget, &mut cli);
     cli.bar.finish_and_clear();
     let summary = result?;
-    crate::plot::training_curves(&cli.curve, &cli.log)?;
-    let ckpt = checkpoint_path(&dir);
+    nerf_plot::training_curves(&cli.curve, cli.log.rows())?;
     if summary.interrupted {
         eprintln!(
             "interrupted at step {}: saved {}; continue with --resume",
             summary.steps,
-            ckpt.display()
+            dir.checkpoint().display()
         );
         return Ok(());
     }
-    let record = nerf_train::TrainRecord::from(&summary);
+    // A structured summary beside the log, for `nerf bench` and scripts.
+    let record = dir.write_record(&summary)?;
     let restarts = match summary.restarts {
         0 => String::new(),
         n => format!(", {n} restart(s)"),
@@ -298,22 +277,15 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         restarts,
         summary.heldout_psnr.unwrap_or(f64::NAN),
         summary.heldout_views,
-        ckpt.display(),
-        log_path.display(),
+        dir.checkpoint().display(),
+        cli.log.path().display(),
         cli.curve.display()
     );
-    if let Some(cameras) = t.refined_cameras() {
-        let path = dir.join("refined_cameras.json");
-        cameras.write(&path)?;
+    if let Some(path) = dir.write_refined_cameras(&t)? {
         println!(
             "wrote {} (the training cameras' refined poses)",
             path.display()
         );
     }
-    // A structured summary beside the log, for `nerf bench` and scripts.
-    crate::files::write_atomically(
-        &dir.join("train.json"),
-        serde_json::to_string_pretty(&record)?.as_bytes(),
-    )?;
     Ok(())
 }

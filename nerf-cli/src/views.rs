@@ -8,10 +8,12 @@ use nerf_colmap::{CameraPathFile, Dataset, PoseFile};
 use nerf_pose::nalgebra::{Point3, Vector3};
 use nerf_pose::{CameraToWorld, FrameRange, Intrinsics};
 use nerf_render::{depth_colours, side_by_side};
-use nerf_train::{Motion, PathRequest, TrainedRun, finite_or_string, video_path};
+use nerf_train::{EvalRequest, Motion, PathRequest, TrainedRun, finite_or_string, video_path};
 
-use crate::files::{write_atomically, write_png};
+use crate::files::write_png;
+use crate::runs::{OpenRun, RunArgs};
 use nerf_model::{Model, Rendered, checkpoint_path};
+use nerf_video::{Animation, Frames};
 
 #[derive(Debug, clap::Args)]
 pub struct ImportArgs {
@@ -35,12 +37,8 @@ pub fn import_weights(args: &ImportArgs) -> Result<()> {
 
 #[derive(Debug, clap::Args)]
 pub struct EvalArgs {
-    /// The run folder.
-    #[arg(long)]
-    pub(crate) run: PathBuf,
-    /// The dataset (default: the one the run was trained on).
-    #[arg(long)]
-    pub(crate) data: Option<PathBuf>,
+    #[command(flatten)]
+    pub(crate) run: RunArgs,
     /// The split: test (held-out views, as training chose them), train, or any split name.
     #[arg(long, default_value = "test")]
     pub(crate) split: String,
@@ -89,7 +87,13 @@ impl From<AppearanceArg> for nerf_train::ViewAppearance {
 }
 
 pub fn eval(args: &EvalArgs) -> Result<()> {
-    let mut lr = TrainedRun::open(&args.run)?;
+    let OpenRun {
+        dir,
+        run: mut lr,
+        data_path,
+        downscale,
+        data,
+    } = args.run.open(args.downscale, false)?;
     if args.fit_appearance.is_some() && lr.model.config().appearance.is_none() {
         bail!(
             "--fit-appearance: this run has no appearance codes (train with --set appearance=16)"
@@ -101,33 +105,17 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
             None => bail!("--dense: this run does not march through an occupancy grid"),
         }
     }
-    let data_path = lr.data_path(args.data.as_deref())?;
-    let downscale = lr.downscale(args.downscale);
-    let bg = lr.model.config().background;
-    let data = crate::progress::load_run(&lr, &data_path, downscale, bg, true)?;
-    let mut views = data.split(&args.split, &data_path)?;
-    if let Some(k) = args.limit {
-        views.truncate(k.max(1));
-    }
-    let out = args.out.clone().unwrap_or_else(|| args.run.join("eval"));
-    crate::files::create_dir(&out)?;
-    let bar = crate::progress::bar(views.len() as u64, "evaluating");
-    let appearance = nerf_train::ViewAppearance::from(args.appearance);
-    let codes = nerf_train::ViewCodes::of_training_views(&lr.model, &data, appearance)?;
-    let weight = codes.as_ref().map(nerf_train::ViewCodes::weight);
-    if let Some(w) = weight {
-        println!(
-            "appearance codes ({}): each view's code {w:.2} of the way from the mean code to its nearest training cameras' blend",
-            appearance.name()
-        );
-    }
-    let report = nerf_train::evaluate_appearance(
-        &lr.model,
-        &data,
-        &views,
+    let request = EvalRequest {
+        split: args.split.clone(),
+        limit: args.limit,
         downscale,
-        codes.as_ref(),
-        |v, r, gt| {
+        appearance: args.appearance.into(),
+    };
+    let out = args.out.clone().unwrap_or_else(|| dir.eval_dir());
+    crate::files::create_dir(&out)?;
+    let bar = crate::progress::bar(request.views(&data, &data_path)?.len() as u64, "evaluating");
+    let evaluation =
+        nerf_train::evaluate_run(&dir, &lr, &data_path, &data, &request, |v, r, gt| {
             write_png(
                 &out.join(format!("{}_{:03}.png", args.split, v.view)),
                 &side_by_side(&r.rgb, gt).context("the render and its truth differ in size")?,
@@ -135,47 +123,34 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
             bar.inc(1);
             bar.set_message(format!("view {}: PSNR {:.2} dB", v.view, v.psnr));
             Ok(())
-        },
-    )?;
+        })?;
     bar.finish_and_clear();
-    let halves = match args.fit_appearance {
-        Some(s) => Some(nerf_train::evaluate_halves(
-            &mut lr.model,
-            &data,
-            &views,
-            downscale,
-            s,
-        )?),
-        None => None,
-    };
-    let k = &data.views[views[0]].intrinsics;
-    let mut json = report.to_json(serde_json::json!({
-        "run": args.run,
-        "data": data_path,
-        "split": args.split,
-        "preset": lr.preset_name(),
-        "steps": lr.steps(),
-        "downscale": downscale,
-        "occupancy_grid": lr.model.marcher().map(|m| !m.dense()),
-        "appearance": lr.model.config().appearance.map(|_| appearance.name()),
-        "appearance_weight": lr.model.config().appearance.map(|_| weight.unwrap_or(0.0)),
-        "width": k.width,
-        "height": k.height,
-    }));
-    if let Some(h) = &halves {
+    if let (Some(w), Some(name)) = (
+        evaluation.header.appearance_weight,
+        &evaluation.header.appearance,
+    ) {
+        println!(
+            "appearance codes ({name}): each view's code {w:.2} of the way from the mean code to its nearest training cameras' blend"
+        );
+    }
+    let report = &evaluation.report;
+    let mut json = evaluation.to_json();
+    if let Some(steps) = args.fit_appearance {
+        let views: Vec<usize> = report.views.iter().map(|v| v.view).collect();
+        let h = nerf_train::evaluate_halves(&mut lr.model, &data, &views, downscale, steps)?;
         json["right_half"] = h.to_json();
         println!("{h}");
     }
-    let path = out.join("metrics.json");
-    write_atomically(&path, serde_json::to_string_pretty(&json)?.as_bytes())?;
+    let path = dir.write_metrics(&out, &json)?;
+    let h = &evaluation.header;
     println!(
         "{} view{} of {:?} at {}x{}, the model at step {}: mean PSNR {:.2} dB, mean SSIM {:.4}, {:.2} s per image; wrote {} and side-by-side images (render | truth | error x4)",
         report.views.len(),
         if report.views.len() == 1 { "" } else { "s" },
         args.split,
-        k.width,
-        k.height,
-        lr.steps(),
+        h.width,
+        h.height,
+        h.steps,
         report.mean_psnr().unwrap_or(f64::NAN),
         report.mean_ssim().unwrap_or(f64::NAN),
         report.seconds_per_image(),
@@ -205,12 +180,8 @@ pub fn metrics(args: &MetricsArgs) -> Result<()> {
 
 #[derive(Debug, clap::Args)]
 pub struct RenderArgs {
-    /// The run folder.
-    #[arg(long)]
-    pub(crate) run: PathBuf,
-    /// The dataset whose cameras to use (default: the one the run was trained on).
-    #[arg(long)]
-    pub(crate) data: Option<PathBuf>,
+    #[command(flatten)]
+    pub(crate) run: RunArgs,
     /// Render the dataset's views of this split (test, train, or a split name).
     #[arg(long, default_value = "test")]
     pub(crate) split: String,
@@ -271,92 +242,6 @@ pub struct RenderArgs {
     pub(crate) fps: f64,
 }
 
-/// What a path is written as besides its frames.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Animation {
-    None,
-    Gif,
-    Mp4,
-}
-
-impl Animation {
-    fn of(path: &Path) -> Self {
-        match path
-            .extension()
-            .and_then(|e| e.to_str())
-            .map(str::to_ascii_lowercase)
-            .as_deref()
-        {
-            Some("gif") => Self::Gif,
-            Some("mp4") => Self::Mp4,
-            _ => Self::None,
-        }
-    }
-}
-
-/// Fails early, before any frame is rendered, when a video needs ffmpeg and there is none.
-fn check_ffmpeg(out: &Path) -> Result<()> {
-    let found = std::process::Command::new("ffmpeg")
-        .arg("-version")
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .status()
-        .is_ok_and(|s| s.success());
-    if !found {
-        bail!(
-            "--out {}: writing MP4 needs the ffmpeg program, which is not on PATH (Debian/Ubuntu: sudo apt-get install ffmpeg, the `ffmpeg` package); or write a .gif instead",
-            out.display()
-        );
-    }
-    Ok(())
-}
-
-/// Encodes `frames_dir/frame_%04d{suffix}.png` as H.264 MP4 at `fps` into `out`, atomically
-/// (ffmpeg writes a temporary sibling, renamed when it succeeds).
-fn write_mp4(out: &Path, frames_dir: &Path, suffix: &str, fps: f64) -> Result<()> {
-    let tmp = out.with_file_name(
-        nerf_fs::temporary_prefix(
-            &out.file_name()
-                .map_or("video.mp4".into(), |n| n.to_string_lossy().into_owned()),
-        ) + ".mp4",
-    );
-    let output = std::process::Command::new("ffmpeg")
-        .args([
-            "-y",
-            "-loglevel",
-            "error",
-            "-framerate",
-            &fps.to_string(),
-            "-start_number",
-            "0",
-            "-i",
-        ])
-        .arg(frames_dir.join(format!("frame_%04d{suffix}.png")))
-        // H.264 needs even sizes; yuv420p plays everywhere.
-        .args([
-            "-vf",
-            "pad=ceil(iw/2)*2:ceil(ih/2)*2",
-            "-c:v",
-            "libx264",
-            "-pix_fmt",
-            "yuv420p",
-            "-movflags",
-            "+faststart",
-        ])
-        .arg(&tmp)
-        .output()
-        .with_context(|| format!("{}: cannot run ffmpeg", out.display()))?;
-    if !output.status.success() {
-        let _ = std::fs::remove_file(&tmp);
-        bail!(
-            "{}: ffmpeg failed: {}",
-            out.display(),
-            String::from_utf8_lossy(&output.stderr).trim()
-        );
-    }
-    std::fs::rename(&tmp, out).with_context(|| format!("{}: cannot write", out.display()))
-}
-
 /// `n` finite comma-separated numbers, or `None`.
 pub(crate) fn finite_numbers(s: &str, n: usize) -> Option<Vec<f64>> {
     let v: Vec<f64> = s
@@ -374,16 +259,13 @@ fn parse_vec3(s: &str) -> Result<Vector3<f64>, String> {
 }
 
 pub fn render(args: &RenderArgs) -> Result<()> {
-    let lr = TrainedRun::open(&args.run)?;
-    let data_path = lr.data_path(args.data.as_deref())?;
-    let downscale = lr.downscale(args.downscale);
-    let data = crate::progress::load_run(
-        &lr,
-        &data_path,
+    let OpenRun {
+        run: lr,
+        data_path,
         downscale,
-        lr.model.config().background,
-        true,
-    )?;
+        data,
+        ..
+    } = args.run.open(args.downscale, false)?;
     let train = data.train_test_split().train;
     let base_k = data.views[*train.first().context("the dataset has no views")?].intrinsics;
     let (near, far) = nerf_train::depth_colour_range(&lr.model, &data, &train);
@@ -480,9 +362,9 @@ fn render_path(
     write_frames(args, &path.poses, k, range, &path.description, write_view)
 }
 
-/// Renders frames `range` of `poses` into --out (a folder, or a GIF's `_frames` folder and,
-/// once every frame exists, the GIF), each frame with its pose file; the whole path also as
-/// a nerfstudio `camera_path.json` beside the frames.
+/// Renders frames `range` of `poses` into --out (a folder, or a GIF's or MP4's `_frames`
+/// folder and, once every frame exists, the animation), each frame with its pose file; the
+/// whole path also as a nerfstudio `camera_path.json` beside the frames.
 fn write_frames(
     args: &RenderArgs,
     poses: &[CameraToWorld],
@@ -493,61 +375,48 @@ fn write_frames(
 ) -> Result<()> {
     let total = poses.len();
     let animation = Animation::of(&args.out);
-    if animation == Animation::Mp4 {
-        check_ffmpeg(&args.out)?;
-    }
+    nerf_video::check_ffmpeg(&args.out).context("--out")?;
     if !(args.fps.is_finite() && args.fps > 0.0) {
         bail!("--fps {}: use a positive number", args.fps);
     }
-    let frames_dir = if animation != Animation::None {
-        let stem = args
-            .out
-            .file_stem()
-            .map_or("orbit".into(), |s| s.to_string_lossy().into_owned());
-        args.out.with_file_name(format!("{stem}_frames"))
-    } else {
-        args.out.clone()
-    };
-    crate::files::create_dir(&frames_dir)?;
-    CameraPathFile::new(poses, k, args.fps).write(&frames_dir.join("camera_path.json"))?;
+    let frames = Frames::for_output(&args.out, total);
+    crate::files::create_dir(&frames.dir)?;
+    CameraPathFile::new(poses, k, args.fps).write(&frames.dir.join("camera_path.json"))?;
     let bar = crate::progress::bar(range.len() as u64, "rendering the path");
     let mut seconds = 0.0;
     for (i, pose) in poses.iter().enumerate().take(range.end).skip(range.start) {
-        let name = format!("frame_{i:04}");
-        let r = write_view(&frames_dir, &name, pose, k)?;
-        PoseFile::new(pose, k).write(&frames_dir.join(format!("{name}.json")))?;
+        let name = Frames::stem(i);
+        let r = write_view(&frames.dir, &name, pose, k)?;
+        PoseFile::new(pose, k).write(&frames.dir.join(format!("{name}.json")))?;
         seconds += r.seconds;
         bar.inc(1);
     }
     bar.finish_and_clear();
-    let names: Vec<PathBuf> = (0..total)
-        .map(|i| frames_dir.join(format!("frame_{i:04}.png")))
-        .collect();
-    let rendered = range.len();
     println!(
         "rendered frames {}..{} of {total} ({}x{}, {description}) in {seconds:.1} s into {}",
         range.start,
         range.end,
         k.width,
         k.height,
-        frames_dir.display()
+        frames.dir.display()
     );
     if animation == Animation::None {
         return Ok(());
     }
-    if !names.iter().all(|p| p.is_file()) {
+    let present = frames.present();
+    if present < total {
         println!(
             "{} of {total} frames exist: the animation is written by the call that completes them",
-            names.iter().filter(|p| p.is_file()).count().max(rendered)
+            present.max(range.len())
         );
         return Ok(());
     }
     if animation == Animation::Gif {
-        write_gif(&args.out, &names, args.fps)?;
+        nerf_video::write_gif(&args.out, &frames.pngs(), args.fps)?;
         println!("wrote {} ({total} frames)", args.out.display());
         return Ok(());
     }
-    write_mp4(&args.out, &frames_dir, "", args.fps)?;
+    nerf_video::write_mp4(&args.out, &frames, "", args.fps)?;
     println!(
         "wrote {} ({total} frames, H.264, {} fps)",
         args.out.display(),
@@ -559,32 +428,8 @@ fn write_frames(
             .file_stem()
             .map_or("video".into(), |s| s.to_string_lossy().into_owned());
         let depth = args.out.with_file_name(format!("{stem}_depth.mp4"));
-        write_mp4(&depth, &frames_dir, "_depth", args.fps)?;
+        nerf_video::write_mp4(&depth, &frames, "_depth", args.fps)?;
         println!("wrote {} (depth)", depth.display());
     }
     Ok(())
-}
-
-/// An animated GIF from PNG frames (`fps` frames per second, looping), written atomically.
-pub fn write_gif(path: &Path, frames: &[PathBuf], fps: f64) -> Result<()> {
-    use image::codecs::gif::{GifEncoder, Repeat};
-    let mut bytes = Vec::new();
-    {
-        let mut enc = GifEncoder::new_with_speed(&mut bytes, 10);
-        enc.set_repeat(Repeat::Infinite)?;
-        for f in frames {
-            let img = image::open(f)
-                .with_context(|| format!("{}: cannot read frame", f.display()))?
-                .to_rgba8();
-            let frame = image::Frame::from_parts(
-                img,
-                0,
-                0,
-                image::Delay::from_numer_denom_ms((1000.0 / fps).round() as u32, 1),
-            );
-            enc.encode_frame(frame)
-                .with_context(|| format!("{}: cannot encode", path.display()))?;
-        }
-    }
-    write_atomically(path, &bytes)
 }

@@ -229,6 +229,64 @@ impl CameraPathFile {
     }
 }
 
+/// The poses of a fly-through, recorded for a `camera_path.json`: every pose the camera
+/// takes, or only the keyframes marked, played 2 seconds apart (a renderer interpolates).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct FlightRecorder {
+    poses: Vec<CameraToWorld>,
+    keyframes: bool,
+}
+
+impl FlightRecorder {
+    /// Seconds between keyframes when played.
+    pub const KEYFRAME_SECONDS: f64 = 2.0;
+
+    /// A recorder of every pose, or with `keyframes` of marked ones only.
+    pub fn new(keyframes: bool) -> Self {
+        Self {
+            poses: Vec::new(),
+            keyframes,
+        }
+    }
+
+    /// The camera moved to `pose` (recorded unless keyframes are, or it did not move).
+    pub fn moved(&mut self, pose: &CameraToWorld) {
+        if !self.keyframes && self.poses.last() != Some(pose) {
+            self.poses.push(*pose);
+        }
+    }
+
+    /// A keyframe marked at `pose` (when recording every pose, it is already there).
+    pub fn mark(&mut self, pose: &CameraToWorld) {
+        if self.keyframes {
+            self.poses.push(*pose);
+        }
+    }
+
+    /// The poses recorded.
+    pub fn poses(&self) -> &[CameraToWorld] {
+        &self.poses
+    }
+
+    /// Whether only keyframes are recorded.
+    pub fn keyframes(&self) -> bool {
+        self.keyframes
+    }
+
+    /// The recording as a camera path at `k`'s size and `fps`; `None` when nothing was
+    /// recorded.
+    pub fn camera_path(&self, k: &Intrinsics, fps: f64) -> Option<CameraPathFile> {
+        if self.poses.is_empty() {
+            return None;
+        }
+        let mut file = CameraPathFile::new(&self.poses, k, fps);
+        if self.keyframes {
+            file.seconds = (Self::KEYFRAME_SECONDS * (self.poses.len() as f64 - 1.0)).max(1.0);
+        }
+        Some(file)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used)]
@@ -317,5 +375,30 @@ mod tests {
         let e = with(&|v| v["camera_path"] = serde_json::json!([]));
         assert!(e.contains("no camera"), "{e}");
         assert!(CameraPathFile::parse(b"{\"render_width\": 3", p).is_err());
+    }
+
+    #[test]
+    fn a_flight_records_its_moves_or_its_keyframes() {
+        let k = k();
+        let at = |x: f64| ring(1)[0].with_position(Point3::new(x, 0.0, 0.0));
+        let mut every = FlightRecorder::new(false);
+        assert!(every.camera_path(&k, 24.0).is_none());
+        for x in [0.0, 1.0, 1.0, 2.0] {
+            every.moved(&at(x));
+        }
+        every.mark(&at(2.0));
+        assert_eq!(every.poses().len(), 3, "a pose held is recorded once");
+        let path = every.camera_path(&k, 24.0).unwrap();
+        assert_eq!(path.camera_path.len(), 3);
+        assert!((path.seconds - 3.0 / 24.0).abs() < 1e-12);
+        let mut keys = FlightRecorder::new(true);
+        keys.moved(&at(5.0));
+        for x in [0.0, 3.0, 4.0] {
+            keys.mark(&at(x));
+        }
+        let path = keys.camera_path(&k, 24.0).unwrap();
+        assert_eq!(path.camera_path.len(), 3);
+        assert_eq!(path.seconds, 4.0);
+        assert_eq!(path.camera_path[1].camera_to_world[3], 3.0);
     }
 }

@@ -42,7 +42,7 @@ mod model;
 mod transforms;
 
 pub use alignment::{AlignmentReport, ImageError, compare_to_ground_truth};
-pub use camera_path::{CameraPathEntry, CameraPathFile};
+pub use camera_path::{CameraPathEntry, CameraPathFile, FlightRecorder};
 pub use convert::{
     ConvertOptions, NerfFrame, NerfScene, Recentre, colmap_to_nerf, intrinsics_from_colmap,
 };

@@ -8,8 +8,10 @@
 //!   [`Observer`] that receives log rows, held-out evaluations, checkpoints and restarts.
 //!   The loss watch stops a diverging run with the step and the checkpoint kept.
 //! - [`evaluate`]: per-view PSNR, SSIM and seconds on held-out views ([`EvalReport`]).
-//! - Run folders: [`TrainedRun`] (a checkpoint with its training state), [`ScheduleFlags`]
-//!   over a configuration, [`log_up_to`] for a resumed log, [`TrainRecord`] (`train.json`);
+//! - Run folders: [`RunDir`] names and writes every file of a run (its format version,
+//!   checkpoint, `config.toml`, the log through the [`RunLog`] observer, `train.json`,
+//!   refined cameras, `metrics.json` from [`evaluate_run`]); [`TrainedRun`] (a checkpoint
+//!   with its training state and dataset), [`ScheduleFlags`] over a configuration;
 //!   the speed/accuracy table of `nerf bench` ([`bench_variants`], [`BenchRow`]).
 //!
 //! A resumed run repeats the uninterrupted run's losses exactly: the pixels of step `k`
@@ -40,6 +42,7 @@ mod error;
 mod eval;
 mod kind;
 mod run;
+mod run_dir;
 mod state;
 mod trainer;
 mod video;
@@ -62,6 +65,9 @@ pub use eval::{
 pub use kind::{SceneChoice, SceneDetection, detect_scene};
 pub use run::{
     ScheduleFlags, TrainRecord, TrainedRun, finite_or_string, log_up_to, open_to_resume,
+};
+pub use run_dir::{
+    EvalRequest, MetricsHeader, RUN_FILE, RUN_FORMAT, RunDir, RunEvaluation, RunLog, evaluate_run,
 };
 pub use state::{LOG_HEADER, LogRow, LossWatch, TrainState, read_log};
 pub use trainer::{

@@ -74,6 +74,23 @@ impl TrainedRun {
         self.state.as_ref().map_or(&[], |s| &s.excluded)
     }
 
+    /// The dataset at `path` (loaded with `options`) less the images the run left out, so
+    /// that its splits are the ones the run was trained and held out with.
+    ///
+    /// # Errors
+    /// [`TrainError::Dataset`] when it does not load or no longer holds an excluded image.
+    pub fn dataset(
+        &self,
+        path: &Path,
+        options: &nerf_colmap::LoadOptions<'_>,
+    ) -> Result<nerf_colmap::Dataset, TrainError> {
+        let data = nerf_colmap::load(path, options)?;
+        if self.excluded().is_empty() {
+            return Ok(data);
+        }
+        Ok(data.exclude(self.excluded(), path)?)
+    }
+
     /// Steps trained (0 for imported weights).
     pub fn steps(&self) -> u64 {
         self.state.as_ref().map_or(0, |s| s.step)

@@ -136,6 +136,57 @@ pub trait Observer {
 /// The observer that observes nothing.
 impl Observer for () {}
 
+/// Two observers, each told everything in turn (a stop asked by either stops the run).
+impl<A: Observer, B: Observer> Observer for (A, B) {
+    fn on_step(&mut self, progress: &Progress) -> Result<(), ObserverError> {
+        self.0.on_step(progress)?;
+        self.1.on_step(progress)
+    }
+    fn on_log(&mut self, row: &LogRow) -> Result<(), ObserverError> {
+        self.0.on_log(row)?;
+        self.1.on_log(row)
+    }
+    fn on_evaluation(&mut self, progress: &Progress) -> Result<(), ObserverError> {
+        self.0.on_evaluation(progress)?;
+        self.1.on_evaluation(progress)
+    }
+    fn on_checkpoint(&mut self, event: &CheckpointEvent) -> Result<(), ObserverError> {
+        self.0.on_checkpoint(event)?;
+        self.1.on_checkpoint(event)
+    }
+    fn on_restart(&mut self, restart: &Restart) -> Result<(), ObserverError> {
+        self.0.on_restart(restart)?;
+        self.1.on_restart(restart)
+    }
+    fn should_stop(&mut self) -> bool {
+        // Both are asked, so that neither misses the question.
+        let a = self.0.should_stop();
+        self.1.should_stop() || a
+    }
+}
+
+/// An observer lent for a run.
+impl<O: Observer + ?Sized> Observer for &mut O {
+    fn on_step(&mut self, progress: &Progress) -> Result<(), ObserverError> {
+        (**self).on_step(progress)
+    }
+    fn on_log(&mut self, row: &LogRow) -> Result<(), ObserverError> {
+        (**self).on_log(row)
+    }
+    fn on_evaluation(&mut self, progress: &Progress) -> Result<(), ObserverError> {
+        (**self).on_evaluation(progress)
+    }
+    fn on_checkpoint(&mut self, event: &CheckpointEvent) -> Result<(), ObserverError> {
+        (**self).on_checkpoint(event)
+    }
+    fn on_restart(&mut self, restart: &Restart) -> Result<(), ObserverError> {
+        (**self).on_restart(restart)
+    }
+    fn should_stop(&mut self) -> bool {
+        (**self).should_stop()
+    }
+}
+
 /// How a run ended.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RunSummary {

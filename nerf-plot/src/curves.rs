@@ -1,74 +1,14 @@
-//! Plots (plotters, drawn into memory and written atomically): training curves.
+//! `curve.png`: a run's loss and PSNR.
 
 use std::path::Path;
-use std::sync::OnceLock;
-
-use anyhow::{Context, Result, bail};
-use plotters::prelude::*;
 
 use nerf_train::LogRow;
+use plotters::prelude::*;
 
-/// Font files tried in turn (Debian's fonts-dejavu-core first).
-const FONTS: &[&str] = &[
-    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/TTF/DejaVuSans.ttf",
-    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
-    "/usr/share/fonts/truetype/freefont/FreeSans.ttf",
-];
-
-/// Registers a system font as plotters' "sans-serif" (once).
-pub fn ensure_font() -> Result<()> {
-    static FONT: OnceLock<std::result::Result<(), String>> = OnceLock::new();
-    let r = FONT.get_or_init(|| {
-        let env = std::env::var("NERF_FONT").ok();
-        let candidates = env.iter().map(String::as_str).chain(FONTS.iter().copied());
-        for path in candidates {
-            if let Ok(bytes) = std::fs::read(path) {
-                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-                if plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok()
-                {
-                    return Ok(());
-                }
-            }
-        }
-        Err(format!(
-            "no font for plot labels: install Debian's fonts-dejavu-core, or set NERF_FONT to a .ttf file (tried {})",
-            FONTS.join(", ")
-        ))
-    });
-    match r {
-        Ok(()) => Ok(()),
-        Err(e) => bail!("{e}"),
-    }
-}
-
-/// Draws into an RGB buffer of `w x h` and writes it as PNG, atomically.
-pub fn png<F>(path: &Path, (w, h): (u32, u32), draw: F) -> Result<()>
-where
-    F: FnOnce(DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>) -> Result<()>,
-{
-    ensure_font()?;
-    let mut buffer = vec![0u8; (w * h * 3) as usize];
-    {
-        let root = BitMapBackend::with_buffer(&mut buffer, (w, h)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
-        draw(root.clone())?;
-        root.present().map_err(|e| anyhow::anyhow!("{e}"))?;
-    }
-    let img = image::RgbImage::from_raw(w, h, buffer).context("plot buffer size")?;
-    let mut bytes = std::io::Cursor::new(Vec::new());
-    img.write_to(&mut bytes, image::ImageFormat::Png)
-        .with_context(|| format!("{}: cannot encode", path.display()))?;
-    crate::files::write_atomically(path, bytes.get_ref())
-}
-
-pub(crate) fn err<E: std::fmt::Display>(e: E) -> anyhow::Error {
-    anyhow::anyhow!("plot: {e}")
-}
+use crate::{PlotError, err, png};
 
 /// Loss and PSNR (train and held-out) against step and against seconds, one column each.
-pub fn training_curves(path: &Path, rows: &[LogRow]) -> Result<()> {
+pub fn training_curves(path: &Path, rows: &[LogRow]) -> Result<(), PlotError> {
     if rows.is_empty() {
         return Ok(());
     }
