@@ -31,13 +31,14 @@ fn nerf_deps(crate_dir: &str) -> BTreeSet<String> {
         .unwrap_or_default()
 }
 
-/// The crate table of ARCHITECTURE.md itself: crate -> its nerf dependencies, read from the
-/// rows `| \`crate\` | owns | \`dep\`, \`dep\` |` (or `none`).
+/// The crate graph of ARCHITECTURE.md itself: crate -> its nerf dependencies, read from
+/// each crate's heading (`### \`crate\``) and the line below it (`Depends on \`dep\`, ...`
+/// or `Depends on nothing.`).
 fn documented_graph() -> BTreeMap<String, BTreeSet<String>> {
     let path = workspace_root().join("ARCHITECTURE.md");
     let text = std::fs::read_to_string(&path).unwrap();
-    let ticked = |cell: &str| -> Vec<String> {
-        cell.split('`')
+    let ticked = |line: &str| -> Vec<String> {
+        line.split('`')
             .skip(1)
             .step_by(2)
             .filter(|t| t.starts_with("nerf-"))
@@ -45,38 +46,29 @@ fn documented_graph() -> BTreeMap<String, BTreeSet<String>> {
             .collect()
     };
     let mut graph = BTreeMap::new();
-    for line in text
-        .lines()
-        .skip_while(|l| !l.starts_with("| crate | owns | nerf dependencies |"))
-    {
-        if !line.starts_with('|') {
-            break;
-        }
-        let cells: Vec<&str> = line.split('|').map(str::trim).collect();
-        if cells.len() < 4 {
+    let lines: Vec<&str> = text.lines().collect();
+    for (i, line) in lines.iter().enumerate() {
+        let Some(heading) = line.strip_prefix("### `") else {
             continue;
-        }
-        let name = cells[1]
-            .trim_matches('`')
-            .split_whitespace()
-            .next()
-            .unwrap_or_default();
-        let name = if cells[1].starts_with("`tests`") {
-            "tests"
-        } else {
-            name
         };
-        if name == "crate" || name.starts_with("---") {
-            continue;
-        }
-        let deps = if cells[3] == "none" {
+        let name = heading.split('`').next().unwrap_or_default().to_owned();
+        let deps_line = lines.get(i + 1).copied().unwrap_or_default();
+        assert!(
+            deps_line.starts_with("Depends on "),
+            "{}: the line below {name}'s heading does not say what it depends on: {deps_line:?}",
+            path.display()
+        );
+        let deps = if deps_line.trim() == "Depends on nothing." {
             BTreeSet::new()
         } else {
-            ticked(cells[3]).into_iter().collect()
+            ticked(deps_line).into_iter().collect()
         };
-        graph.insert(name.to_owned(), deps);
+        assert!(
+            graph.insert(name.clone(), deps).is_none(),
+            "{name} is described twice"
+        );
     }
-    assert!(graph.len() > 5, "{}: no crate table found", path.display());
+    assert!(graph.len() > 5, "{}: no crate headings found", path.display());
     graph
 }
 
@@ -99,12 +91,12 @@ fn crate_graph_is_as_documented() {
     let documented = documented_graph();
     for krate in members() {
         let want = documented.get(&krate).unwrap_or_else(|| {
-            panic!("{krate} is a workspace member but not in ARCHITECTURE.md's table")
+            panic!("{krate} is a workspace member but has no heading in ARCHITECTURE.md")
         });
         assert_eq!(
             &nerf_deps(&krate),
             want,
-            "{krate}: nerf dependencies differ from ARCHITECTURE.md's table"
+            "{krate}: nerf dependencies differ from ARCHITECTURE.md"
         );
     }
     for krate in documented.keys() {
