@@ -18,7 +18,8 @@ mod layout;
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use nerf_colmap::{Dataset, Reconstruction};
+use nerf_colmap::Reconstruction;
+use nerf_data::Dataset;
 use rayon::prelude::*;
 use serde::Serialize;
 

@@ -123,7 +123,7 @@ fn print_problems(report: &Report, prefix: &str) {
 
 /// The check's warnings at the start of `nerf train` (notes stay quiet); a check that cannot
 /// run is itself only a note.
-pub fn warn_at_start(path: &Path, data: &nerf_colmap::Dataset) {
+pub fn warn_at_start(path: &Path, data: &nerf_data::Dataset) {
     match nerf_train::check_capture(path, data, &CheckOptions::default()) {
         Ok((report, _)) => {
             for p in report

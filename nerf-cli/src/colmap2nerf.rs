@@ -99,12 +99,12 @@ pub fn run(args: &Args) -> Result<()> {
     if args.format != OutputFormat::Json {
         let bar = crate::progress::bar(scene.frames.len() as u64, "loading images");
         let report = |done: usize, _total: usize| bar.set_position(done as u64);
-        let options = nerf_colmap::LoadOptions {
+        let options = nerf_data::LoadOptions {
             downscale: args.downscale,
             progress: Some(&report),
             ..Default::default()
         };
-        let data = nerf_colmap::load_colmap(&args.model, &args.images, &options)?;
+        let data = nerf_data::load_colmap(&args.model, &args.images, &options)?;
         bar.finish_and_clear();
         let path = args.out.join("dataset.npz");
         let (focal, spread) = data.write_npz(&path)?;

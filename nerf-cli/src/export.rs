@@ -5,7 +5,7 @@ use crate::runs::RunArgs;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use nerf_colmap::Dataset;
+use nerf_data::Dataset;
 use nerf_export::{Mesh, MeshOptions, PointOptions, Threshold};
 use nerf_pose::{CameraToWorld, Intrinsics};
 use nerf_render::Aabb;
@@ -173,7 +173,7 @@ pub fn mesh(args: &MeshArgs) -> Result<()> {
             r.region.max
         );
     }
-    mesh.transform(&nerf_colmap::to_source_frame(&data_path)?);
+    mesh.transform(&nerf_data::to_source_frame(&data_path)?);
     write(&args.out, &mesh, args.ascii)?;
     println!(
         "wrote {}: {} vertices, {} triangles ({} pieces kept, {} floating pieces of {} triangles removed); surface density {:.3}{}, grid {}x{}x{} (cell {:.4} world units), {:.1} s querying + {:.1} s colouring",
@@ -239,7 +239,7 @@ pub fn points(args: &PointsArgs) -> Result<()> {
         check_points(&lr, &data, &data_path, &cloud, k, downscale)?;
     }
     let mut out = cloud;
-    out.transform(&nerf_colmap::to_source_frame(&data_path)?);
+    out.transform(&nerf_data::to_source_frame(&data_path)?);
     write(&args.out, &out, args.ascii)?;
     println!(
         "wrote {}: {} points from {} {:?} views (opacity >= {}), in the dataset's own frame",
@@ -267,7 +267,7 @@ fn check_points(
         let v = &data.views[i];
         let intrinsics = v.intrinsics.downscaled(downscale);
         let r = lr.model.render_view(&v.c2w, &intrinsics, downscale)?;
-        let image = nerf_colmap::downscale_image(&data.images[i].view(), downscale as usize);
+        let image = nerf_data::downscale_image(&data.images[i].view(), downscale as usize);
         let a = nerf_export::reprojection_agreement(cloud, &v.c2w, &intrinsics, &r, &image, 0.01);
         println!(
             "held-out view {i}: {} points seen, {:.1}% within 1% of its depth, {:.1}% in front, median depth error {:.2}%, colour {:.2} dB, {:.1}% of its surface covered",

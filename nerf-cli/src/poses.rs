@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use nerf_colmap::LoadOptions;
+use nerf_data::LoadOptions;
 use nerf_plot::Cameras;
 
 #[derive(Debug, clap::Args)]
@@ -19,14 +19,14 @@ pub struct PosesArgs {
 
 /// The cameras of the dataset at `path` (and COLMAP points, in the same frame).
 pub fn scene_of(path: &Path) -> Result<Cameras> {
-    let data = nerf_colmap::load(
+    let data = nerf_data::load(
         path,
         &LoadOptions {
             cameras_only: true,
             ..LoadOptions::default()
         },
     )?;
-    let points = nerf_colmap::points(path)?;
+    let points = nerf_data::points(path)?;
     let held_out = data.train_test_split().test;
     Ok(Cameras {
         title: format!(

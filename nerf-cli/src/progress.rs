@@ -25,14 +25,14 @@ pub fn seconds_bar(total_seconds: u64, message: &'static str) -> ProgressBar {
 }
 
 /// A bar over the images a load reads (`cameras_only`: the cameras alone), and the
-/// [`nerf_colmap::LoadOptions`] reporting to it.
+/// [`nerf_data::LoadOptions`] reporting to it.
 fn loading<'a>(
     cameras_only: bool,
     downscale: u32,
     background: [f32; 3],
     report: &'a (dyn Fn(usize, usize) + Sync),
-) -> nerf_colmap::LoadOptions<'a> {
-    nerf_colmap::LoadOptions {
+) -> nerf_data::LoadOptions<'a> {
+    nerf_data::LoadOptions {
         downscale,
         background,
         progress: Some(report),
@@ -51,19 +51,19 @@ fn load_bar(cameras_only: bool) -> ProgressBar {
     )
 }
 
-/// `nerf_colmap::load` with a bar over the images (`cameras_only`: the cameras alone).
+/// `nerf_data::load` with a bar over the images (`cameras_only`: the cameras alone).
 pub fn load(
     path: &std::path::Path,
     downscale: u32,
     background: [f32; 3],
     cameras_only: bool,
-) -> anyhow::Result<nerf_colmap::Dataset> {
+) -> anyhow::Result<nerf_data::Dataset> {
     let bar = load_bar(cameras_only);
     let report = |done: usize, total: usize| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
     };
-    let data = nerf_colmap::load(path, &loading(cameras_only, downscale, background, &report))?;
+    let data = nerf_data::load(path, &loading(cameras_only, downscale, background, &report))?;
     bar.finish_and_clear();
     Ok(data)
 }
@@ -76,7 +76,7 @@ pub fn load_run(
     downscale: u32,
     background: [f32; 3],
     cameras_only: bool,
-) -> anyhow::Result<nerf_colmap::Dataset> {
+) -> anyhow::Result<nerf_data::Dataset> {
     let bar = load_bar(cameras_only);
     let report = |done: usize, total: usize| {
         bar.set_length(total as u64);

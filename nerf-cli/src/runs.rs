@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use nerf_colmap::Dataset;
+use nerf_data::Dataset;
 use nerf_train::{RunDir, TrainedRun};
 
 #[derive(Debug, Clone, clap::Args)]

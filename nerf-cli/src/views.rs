@@ -4,7 +4,8 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use nerf_colmap::{CameraPathFile, Dataset, PoseFile};
+use nerf_colmap::{CameraPathFile, PoseFile};
+use nerf_data::Dataset;
 use nerf_pose::nalgebra::{Point3, Vector3};
 use nerf_pose::{CameraToWorld, FrameRange, Intrinsics};
 use nerf_render::{depth_colours, side_by_side};
@@ -168,8 +169,8 @@ pub struct MetricsArgs {
 }
 
 pub fn metrics(args: &MetricsArgs) -> Result<()> {
-    let a = nerf_colmap::read_image(&args.a, [1.0; 3])?;
-    let b = nerf_colmap::read_image(&args.b, [1.0; 3])?;
+    let a = nerf_data::read_image(&args.a, [1.0; 3])?;
+    let b = nerf_data::read_image(&args.b, [1.0; 3])?;
     let s = nerf_metrics::compare(&a.view(), &b.view())
         .with_context(|| format!("{} and {}", args.a.display(), args.b.display()))?;
     let report =

@@ -9,11 +9,11 @@ use nerf_model::SceneKind;
 use nerf_tests::data_dir;
 
 fn kind_of(dir: &std::path::Path) -> (SceneKind, String) {
-    let options = nerf_colmap::LoadOptions {
+    let options = nerf_data::LoadOptions {
         cameras_only: true,
         ..Default::default()
     };
-    let data = nerf_colmap::load(dir, &options).unwrap();
+    let data = nerf_data::load(dir, &options).unwrap();
     let train = data.train_test_split().train;
     let d = nerf_train::detect_scene(&data, &train, nerf_train::SceneChoice::Auto);
     (d.kind, d.reason)
@@ -42,11 +42,11 @@ fn an_objects_far_bound_follows_its_views_not_stray_points() {
     let Some(dir) = data_dir("lego_colmap") else {
         return;
     };
-    let options = nerf_colmap::LoadOptions {
+    let options = nerf_data::LoadOptions {
         cameras_only: true,
         ..Default::default()
     };
-    let data = nerf_colmap::load(&dir, &options).unwrap();
+    let data = nerf_data::load(&dir, &options).unwrap();
     let train = data.train_test_split().train;
     let config =
         nerf_train::model_config_for(&nerf_train::TrainConfig::fast(), &data, &train).unwrap();

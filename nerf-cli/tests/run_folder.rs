@@ -10,8 +10,8 @@ use std::path::Path;
 use common::{nerf, ok, s, scene_at};
 use nerf_train::{Budget, EvalRequest, Preset, RunDir, ScheduleFlags, Trainer, evaluate_run};
 
-fn load(path: &Path) -> nerf_colmap::Dataset {
-    nerf_colmap::load(path, &nerf_colmap::LoadOptions::default()).unwrap()
+fn load(path: &Path) -> nerf_data::Dataset {
+    nerf_data::load(path, &nerf_data::LoadOptions::default()).unwrap()
 }
 
 #[test]
@@ -60,7 +60,7 @@ fn a_library_run_folder_evaluates_the_same_through_nerf_eval() {
     let run = dir.trained().unwrap();
     let data_path = run.data_path(None).unwrap();
     let request = EvalRequest::default();
-    let options = nerf_colmap::LoadOptions {
+    let options = nerf_data::LoadOptions {
         background: run.model.config().background,
         cameras_only: true,
         ..Default::default()

@@ -46,7 +46,8 @@ pub enum ColmapError {
 }
 
 impl ColmapError {
-    pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+    /// An I/O error on `path`.
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         ColmapError::Io {
             path: path.into(),
             source,

@@ -13,8 +13,8 @@
 //! Distortion (SIMPLE_RADIAL, RADIAL, OPENCV) is kept as `k1, k2, p1, p2`, not undistorted
 //! at import.
 //!
-//! Still to come (issue "nerf-colmap"): the tiny NeRF npz, and loaders for every dataset
-//! format nerf-rs trains on. Pose math comes from `nerf-pose`.
+//! The dataset formats nerf-rs trains on (and the `Dataset` type) are `nerf-data`'s, which
+//! reads COLMAP captures through this crate. Pose math comes from `nerf-pose`.
 //!
 //! ```
 //! use nerf_colmap::{Camera, CameraModel, Reconstruction};
@@ -35,7 +35,6 @@
 mod alignment;
 mod camera_path;
 mod convert;
-mod dataset;
 mod error;
 mod io;
 mod model;
@@ -45,12 +44,6 @@ pub use alignment::{AlignmentReport, ImageError, compare_to_ground_truth};
 pub use camera_path::{CameraPathEntry, CameraPathFile, FlightRecorder};
 pub use convert::{
     ConvertOptions, NerfFrame, NerfScene, Recentre, colmap_to_nerf, intrinsics_from_colmap,
-};
-pub use dataset::{
-    Dataset, Format, LlffPose, LoadOptions, ObservedPoints, TrainTestSplit, View, alpha_bytes,
-    detect, downscale_image, has_alpha, load, load_blender, load_colmap, load_llff, load_npz,
-    load_npz_bytes, load_transforms, observed_points, parse_poses_bounds, points, read_image,
-    to_source_frame,
 };
 pub use nerf_pose::Intrinsics;
 pub use transforms::{CameraFields, PoseFile, TransformsFrame, TransformsJson};

@@ -7,7 +7,7 @@
 //! other views ([`reprojection_agreement`]).
 //!
 //! Geometry comes out in world units (the scene scale undone); callers move it into the
-//! dataset's own frame (`nerf_colmap::to_source_frame`) with [`Mesh::transform`].
+//! dataset's own frame (`nerf_data::to_source_frame`) with [`Mesh::transform`].
 #![deny(missing_docs)]
 
 mod error;

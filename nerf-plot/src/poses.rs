@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use nerf_colmap::View;
+use nerf_data::View;
 use nerf_pose::nalgebra::{Point3, Vector3};
 use plotters::coord::Shift;
 use plotters::prelude::*;

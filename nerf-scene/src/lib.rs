@@ -19,7 +19,8 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use ndarray::{Array3, Axis};
-use nerf_colmap::{CameraFields, Dataset, TransformsFrame, TransformsJson, View};
+use nerf_colmap::{CameraFields, TransformsFrame, TransformsJson};
+use nerf_data::{Dataset, View};
 use nerf_pose::nalgebra::{Point3, Vector3};
 use nerf_pose::{CameraToWorld, Intrinsics, pose_spherical};
 use rayon::prelude::*;
@@ -415,7 +416,7 @@ pub fn dataset(config: &SceneConfig) -> Dataset {
         .iter()
         .map(|c2w| {
             let rgba = render(c2w, &k, config.supersample);
-            let alpha = nerf_colmap::alpha_bytes(&rgba.index_axis(Axis(2), 3));
+            let alpha = nerf_data::alpha_bytes(&rgba.index_axis(Axis(2), 3));
             (composite(&rgba, [1.0; 3]), alpha)
         })
         .unzip();
@@ -455,7 +456,7 @@ fn file_name(config: &SceneConfig, i: usize) -> String {
 }
 
 /// Writes the scene as a Blender scene folder (`transforms_train.json`,
-/// `transforms_test.json`, RGBA PNGs), readable by `nerf_colmap::load` and other NeRF tools.
+/// `transforms_test.json`, RGBA PNGs), readable by `nerf_data::load` and other NeRF tools.
 ///
 /// # Errors
 /// [`SceneError`] naming the file that could not be written.
@@ -570,7 +571,7 @@ mod tests {
             ..SceneConfig::default()
         };
         write_blender(&config, dir.path()).unwrap();
-        let loaded = nerf_colmap::load(dir.path(), &nerf_colmap::LoadOptions::default()).unwrap();
+        let loaded = nerf_data::load(dir.path(), &nerf_data::LoadOptions::default()).unwrap();
         let direct = dataset(&config);
         assert_eq!(loaded.splits, direct.splits);
         for (a, b) in loaded.views.iter().zip(&direct.views) {

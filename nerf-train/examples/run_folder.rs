@@ -26,7 +26,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ..Default::default()
     };
     nerf_scene::write_blender(&scene, &scene_dir)?;
-    let load = nerf_colmap::LoadOptions::default();
+    let load = nerf_data::LoadOptions::default();
 
     // Train the first half of the budget, as `nerf train --steps STEPS` stopped half-way.
     let dir = RunDir::create(out.join("run"))?;
@@ -36,7 +36,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ..Default::default()
     };
     flags.apply(&mut config, false)?;
-    let data = nerf_colmap::load(&scene_dir, &load)?;
+    let data = nerf_data::load(&scene_dir, &load)?;
     let mut trainer = Trainer::new(config, data, &scene_dir)?.with_checkpoint(dir.checkpoint());
     dir.write_config(trainer.config())?;
     let mut log = dir.log(trainer.state())?;
@@ -55,7 +55,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     // Resume from the checkpoint alone, as `nerf train --resume` does.
     let (saved, state) = dir.to_resume()?;
-    let data = nerf_colmap::load(&state.data, &load)?;
+    let data = nerf_data::load(&state.data, &load)?;
     let mut trainer = Trainer::resume_with(saved, state, data)?.with_checkpoint(dir.checkpoint());
     let mut log = dir.log(trainer.state())?;
     let summary = trainer.run(Budget::of(trainer.config()), &mut log)?;
@@ -74,7 +74,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         downscale: run.downscale(None),
         ..EvalRequest::default()
     };
-    let options = nerf_colmap::LoadOptions {
+    let options = nerf_data::LoadOptions {
         downscale: request.downscale,
         background: run.model.config().background,
         cameras_only: true,

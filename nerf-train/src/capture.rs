@@ -4,7 +4,8 @@
 use std::path::Path;
 
 use nerf_check::{CheckInput, CheckOptions, ColmapInput, Report};
-use nerf_colmap::{Dataset, Format, Reconstruction};
+use nerf_colmap::Reconstruction;
+use nerf_data::{Dataset, Format};
 use nerf_model::SceneKind;
 
 use crate::{SceneChoice, TrainError, detect_scene};
@@ -12,7 +13,7 @@ use crate::{SceneChoice, TrainError, detect_scene};
 /// The name of each view as `--exclude` and the report use it: its path inside the images
 /// folder for a COLMAP capture, else inside the dataset folder (`train/r_3.png`).
 pub fn view_names(data: &Dataset, path: &Path) -> Vec<String> {
-    let root = match nerf_colmap::detect(path) {
+    let root = match nerf_data::detect(path) {
         Ok(Format::Colmap { images, .. }) => images,
         _ if path.is_file() => path.parent().map(Path::to_path_buf).unwrap_or_default(),
         _ => path.to_path_buf(),
@@ -42,7 +43,7 @@ pub fn check_capture(
 ) -> Result<(Report, SceneKind), TrainError> {
     let split = data.train_test_split();
     let kind = detect_scene(data, &split.train, SceneChoice::Auto).kind;
-    let model = match nerf_colmap::detect(path)? {
+    let model = match nerf_data::detect(path)? {
         Format::Colmap { model, images } => Some((Reconstruction::read(&model)?, model, images)),
         _ => None,
     };

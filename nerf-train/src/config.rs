@@ -217,7 +217,7 @@ impl RandomBackground {
     /// Whether training on `data` draws random backgrounds (`marching`: the model marches an
     /// occupancy grid); never for images with alpha that the dataset does not hold (their
     /// targets could not follow).
-    pub fn applies_to(self, data: &nerf_colmap::Dataset, marching: bool) -> bool {
+    pub fn applies_to(self, data: &nerf_data::Dataset, marching: bool) -> bool {
         let alpha = data.transparent && !data.alphas.is_empty();
         match self {
             Self::Off => false,
@@ -1441,7 +1441,7 @@ mod tests {
             supersample: 1,
             ..Default::default()
         });
-        let applies = |d: &nerf_colmap::Dataset| {
+        let applies = |d: &nerf_data::Dataset| {
             [
                 RandomBackground::Off,
                 RandomBackground::Auto,

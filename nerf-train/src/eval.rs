@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use ndarray::Array3;
-use nerf_colmap::Dataset;
+use nerf_data::Dataset;
 use nerf_model::{Model, Rendered};
 use serde::{Deserialize, Serialize};
 
@@ -74,8 +74,8 @@ pub fn ground_truth(
 ) -> Result<Array3<f32>, TrainError> {
     Ok(match data.images.get(i) {
         Some(img) => img.clone(),
-        None => nerf_colmap::downscale_image(
-            &nerf_colmap::read_image(&data.views[i].path, background)?.view(),
+        None => nerf_data::downscale_image(
+            &nerf_data::read_image(&data.views[i].path, background)?.view(),
             downscale as usize,
         ),
     })

@@ -1,7 +1,7 @@
 //! What kind of capture a dataset is, from its training cameras (and whether its images have
 //! alpha): it decides the space a model covers.
 
-use nerf_colmap::Dataset;
+use nerf_data::Dataset;
 use nerf_model::SceneKind;
 use nerf_pose::CameraToWorld;
 use serde::{Deserialize, Serialize};
@@ -75,7 +75,7 @@ fn uniform_background(data: &Dataset, views: &[usize]) -> bool {
                 None => data
                     .views
                     .get(i)
-                    .and_then(|v| nerf_colmap::read_image(&v.path, data.background).ok()),
+                    .and_then(|v| nerf_data::read_image(&v.path, data.background).ok()),
             };
             image.is_some_and(|img| flat_border(&img))
         })
@@ -201,7 +201,7 @@ mod tests {
         Dataset {
             views: poses
                 .into_iter()
-                .map(|c2w| nerf_colmap::View {
+                .map(|c2w| nerf_data::View {
                     path: "x.png".into(),
                     c2w,
                     intrinsics: k,

@@ -82,9 +82,9 @@ impl TrainedRun {
     pub fn dataset(
         &self,
         path: &Path,
-        options: &nerf_colmap::LoadOptions<'_>,
-    ) -> Result<nerf_colmap::Dataset, TrainError> {
-        let data = nerf_colmap::load(path, options)?;
+        options: &nerf_data::LoadOptions<'_>,
+    ) -> Result<nerf_data::Dataset, TrainError> {
+        let data = nerf_data::load(path, options)?;
         if self.excluded().is_empty() {
             return Ok(data);
         }

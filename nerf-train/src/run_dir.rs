@@ -19,7 +19,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use ndarray::Array3;
-use nerf_colmap::Dataset;
+use nerf_data::Dataset;
 use nerf_model::{Rendered, Saved, checkpoint_path};
 use serde::{Deserialize, Serialize};
 

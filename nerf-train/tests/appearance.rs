@@ -13,7 +13,7 @@ fn distance(a: &[f32], b: &[f32]) -> f32 {
 }
 
 /// The procedural scene at 16x16 with `train` training and `test` held-out views.
-fn scene(train: usize, test: usize) -> nerf_colmap::Dataset {
+fn scene(train: usize, test: usize) -> nerf_data::Dataset {
     nerf_scene::dataset(&nerf_scene::SceneConfig {
         width: 16,
         height: 16,
@@ -25,7 +25,7 @@ fn scene(train: usize, test: usize) -> nerf_colmap::Dataset {
 }
 
 /// `fast` with codes of 4 trained `steps` steps on `data`.
-fn trained_with_codes(data: nerf_colmap::Dataset, steps: u64) -> Trainer {
+fn trained_with_codes(data: nerf_data::Dataset, steps: u64) -> Trainer {
     let config = Preset::Fast
         .config()
         .set("rays_per_step=512")

@@ -6,14 +6,15 @@ use std::path::{Path, PathBuf};
 
 use image::codecs::jpeg::JpegEncoder;
 use nerf_check::{CheckOptions, Report};
-use nerf_colmap::{LoadOptions, Reconstruction};
+use nerf_colmap::Reconstruction;
+use nerf_data::LoadOptions;
 
 fn check(path: &Path, downscale: u32) -> Report {
     let options = LoadOptions {
         downscale,
         ..LoadOptions::default()
     };
-    let data = nerf_colmap::load(path, &options).unwrap();
+    let data = nerf_data::load(path, &options).unwrap();
     nerf_train::check_capture(path, &data, &CheckOptions::default())
         .unwrap()
         .0
@@ -125,7 +126,7 @@ fn defects_made_on_purpose_are_found_and_named() {
         downscale: 2,
         ..LoadOptions::default()
     };
-    let data = nerf_colmap::load(&blurred, &options).unwrap();
+    let data = nerf_data::load(&blurred, &options).unwrap();
     let without = data.exclude(&["DSC_5288.jpg".into()], &blurred).unwrap();
     assert_eq!(without.views.len(), data.views.len() - 1);
     let again = nerf_train::check_capture(&blurred, &without, &CheckOptions::default())

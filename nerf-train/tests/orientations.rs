@@ -11,7 +11,8 @@ use std::f64::consts::FRAC_PI_2;
 use std::path::Path;
 
 use nalgebra::{UnitQuaternion, Vector3};
-use nerf_colmap::{Camera, CameraModel, Dataset, LoadOptions, Reconstruction};
+use nerf_colmap::{Camera, CameraModel, Reconstruction};
+use nerf_data::{Dataset, LoadOptions};
 use nerf_pose::Intrinsics;
 use nerf_train::{Preset, Trainer};
 
@@ -103,7 +104,7 @@ fn load(dir: &Path, downscale: u32, cameras_only: bool) -> Dataset {
         cameras_only,
         ..LoadOptions::default()
     };
-    nerf_colmap::load(dir, &options).unwrap()
+    nerf_data::load(dir, &options).unwrap()
 }
 
 #[test]

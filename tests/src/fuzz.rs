@@ -7,9 +7,10 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use nerf_colmap::{
-    Camera, CameraModel, ConvertOptions, LoadOptions, Reconstruction, TransformsJson,
-    colmap_to_nerf, intrinsics_from_colmap,
+    Camera, CameraModel, ConvertOptions, Reconstruction, TransformsJson, colmap_to_nerf,
+    intrinsics_from_colmap,
 };
+use nerf_data::LoadOptions;
 
 /// The fuzz targets, by the name of their folders under `fuzz/corpus` and `fuzz/regressions`.
 pub const TARGETS: &[&str] = &[
@@ -47,7 +48,7 @@ pub fn run(target: &str, data: &[u8]) -> bool {
             text(data).is_some_and(|t| nerf_colmap::parse_points3d_text(t, path).is_ok())
         }
         "transforms_json" => transforms(data, path),
-        "npz_dataset" => match nerf_colmap::load_npz_bytes(data, path, &LoadOptions::default()) {
+        "npz_dataset" => match nerf_data::load_npz_bytes(data, path, &LoadOptions::default()) {
             Ok(dataset) => {
                 for v in &dataset.views {
                     assert!(v.c2w.to_matrix().iter().all(|x| x.is_finite()));
@@ -58,7 +59,7 @@ pub fn run(target: &str, data: &[u8]) -> bool {
             }
             Err(_) => false,
         },
-        "llff_poses_bounds" => match nerf_colmap::parse_poses_bounds(data, path) {
+        "llff_poses_bounds" => match nerf_data::parse_poses_bounds(data, path) {
             Ok(poses) => {
                 for p in &poses {
                     assert!(p.c2w.to_matrix().iter().all(|x| x.is_finite()));

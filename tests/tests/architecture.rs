@@ -68,7 +68,11 @@ fn documented_graph() -> BTreeMap<String, BTreeSet<String>> {
             "{name} is described twice"
         );
     }
-    assert!(graph.len() > 5, "{}: no crate headings found", path.display());
+    assert!(
+        graph.len() > 5,
+        "{}: no crate headings found",
+        path.display()
+    );
     graph
 }
 

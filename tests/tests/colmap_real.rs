@@ -234,9 +234,9 @@ fn exported_geometry_goes_back_to_colmaps_frame() {
         let Some(dir) = data_dir(name) else {
             continue;
         };
-        let loaded = nerf_colmap::points(&dir).unwrap();
-        let back = nerf_colmap::to_source_frame(&dir).unwrap();
-        let Ok(nerf_colmap::Format::Colmap { model, .. }) = nerf_colmap::detect(&dir) else {
+        let loaded = nerf_data::points(&dir).unwrap();
+        let back = nerf_data::to_source_frame(&dir).unwrap();
+        let Ok(nerf_data::Format::Colmap { model, .. }) = nerf_data::detect(&dir) else {
             panic!("{name} is not a COLMAP capture");
         };
         let rec = Reconstruction::read(&model).unwrap();

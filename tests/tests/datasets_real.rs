@@ -2,7 +2,7 @@
 //! through COLMAP, LLFF fern, and our own transforms.json and npz outputs read back.
 #![allow(clippy::unwrap_used)]
 
-use nerf_colmap::{LoadOptions, detect, load, load_blender, load_colmap, load_llff, load_npz};
+use nerf_data::{LoadOptions, detect, load, load_blender, load_colmap, load_llff, load_npz};
 use nerf_tests::data_dir;
 
 #[test]
@@ -64,7 +64,7 @@ fn lego_loads_both_splits_and_downscales_by_box_average() {
     );
     assert!(matches!(
         detect(&dir).unwrap(),
-        nerf_colmap::Format::Blender(_)
+        nerf_data::Format::Blender(_)
     ));
 }
 

@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use nerf_colmap::Dataset;
+use nerf_data::Dataset;
 use nerf_model::Model;
 use nerf_render::{Ray, pixel_ray, ray_rng};
 use rand::Rng;
@@ -21,7 +21,7 @@ pub(super) struct DepthPixel {
 }
 
 /// The [`DepthPixel`]s of each training image of `data` (`train`, in order): its observed
-/// sparse points ([`nerf_colmap::observed_points`] of `source`) projected into it, each kept
+/// sparse points ([`nerf_data::observed_points`] of `source`) projected into it, each kept
 /// where it lands in the image in front of the camera and its pixel's ray passes within a
 /// pixel and a half of it (distortion or rounding aside). Empty when `depth_loss` is 0 or
 /// the data has no points.
@@ -35,7 +35,7 @@ pub(super) fn depth_pixels_for(
     if config.sampling.depth_loss <= 0.0 {
         return Ok(Vec::new());
     }
-    let observed = nerf_colmap::observed_points(source)?;
+    let observed = nerf_data::observed_points(source)?;
     if observed.is_empty() {
         return Ok(Vec::new());
     }
@@ -208,11 +208,11 @@ mod tests {
             return;
         };
         let downscale = 4;
-        let options = nerf_colmap::LoadOptions {
+        let options = nerf_data::LoadOptions {
             downscale,
-            ..nerf_colmap::LoadOptions::default()
+            ..nerf_data::LoadOptions::default()
         };
-        let data = nerf_colmap::load(&source, &options).unwrap();
+        let data = nerf_data::load(&source, &options).unwrap();
         let config = TrainConfig::fast().set("depth_loss=0.1").unwrap();
         let trainer = Trainer::new(config, data, &source).unwrap();
         let model = nerf_colmap::Reconstruction::read(&source.join("sparse/0")).unwrap();

@@ -13,7 +13,7 @@
 
 use std::path::{Path, PathBuf};
 
-use nerf_colmap::{Dataset, TrainTestSplit};
+use nerf_data::{Dataset, TrainTestSplit};
 use nerf_model::{Model, Optimizers, Saved};
 use nerf_render::TrainWorkspace;
 

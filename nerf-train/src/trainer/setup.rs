@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use nerf_colmap::{Dataset, TrainTestSplit};
+use nerf_data::{Dataset, TrainTestSplit};
 use nerf_encoding::HashGridConfig;
 use nerf_mlp::{Adam, AdamConfig};
 use nerf_model::{
@@ -403,7 +403,7 @@ mod tests {
         let views = fars
             .iter()
             .enumerate()
-            .map(|(i, &far)| nerf_colmap::View {
+            .map(|(i, &far)| nerf_data::View {
                 path: "x.jpg".into(),
                 c2w: pose_spherical(10.0 * i as f64, -30.0, 4.0),
                 intrinsics: k,
@@ -427,7 +427,7 @@ mod tests {
     fn forward_rig() -> Dataset {
         let k = Intrinsics::pinhole(60.0, 60.0, 40.0, 30.0, 80, 60);
         let views = (0..9)
-            .map(|i| nerf_colmap::View {
+            .map(|i| nerf_data::View {
                 path: "x.jpg".into(),
                 c2w: nerf_pose::CameraToWorld::from_parts(
                     Default::default(),

@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use nerf_colmap::{Format, LoadOptions, detect, load, load_blender};
+use nerf_data::{Format, LoadOptions, detect, load, load_blender};
 
 fn png(path: &Path, w: u32, h: u32) {
     let img = image::RgbaImage::from_fn(w, h, |x, y| {
