@@ -14,6 +14,7 @@
 mod colmap;
 mod images;
 mod layout;
+mod text;
 
 use std::collections::BTreeMap;
 use std::path::Path;

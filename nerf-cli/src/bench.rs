@@ -5,9 +5,8 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::time::Duration;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use nerf_train::BenchRow;
 
 #[derive(Debug, clap::Args)]
@@ -52,43 +51,12 @@ pub struct BenchArgs {
     merge: Vec<String>,
 }
 
-/// Runs `nerf ARGS` as a child, polling its peak resident memory (VmHWM).
-fn child(args: &[&str]) -> Result<(String, f64)> {
-    let exe = std::env::current_exe().context("cannot find the nerf executable")?;
-    let mut c = Command::new(exe)
-        .args(args)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .context("cannot start a child nerf")?;
-    let status_path = format!("/proc/{}/status", c.id());
-    let mut peak_kib = 0.0_f64;
-    let mut stdout = c.stdout.take().context("child stdout")?;
-    let reader = std::thread::spawn(move || {
-        let mut s = String::new();
-        let _ = std::io::Read::read_to_string(&mut stdout, &mut s);
-        s
-    });
-    loop {
-        if let Ok(text) = std::fs::read_to_string(&status_path)
-            && let Some(line) = text.lines().find(|l| l.starts_with("VmHWM:"))
-            && let Some(v) = line
-                .split_whitespace()
-                .nth(1)
-                .and_then(|v| v.parse::<f64>().ok())
-        {
-            peak_kib = peak_kib.max(v);
-        }
-        if let Some(status) = c.try_wait()? {
-            if !status.success() {
-                bail!("`nerf {}` failed ({status})", args.join(" "));
-            }
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(200));
-    }
-    let out = reader.join().unwrap_or_default();
-    Ok((out, peak_kib / 1024.0))
+/// Runs `nerf ARGS` as a child: its stdout and peak memory in MiB.
+fn child<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> Result<(String, f64)> {
+    let mut command =
+        Command::new(std::env::current_exe().context("cannot find the nerf executable")?);
+    command.args(args).stderr(Stdio::inherit());
+    Ok(nerf_train::run_measuring_memory(command)?)
 }
 
 pub fn run(args: &BenchArgs) -> Result<()> {
@@ -109,25 +77,8 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             let name = format!("{}_{m}min", v.label.replace([' ', '=', '/'], "_"));
             let run = args.out.join(&name);
             eprintln!("bench: {} for {m} min -> {}", v.label, run.display());
-            let (data_arg, out) = (data.display().to_string(), run.display().to_string());
-            let (minutes, down, seed) = (
-                m.to_string(),
-                args.downscale.to_string(),
-                args.seed.to_string(),
-            );
-            let mut train = vec![
-                "train",
-                "--data",
-                &data_arg,
-                "--out",
-                &out,
-                "--preset",
-                v.preset.name(),
-            ];
-            train.extend(["--minutes", &minutes, "--downscale", &down, "--seed", &seed]);
-            for s in &v.set {
-                train.extend(["--set", s]);
-            }
+            let out = run.display().to_string();
+            let train = v.train_args(data, &run, m, args.downscale, args.seed);
             let (_, peak_train) = child(&train)?;
             let limit = args.eval_views.to_string();
             let (_, peak_eval) = child(&["eval", "--run", &out, "--limit", &limit])?;

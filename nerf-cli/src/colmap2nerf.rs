@@ -121,43 +121,7 @@ pub fn run(args: &Args) -> Result<()> {
     if let Some(gt_path) = &args.compare {
         let gt = TransformsJson::read(gt_path)?;
         let report = nerf_colmap::compare_to_ground_truth(&scene, &gt, gt_path)?;
-        let outliers: Vec<String> = report
-            .images
-            .iter()
-            .filter(|e| !e.inlier)
-            .map(|e| {
-                format!(
-                    "{} ({:.1} deg, {:.3} units off)",
-                    e.name, e.rotation_deg, e.centre
-                )
-            })
-            .collect();
-        println!(
-            "alignment onto {}: scale {:.6}, {} of {} images inliers",
-            gt_path.display(),
-            report.scale,
-            report.images.len() - outliers.len(),
-            report.images.len()
-        );
-        println!(
-            "  rotation error: max {:.3} deg, median {:.3} deg; centre error: max {:.3}% of the camera radius {:.3}",
-            report.max_rotation_deg,
-            report.median_rotation_deg,
-            100.0 * report.max_centre_fraction,
-            report.gt_radius
-        );
-        if let Some(f) = report.focal_error {
-            println!(
-                "  focal length: {:+.2}% against the ground truth",
-                100.0 * f
-            );
-        }
-        if !outliers.is_empty() {
-            println!(
-                "  outliers (probably mis-registered by COLMAP): {}",
-                outliers.join(", ")
-            );
-        }
+        println!("alignment onto {}: {report}", gt_path.display());
         let report_path = args.out.join("alignment.json");
         let text = serde_json::to_string_pretty(&report)?;
         crate::files::write_atomically(&report_path, text.as_bytes())?;

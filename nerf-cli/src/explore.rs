@@ -7,7 +7,6 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use ndarray::Array3;
 use nerf_pose::{Action, CameraToWorld, Flight, Intrinsics, Move, Turn};
 
 use crate::files::write_png;
@@ -155,45 +154,6 @@ fn headless(args: &ExploreArgs, s: &mut Setup, keys: &str, rec: &mut FlightRecor
     Ok(())
 }
 
-/// An RGB image as the window's 0RGB pixels, nearest-neighbour scaled to `w x h`.
-fn to_buffer(rgb: &Array3<f32>, w: usize, h: usize, out: &mut [u32]) {
-    let (ih, iw, _) = rgb.dim();
-    for y in 0..h {
-        let sy = (y * ih / h).min(ih - 1);
-        for x in 0..w {
-            let sx = (x * iw / w).min(iw - 1);
-            let c = |k: usize| (rgb[[sy, sx, k]].clamp(0.0, 1.0) * 255.0).round() as u32;
-            out[y * w + x] = (c(0) << 16) | (c(1) << 8) | c(2);
-        }
-    }
-}
-
-/// Draws the status line into the top of the buffer (plotters text on an RGB copy).
-fn overlay(buffer: &mut [u32], w: usize, h: usize, text: &str) -> Result<()> {
-    use plotters::prelude::*;
-    nerf_plot::ensure_font()?;
-    let band = 18.min(h);
-    let mut rgb = vec![0u8; w * band * 3];
-    {
-        let root =
-            BitMapBackend::with_buffer(&mut rgb, (w as u32, band as u32)).into_drawing_area();
-        root.fill(&BLACK.mix(0.85))
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
-        root.draw(&Text::new(
-            text.to_owned(),
-            (4, 2),
-            ("sans-serif", 13).into_font().color(&WHITE),
-        ))
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-        root.present().map_err(|e| anyhow::anyhow!("{e}"))?;
-    }
-    for (i, px) in buffer[..w * band].iter_mut().enumerate() {
-        let (r, g, b) = (rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]);
-        *px = (u32::from(r) << 16) | (u32::from(g) << 8) | u32::from(b);
-    }
-    Ok(())
-}
-
 fn window(args: &ExploreArgs, s: &mut Setup, rec: &mut FlightRecorder) -> Result<()> {
     use minifb::{Key, KeyRepeat, Window, WindowOptions};
     let (w, h) = (s.k.width as usize, s.k.height as usize);
@@ -270,7 +230,7 @@ fn window(args: &ExploreArgs, s: &mut Setup, rec: &mut FlightRecorder) -> Result
                 &preview_k,
                 s.downscale * args.preview.max(1),
             )?;
-            to_buffer(&r.rgb, ww, wh, &mut buffer);
+            nerf_plot::to_0rgb(&r.rgb, ww, wh, &mut buffer);
             fps = 1.0 / start.elapsed().as_secs_f64().max(1e-6);
             refined = false;
         } else if !refined {
@@ -280,7 +240,7 @@ fn window(args: &ExploreArgs, s: &mut Setup, rec: &mut FlightRecorder) -> Result
             win.update();
             let interrupted = bindings.iter().any(|(k, _)| win.is_key_down(*k));
             if !interrupted {
-                to_buffer(&r.rgb, ww, wh, &mut buffer);
+                nerf_plot::to_0rgb(&r.rgb, ww, wh, &mut buffer);
                 refined = true;
             }
         }
@@ -298,7 +258,7 @@ fn window(args: &ExploreArgs, s: &mut Setup, rec: &mut FlightRecorder) -> Result
             "{fps:.1} fps  position ({:.2}, {:.2}, {:.2})  step {:.3}  [WASD QE move, arrows turn, +/- step, R reset, P save, Space keyframe, Esc quit]",
             p.x, p.y, p.z, s.flight.step
         );
-        overlay(&mut buffer, ww, wh, &status)?;
+        nerf_plot::status_line(&mut buffer, ww, wh, &status)?;
         win.update_with_buffer(&buffer, ww, wh)
             .map_err(|e| anyhow::anyhow!("window: {e}"))?;
     }

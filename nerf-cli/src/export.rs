@@ -98,43 +98,10 @@ fn parse_box(text: &str, scale: f32) -> Result<Option<Aabb>> {
     }))
 }
 
-fn write(path: &Path, mesh: &Mesh, ascii: bool) -> Result<()> {
-    match path.extension().and_then(|e| e.to_str()) {
-        Some("ply") => nerf_export::write_ply(path, mesh, ascii)?,
-        Some("obj") if !ascii => nerf_export::write_obj(path, mesh)?,
-        Some("obj") => bail!("--ascii is for .ply files (OBJ is always text)"),
-        _ => bail!("{}: write .ply or .obj", path.display()),
-    }
-    Ok(())
-}
-
 /// The run, its dataset's cameras (at the training resolution) and its path.
 fn open(run: &RunArgs, images: bool) -> Result<(TrainedRun, Dataset, PathBuf)> {
     let open = run.open(None, images)?;
     Ok((open.run, open.data, open.data_path))
-}
-
-/// Up to `n` views of `split`, evenly spread, each at most `width` pixels wide: the poses,
-/// the intrinsics at the rendered size, and that size's factor below the loaded one.
-fn spread_views(
-    data: &Dataset,
-    split: &[usize],
-    n: usize,
-    width: u32,
-) -> (Vec<(CameraToWorld, Intrinsics)>, u32) {
-    let step = split.len().div_ceil(n.max(1)).max(1);
-    let factor = data.views[split[0]].intrinsics.width.div_ceil(width).max(1);
-    let views = split
-        .iter()
-        .step_by(step)
-        .map(|&i| {
-            (
-                data.views[i].c2w,
-                data.views[i].intrinsics.downscaled(factor),
-            )
-        })
-        .collect();
-    (views, factor)
 }
 
 pub fn mesh(args: &MeshArgs) -> Result<()> {
@@ -148,7 +115,11 @@ pub fn mesh(args: &MeshArgs) -> Result<()> {
     let (lr, data, data_path) = open(&args.run, false)?;
     let scale = lr.model.config().scene_scale as f32;
     let train = data.split("train", &data_path)?;
-    let (views, view_downscale) = spread_views(&data, &train, 8, CALIBRATION_WIDTH);
+    let cameras: Vec<_> = train
+        .iter()
+        .map(|&i| (data.views[i].c2w, data.views[i].intrinsics))
+        .collect();
+    let (views, view_downscale) = nerf_export::calibration_views(&cameras, 8, CALIBRATION_WIDTH);
     let options = MeshOptions {
         resolution: args.resolution,
         threshold,
@@ -174,7 +145,7 @@ pub fn mesh(args: &MeshArgs) -> Result<()> {
         );
     }
     mesh.transform(&nerf_data::to_source_frame(&data_path)?);
-    write(&args.out, &mesh, args.ascii)?;
+    nerf_export::write_mesh(&args.out, &mesh, args.ascii)?;
     println!(
         "wrote {}: {} vertices, {} triangles ({} pieces kept, {} floating pieces of {} triangles removed); surface density {:.3}{}, grid {}x{}x{} (cell {:.4} world units), {:.1} s querying + {:.1} s colouring",
         args.out.display(),
@@ -240,7 +211,7 @@ pub fn points(args: &PointsArgs) -> Result<()> {
     }
     let mut out = cloud;
     out.transform(&nerf_data::to_source_frame(&data_path)?);
-    write(&args.out, &out, args.ascii)?;
+    nerf_export::write_mesh(&args.out, &out, args.ascii)?;
     println!(
         "wrote {}: {} points from {} {:?} views (opacity >= {}), in the dataset's own frame",
         args.out.display(),
@@ -280,15 +251,15 @@ fn check_points(
         );
         rows.push(a);
     }
-    let mean =
-        |f: fn(&nerf_export::Agreement) -> f64| rows.iter().map(f).sum::<f64>() / rows.len() as f64;
-    println!(
-        "mean over {} held-out views: {:.1}% consistent, {:.1}% in front, median depth error {:.2}%, colour {:.2} dB",
-        rows.len(),
-        100.0 * mean(|a| a.consistent),
-        100.0 * mean(|a| a.in_front),
-        100.0 * mean(|a| a.depth_error),
-        mean(|a| a.psnr)
-    );
+    if let Some(m) = nerf_export::Agreement::mean(&rows) {
+        println!(
+            "mean over {} held-out views: {:.1}% consistent, {:.1}% in front, median depth error {:.2}%, colour {:.2} dB",
+            rows.len(),
+            100.0 * m.consistent,
+            100.0 * m.in_front,
+            100.0 * m.depth_error,
+            m.psnr
+        );
+    }
     Ok(())
 }

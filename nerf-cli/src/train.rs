@@ -9,8 +9,8 @@ use anyhow::{Context, Result};
 use indicatif::ProgressBar;
 use nerf_model::checkpoint_path;
 use nerf_train::{
-    Budget, CheckpointEvent, LogRow, Observer, ObserverError, Preset, Progress, Restart,
-    RestartCause, RunDir, RunLog, Trainer,
+    Budget, CheckpointEvent, LogRow, Observer, ObserverError, Preset, Progress, Restart, RunDir,
+    RunLog, Trainer,
 };
 
 #[derive(Debug, clap::Args)]
@@ -147,34 +147,12 @@ impl Observer for Cli {
 
     fn on_evaluation(&mut self, p: &Progress) -> Result<(), ObserverError> {
         nerf_plot::training_curves(&self.curve, self.log.rows())?;
-        self.bar.suspend(|| {
-            eprintln!(
-                "step {} ({:.0} s): loss {:.5}, train PSNR {:.2} dB, held-out PSNR {:.2} dB, {:.0} rays/s, {:.1} samples/ray",
-                p.step,
-                p.seconds,
-                p.loss,
-                p.train_psnr,
-                p.heldout_psnr.unwrap_or(f64::NAN),
-                p.rays_per_second,
-                p.samples_per_ray
-            );
-        });
+        self.bar.suspend(|| eprintln!("{}", p.evaluation_line()));
         Ok(())
     }
 
     fn on_restart(&mut self, r: &Restart) -> Result<(), ObserverError> {
-        self.bar.suspend(|| {
-            match &r.cause {
-                RestartCause::LowPsnr { psnr, min_psnr } => eprintln!(
-                    "held-out PSNR {psnr:.2} dB < {min_psnr} dB after {} steps: restarting from seed {}",
-                    r.step, r.next_seed
-                ),
-                RestartCause::Diverged { cause } => eprintln!(
-                    "diverged at step {} before this start's first checkpoint ({cause}): restarting from seed {}",
-                    r.step, r.next_seed
-                ),
-            }
-        });
+        self.bar.suspend(|| eprintln!("{r}"));
         Ok(())
     }
 

@@ -36,19 +36,33 @@ pub fn import_weights(args: &ImportArgs) -> Result<()> {
     Ok(())
 }
 
+/// Which views, at what size, with which appearance: shared by `eval` and `render`.
+#[derive(Debug, clap::Args)]
+pub struct ViewArgs {
+    /// The split: test (held-out views, as training chose them), train, or any split name.
+    #[arg(long, default_value = "test")]
+    pub(crate) split: String,
+    /// Downscale factor (default: the training one).
+    #[arg(long)]
+    pub(crate) downscale: Option<u32>,
+    /// Runs with appearance codes: the code each view (or frame) renders with: nearest, a blend of the
+    /// codes of the 3 training cameras nearest the view (in position and direction; no pixel
+    /// of the view is used); mean, the mean of the training images' codes (one look for all);
+    /// auto, between the two as far as the training cameras' own codes are predicted by their
+    /// neighbours' (leave-one-out; the weight is printed).
+    #[arg(long, value_enum, default_value_t = AppearanceArg::Auto)]
+    pub(crate) appearance: AppearanceArg,
+}
+
 #[derive(Debug, clap::Args)]
 pub struct EvalArgs {
     #[command(flatten)]
     pub(crate) run: RunArgs,
-    /// The split: test (held-out views, as training chose them), train, or any split name.
-    #[arg(long, default_value = "test")]
-    pub(crate) split: String,
+    #[command(flatten)]
+    pub(crate) views: ViewArgs,
     /// Evaluate only the first K views of the split.
     #[arg(long)]
     pub(crate) limit: Option<usize>,
-    /// Downscale factor (default: the training one).
-    #[arg(long)]
-    pub(crate) downscale: Option<u32>,
     /// Output folder (default RUN/eval).
     #[arg(long)]
     pub(crate) out: Option<PathBuf>,
@@ -60,13 +74,6 @@ pub struct EvalArgs {
     /// with a code fitted to its left half in STEPS steps (NeRF-W's protocol).
     #[arg(long, value_name = "STEPS")]
     pub(crate) fit_appearance: Option<usize>,
-    /// Runs with appearance codes: the code each view renders with: nearest, a blend of the
-    /// codes of the 3 training cameras nearest the view (in position and direction; no pixel
-    /// of the view is used); mean, the mean of the training images' codes (one look for all);
-    /// auto, between the two as far as the training cameras' own codes are predicted by their
-    /// neighbours' (leave-one-out; the weight is printed).
-    #[arg(long, value_enum, default_value_t = AppearanceArg::Auto)]
-    pub(crate) appearance: AppearanceArg,
 }
 
 /// `--appearance`: [`nerf_train::ViewAppearance`] on the command line.
@@ -94,7 +101,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
         data_path,
         downscale,
         data,
-    } = args.run.open(args.downscale, false)?;
+    } = args.run.open(args.views.downscale, false)?;
     if args.fit_appearance.is_some() && lr.model.config().appearance.is_none() {
         bail!(
             "--fit-appearance: this run has no appearance codes (train with --set appearance=16)"
@@ -107,10 +114,10 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
         }
     }
     let request = EvalRequest {
-        split: args.split.clone(),
+        split: args.views.split.clone(),
         limit: args.limit,
         downscale,
-        appearance: args.appearance.into(),
+        appearance: args.views.appearance.into(),
     };
     let out = args.out.clone().unwrap_or_else(|| dir.eval_dir());
     crate::files::create_dir(&out)?;
@@ -118,7 +125,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     let evaluation =
         nerf_train::evaluate_run(&dir, &lr, &data_path, &data, &request, |v, r, gt| {
             write_png(
-                &out.join(format!("{}_{:03}.png", args.split, v.view)),
+                &out.join(format!("{}_{:03}.png", request.split, v.view)),
                 &side_by_side(&r.rgb, gt).context("the render and its truth differ in size")?,
             )?;
             bar.inc(1);
@@ -148,7 +155,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
         "{} view{} of {:?} at {}x{}, the model at step {}: mean PSNR {:.2} dB, mean SSIM {:.4}, {:.2} s per image; wrote {} and side-by-side images (render | truth | error x4)",
         report.views.len(),
         if report.views.len() == 1 { "" } else { "s" },
-        args.split,
+        request.split,
         h.width,
         h.height,
         h.steps,
@@ -183,14 +190,8 @@ pub fn metrics(args: &MetricsArgs) -> Result<()> {
 pub struct RenderArgs {
     #[command(flatten)]
     pub(crate) run: RunArgs,
-    /// Render the dataset's views of this split (test, train, or a split name).
-    #[arg(long, default_value = "test")]
-    pub(crate) split: String,
-    /// Runs with appearance codes: the code each view or frame renders with, as `nerf eval
-    /// --appearance` (auto, nearest or mean; with nearest a path changes look as the photos
-    /// did).
-    #[arg(long, value_enum, default_value_t = AppearanceArg::Auto)]
-    pub(crate) appearance: AppearanceArg,
+    #[command(flatten)]
+    pub(crate) view: ViewArgs,
     /// How many views of the split.
     #[arg(long, default_value_t = 1)]
     pub(crate) views: usize,
@@ -231,9 +232,6 @@ pub struct RenderArgs {
     /// Also write colour-mapped depth maps.
     #[arg(long)]
     pub(crate) depth: bool,
-    /// Downscale factor (default: the training one).
-    #[arg(long)]
-    pub(crate) downscale: Option<u32>,
     /// Output: a folder, or for a path (--orbit, --path) a .gif or an .mp4 (H.264, through
     /// the ffmpeg program; with --depth also NAME_depth.mp4); frames go to a folder beside it.
     #[arg(long)]
@@ -266,11 +264,12 @@ pub fn render(args: &RenderArgs) -> Result<()> {
         downscale,
         data,
         ..
-    } = args.run.open(args.downscale, false)?;
+    } = args.run.open(args.view.downscale, false)?;
     let train = data.train_test_split().train;
     let base_k = data.views[*train.first().context("the dataset has no views")?].intrinsics;
     let (near, far) = nerf_train::depth_colour_range(&lr.model, &data, &train);
-    let codes = nerf_train::ViewCodes::of_training_views(&lr.model, &data, args.appearance.into())?;
+    let codes =
+        nerf_train::ViewCodes::of_training_views(&lr.model, &data, args.view.appearance.into())?;
     let write_view = |dir: &Path, name: &str, c2w: &CameraToWorld, k: &Intrinsics| {
         let code = codes.as_ref().map(|c| c.code(c2w));
         let r = lr
@@ -306,7 +305,7 @@ pub fn render(args: &RenderArgs) -> Result<()> {
     if let Some(file) = &args.path {
         let cp = CameraPathFile::read(file)?;
         let poses = cp.frames(file)?;
-        let k = cp.intrinsics(args.downscale.unwrap_or(1));
+        let k = cp.intrinsics(args.view.downscale.unwrap_or(1));
         let what = format!("{}, {} frames", file.display(), poses.len());
         return write_frames(args, &poses, &k, 0..poses.len(), &what, &write_view);
     }
@@ -315,10 +314,10 @@ pub fn render(args: &RenderArgs) -> Result<()> {
         return render_path(args, &lr, &data, &train, &base_k, bounds, &write_view);
     }
     crate::files::create_dir(&args.out)?;
-    let views = data.split(&args.split, &data_path)?;
+    let views = data.split(&args.view.split, &data_path)?;
     for &i in views.iter().take(args.views.max(1)) {
         let v = &data.views[i];
-        let name = format!("{}_{i:03}", args.split);
+        let name = format!("{}_{i:03}", args.view.split);
         let r = write_view(&args.out, &name, &v.c2w, &v.intrinsics)?;
         println!(
             "{}: {}x{} in {:.2} s ({:.0} rays/s)",

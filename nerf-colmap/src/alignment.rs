@@ -46,6 +46,54 @@ pub struct AlignmentReport {
     pub focal_error: Option<f64>,
 }
 
+/// What `nerf colmap2nerf --compare` prints: the scale and inliers, the rotation and centre
+/// errors, the focal error, and the outliers by name, one finding per line.
+impl std::fmt::Display for AlignmentReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let outliers: Vec<String> = self
+            .images
+            .iter()
+            .filter(|e| !e.inlier)
+            .map(|e| {
+                format!(
+                    "{} ({:.1} deg, {:.3} units off)",
+                    e.name, e.rotation_deg, e.centre
+                )
+            })
+            .collect();
+        writeln!(
+            f,
+            "scale {:.6}, {} of {} images inliers",
+            self.scale,
+            self.images.len() - outliers.len(),
+            self.images.len()
+        )?;
+        write!(
+            f,
+            "  rotation error: max {:.3} deg, median {:.3} deg; centre error: max {:.3}% of the camera radius {:.3}",
+            self.max_rotation_deg,
+            self.median_rotation_deg,
+            100.0 * self.max_centre_fraction,
+            self.gt_radius
+        )?;
+        if let Some(e) = self.focal_error {
+            write!(
+                f,
+                "\n  focal length: {:+.2}% against the ground truth",
+                100.0 * e
+            )?;
+        }
+        if !outliers.is_empty() {
+            write!(
+                f,
+                "\n  outliers (probably mis-registered by COLMAP): {}",
+                outliers.join(", ")
+            )?;
+        }
+        Ok(())
+    }
+}
+
 /// The stem of a path: `./train/r_25` and `r_25.jpg` both give `r_25`.
 fn stem(path: &str) -> &str {
     let file = path.rsplit(['/', '\\']).next().unwrap_or(path);
@@ -134,4 +182,55 @@ pub fn compare_to_ground_truth(
         images,
         focal_error,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn error(name: &str, rotation_deg: f64, inlier: bool) -> ImageError {
+        ImageError {
+            name: name.into(),
+            rotation_deg,
+            centre: 0.5,
+            inlier,
+        }
+    }
+
+    #[test]
+    fn the_report_reads_one_finding_per_line_and_names_its_outliers() {
+        let mut report = AlignmentReport {
+            scale: 2.0,
+            rotation_wxyz: [1.0, 0.0, 0.0, 0.0],
+            translation: [0.0; 3],
+            gt_radius: 4.0,
+            images: vec![error("a.png", 0.1, true), error("b.png", 12.0, false)],
+            max_rotation_deg: 12.0,
+            median_rotation_deg: 6.05,
+            max_centre_fraction: 0.125,
+            focal_error: None,
+        };
+        let text = report.to_string();
+        assert_eq!(text.lines().count(), 3, "{text}");
+        assert!(
+            text.starts_with("scale 2.000000, 1 of 2 images inliers"),
+            "{text}"
+        );
+        assert!(
+            text.contains("max 12.500% of the camera radius 4.000"),
+            "{text}"
+        );
+        assert!(
+            text.ends_with("COLMAP): b.png (12.0 deg, 0.500 units off)"),
+            "{text}"
+        );
+        report.focal_error = Some(-0.0123);
+        report.images[1].inlier = true;
+        let text = report.to_string();
+        assert!(
+            text.ends_with("focal length: -1.23% against the ground truth"),
+            "{text}"
+        );
+        assert!(!text.contains("outliers"), "{text}");
+    }
 }

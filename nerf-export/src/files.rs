@@ -71,6 +71,26 @@ fn check(mesh: &Mesh, path: &Path, verb: &str) -> Result<(), ExportError> {
     Ok(())
 }
 
+/// Writes `mesh` as its file's extension says: `.ply` (binary little-endian, or ASCII with
+/// `ascii`) or `.obj` (always text).
+///
+/// # Errors
+/// [`ExportError::Invalid`] for another extension or `ascii` with OBJ, and as
+/// [`write_ply`] and [`write_obj`].
+pub fn write_mesh(path: &Path, mesh: &Mesh, ascii: bool) -> Result<(), ExportError> {
+    match path.extension().and_then(|e| e.to_str()) {
+        Some("ply") => write_ply(path, mesh, ascii),
+        Some("obj") if !ascii => write_obj(path, mesh),
+        Some("obj") => Err(ExportError::Invalid(
+            "ASCII is a choice for .ply files (OBJ is always text)".into(),
+        )),
+        _ => Err(ExportError::Invalid(format!(
+            "{}: write .ply or .obj",
+            path.display()
+        ))),
+    }
+}
+
 /// Writes `mesh` as PLY: vertices with `x y z` (float), `nx ny nz` when it has normals,
 /// `red green blue` (uchar), and faces as `vertex_indices` (uchar count, uint indices) when it
 /// has triangles; binary little-endian unless `ascii`.

@@ -116,6 +116,24 @@ pub struct Agreement {
     pub coverage: f64,
 }
 
+impl Agreement {
+    /// The mean of each measure over `rows` (the number of points summed); `None` for none.
+    pub fn mean(rows: &[Agreement]) -> Option<Agreement> {
+        if rows.is_empty() {
+            return None;
+        }
+        let mean = |f: fn(&Agreement) -> f64| rows.iter().map(f).sum::<f64>() / rows.len() as f64;
+        Some(Agreement {
+            points: rows.iter().map(|a| a.points).sum(),
+            consistent: mean(|a| a.consistent),
+            in_front: mean(|a| a.in_front),
+            depth_error: mean(|a| a.depth_error),
+            psnr: mean(|a| a.psnr),
+            coverage: mean(|a| a.coverage),
+        })
+    }
+}
+
 /// Projects `cloud` (world units) into the view `c2w`, `k` (pinhole, distortion ignored) and
 /// compares it with what the view shows there: `rendered` (its depth and opacity) and `image`
 /// (`H x W x 3` in `[0, 1]`, its photograph); depths agree within `tolerance` (relative).

@@ -17,7 +17,9 @@ mod mesh;
 mod points;
 
 pub use error::ExportError;
-pub use files::{read_ply, write_obj, write_ply};
+pub use files::{read_ply, write_mesh, write_obj, write_ply};
 pub use geometry::{Agreement, Chamfer, Summary, nearest_distances, reprojection_agreement};
-pub use mesh::{Mesh, MeshOptions, MeshReport, Threshold, default_region, extract_mesh};
+pub use mesh::{
+    Mesh, MeshOptions, MeshReport, Threshold, calibration_views, default_region, extract_mesh,
+};
 pub use points::{PointOptions, point_cloud};

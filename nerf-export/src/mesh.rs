@@ -401,6 +401,27 @@ fn vertex_colours(model: &Model, mesh: &Mesh, cell: f32) -> Result<Vec<[u8; 3]>,
     Ok(colours)
 }
 
+/// Up to `n` of `views` (pose and intrinsics), evenly spread, each at most `width` pixels
+/// wide (the views [`MeshOptions::views`] calibrates the threshold and colours with): the
+/// poses with the intrinsics at the rendered size, and that size's factor below the given one.
+pub fn calibration_views(
+    views: &[(CameraToWorld, Intrinsics)],
+    n: usize,
+    width: u32,
+) -> (Vec<(CameraToWorld, Intrinsics)>, u32) {
+    let Some((_, first)) = views.first() else {
+        return (Vec::new(), 1);
+    };
+    let step = views.len().div_ceil(n.max(1)).max(1);
+    let factor = first.width.div_ceil(width.max(1)).max(1);
+    let chosen = views
+        .iter()
+        .step_by(step)
+        .map(|(c2w, k)| (*c2w, k.downscaled(factor)))
+        .collect();
+    (chosen, factor)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -444,5 +465,21 @@ mod tests {
             oriented([0, 2, 1], &mesh.positions, &mesh.normals),
             [0, 1, 2]
         );
+    }
+
+    #[test]
+    fn calibration_views_are_spread_and_no_wider_than_asked() {
+        let k = Intrinsics::pinhole(800.0, 800.0, 400.0, 400.0, 800, 800);
+        let pose = CameraToWorld::from_isometry(nerf_pose::nalgebra::Isometry3::identity());
+        let views: Vec<_> = (0..20).map(|_| (pose, k)).collect();
+        let (chosen, factor) = calibration_views(&views, 8, 200);
+        assert_eq!(
+            (chosen.len(), factor),
+            (7, 4),
+            "every third of 20 views, 800 / 4 = 200"
+        );
+        assert_eq!(chosen[0].1.width, 200);
+        assert!((chosen[0].1.fx - 200.0).abs() < 1e-9);
+        assert_eq!(calibration_views(&[], 8, 200).0.len(), 0);
     }
 }

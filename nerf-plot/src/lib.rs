@@ -14,11 +14,13 @@ use plotters::prelude::*;
 mod bench;
 mod check;
 mod curves;
+mod frame;
 mod poses;
 
 pub use bench::bench_plot;
 pub use check::check_plot;
 pub use curves::training_curves;
+pub use frame::{status_line, to_0rgb};
 pub use poses::{Cameras, poses_plot};
 
 /// What went wrong drawing or writing a plot.

@@ -243,6 +243,84 @@ fn markdown(caption: &str, rows: &[BenchRow], (p, s, r): (usize, usize, usize)) 
     md
 }
 
+impl BenchVariant {
+    /// The arguments of `nerf train` for this variant: its preset and settings, trained on
+    /// `data` into `out` for `minutes` at `downscale` from `seed`.
+    pub fn train_args(
+        &self,
+        data: &Path,
+        out: &Path,
+        minutes: f64,
+        downscale: u32,
+        seed: u64,
+    ) -> Vec<String> {
+        let mut args: Vec<String> = [
+            "train",
+            "--data",
+            &data.display().to_string(),
+            "--out",
+            &out.display().to_string(),
+            "--preset",
+            self.preset.name(),
+            "--minutes",
+            &minutes.to_string(),
+            "--downscale",
+            &downscale.to_string(),
+            "--seed",
+            &seed.to_string(),
+        ]
+        .map(String::from)
+        .to_vec();
+        for s in &self.set {
+            args.extend(["--set".to_string(), s.clone()]);
+        }
+        args
+    }
+}
+
+/// Runs `command` to its end, its stdout collected and its peak resident memory (VmHWM,
+/// read from `/proc` every 200 ms, so on Linux) in MiB: a bench's run measured alone.
+///
+/// # Errors
+/// [`TrainError::Data`] when it cannot start or fails.
+pub fn run_measuring_memory(
+    mut command: std::process::Command,
+) -> Result<(String, f64), TrainError> {
+    let what = format!("{command:?}");
+    let failed = |m: String| TrainError::Data(format!("{what}: {m}"));
+    let mut child = command
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .map_err(|e| failed(format!("cannot start: {e}")))?;
+    let status_path = format!("/proc/{}/status", child.id());
+    let mut stdout = child
+        .stdout
+        .take()
+        .ok_or_else(|| failed("no stdout".into()))?;
+    let reader = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = std::io::Read::read_to_string(&mut stdout, &mut s);
+        s
+    });
+    let mut peak_kib = 0.0_f64;
+    loop {
+        if let Ok(text) = std::fs::read_to_string(&status_path)
+            && let Some(line) = text.lines().find(|l| l.starts_with("VmHWM:"))
+            && let Some(v) = line.split_whitespace().nth(1).and_then(|v| v.parse().ok())
+        {
+            peak_kib = peak_kib.max(v);
+        }
+        if let Some(status) = child.try_wait().map_err(|e| failed(e.to_string()))? {
+            if !status.success() {
+                return Err(failed(format!("failed ({status})")));
+            }
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    }
+    Ok((reader.join().unwrap_or_default(), peak_kib / 1024.0))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

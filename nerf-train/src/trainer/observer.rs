@@ -59,6 +59,23 @@ impl std::fmt::Display for Progress {
     }
 }
 
+impl Progress {
+    /// The line of a held-out evaluation: `step 500 (61 s): loss 0.00412, train PSNR 23.85
+    /// dB, held-out PSNR 22.10 dB, 9000 rays/s, 14.2 samples/ray`.
+    pub fn evaluation_line(&self) -> String {
+        format!(
+            "step {} ({:.0} s): loss {:.5}, train PSNR {:.2} dB, held-out PSNR {:.2} dB, {:.0} rays/s, {:.1} samples/ray",
+            self.step,
+            self.seconds,
+            self.loss,
+            self.train_psnr,
+            self.heldout_psnr.unwrap_or(f64::NAN),
+            self.rays_per_second,
+            self.samples_per_ray
+        )
+    }
+}
+
 /// A restart from fresh networks and the next seed.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Restart {
@@ -86,6 +103,24 @@ pub enum RestartCause {
         /// What was seen: the loss watch's finding, a non-finite value.
         cause: String,
     },
+}
+
+impl std::fmt::Display for Restart {
+    /// Why the run starts again, and from which seed.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match &self.cause {
+            RestartCause::LowPsnr { psnr, min_psnr } => write!(
+                f,
+                "held-out PSNR {psnr:.2} dB < {min_psnr} dB after {} steps: restarting from seed {}",
+                self.step, self.next_seed
+            ),
+            RestartCause::Diverged { cause } => write!(
+                f,
+                "diverged at step {} before this start's first checkpoint ({cause}): restarting from seed {}",
+                self.step, self.next_seed
+            ),
+        }
+    }
 }
 
 /// A checkpoint written, or deferred while the loss is rising.
@@ -204,4 +239,120 @@ pub struct RunSummary {
     pub heldout_psnr: Option<f64>,
     /// Views that PSNR is over.
     pub heldout_views: usize,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Counts what it is told, and asks to stop after `stop_after` questions.
+    #[derive(Default)]
+    struct Count {
+        steps: usize,
+        logs: usize,
+        asked: usize,
+        stop_after: usize,
+    }
+
+    impl Observer for Count {
+        fn on_step(&mut self, _: &Progress) -> Result<(), ObserverError> {
+            self.steps += 1;
+            Ok(())
+        }
+        fn on_log(&mut self, _: &LogRow) -> Result<(), ObserverError> {
+            self.logs += 1;
+            Err("full".into())
+        }
+        fn should_stop(&mut self) -> bool {
+            self.asked += 1;
+            self.stop_after > 0 && self.asked >= self.stop_after
+        }
+    }
+
+    fn progress() -> Progress {
+        Progress {
+            step: 500,
+            restart: 0,
+            seconds: 61.2,
+            loss: 0.00412,
+            train_psnr: 23.851,
+            heldout_psnr: None,
+            rays_per_second: 9000.4,
+            samples_per_ray: 14.22,
+            occupancy: None,
+        }
+    }
+
+    #[test]
+    fn a_pair_tells_both_and_either_may_stop_the_run() {
+        let mut pair = (
+            Count::default(),
+            Count {
+                stop_after: 2,
+                ..Default::default()
+            },
+        );
+        pair.on_step(&progress()).unwrap();
+        assert_eq!((pair.0.steps, pair.1.steps), (1, 1));
+        assert!(!pair.should_stop());
+        assert!(
+            pair.should_stop(),
+            "the second asks to stop on its second question"
+        );
+        assert_eq!(pair.0.asked, 2, "the first is asked too");
+        // An error of the first is the pair's, and the second is not told.
+        let row = LogRow {
+            step: 1,
+            seconds: 0.0,
+            loss: 0.1,
+            train_psnr: 10.0,
+            heldout_psnr: None,
+            learning_rate: 1e-2,
+            restart: 0,
+            samples_per_ray: 1.0,
+        };
+        assert!(pair.on_log(&row).is_err());
+        assert_eq!((pair.0.logs, pair.1.logs), (1, 0));
+        fn tell(mut observer: impl Observer) {
+            observer.on_step(&progress()).unwrap();
+        }
+        tell(&mut pair.0);
+        assert_eq!(pair.0.steps, 2);
+    }
+
+    #[test]
+    fn restarts_and_evaluations_read_as_sentences() {
+        let low = Restart {
+            step: 100,
+            cause: RestartCause::LowPsnr {
+                psnr: 9.5,
+                min_psnr: 10.0,
+            },
+            next_seed: 3,
+        };
+        assert_eq!(
+            low.to_string(),
+            "held-out PSNR 9.50 dB < 10 dB after 100 steps: restarting from seed 3"
+        );
+        let diverged = Restart {
+            step: 7,
+            cause: RestartCause::Diverged {
+                cause: "loss is NaN".into(),
+            },
+            next_seed: 1,
+        };
+        assert!(
+            diverged.to_string().contains("at step 7")
+                && diverged.to_string().contains("(loss is NaN)")
+        );
+        let line = Progress {
+            heldout_psnr: Some(22.1),
+            ..progress()
+        }
+        .evaluation_line();
+        assert_eq!(
+            line,
+            "step 500 (61 s): loss 0.00412, train PSNR 23.85 dB, held-out PSNR 22.10 dB, 9000 rays/s, 14.2 samples/ray"
+        );
+    }
 }
