@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use nerf_data::Dataset;
 use nerf_train::{RunDir, TrainedRun};
 
@@ -33,7 +33,7 @@ impl RunArgs {
     pub fn open(&self, downscale: Option<u32>, images: bool) -> Result<OpenRun> {
         let dir = RunDir::open(&self.run)?;
         let run = dir.trained()?;
-        let data_path = run.data_path(self.data.as_deref())?;
+        let data_path = run.data_path(self.data.as_deref()).context("--data")?;
         let downscale = run.downscale(downscale);
         let background = run.model.config().background;
         let data = crate::progress::load_run(&run, &data_path, downscale, background, !images)?;

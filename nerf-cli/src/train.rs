@@ -7,10 +7,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result};
 use indicatif::ProgressBar;
-use nerf_model::checkpoint_path;
 use nerf_train::{
     Budget, CheckpointEvent, LogRow, Observer, ObserverError, Preset, Progress, Restart, RunDir,
-    RunLog, Trainer,
+    RunLog, TrainRequest, Trainer,
 };
 
 #[derive(Debug, clap::Args)]
@@ -60,64 +59,41 @@ pub struct TrainArgs {
     pub exclude: Vec<String>,
 }
 
-fn flags(args: &TrainArgs) -> nerf_train::ScheduleFlags {
-    nerf_train::ScheduleFlags {
-        downscale: args.downscale,
-        steps: args.steps,
-        minutes: args.minutes,
-        seed: args.seed,
-        scene: args.scene,
-    }
-}
-
 /// Builds the trainer for `args`: a fresh run, or the checkpoint's with `--resume`.
-pub fn prepare(args: &TrainArgs) -> Result<Trainer> {
-    let ckpt = checkpoint_path(&args.out);
-    let trainer = if args.resume {
-        let (saved, mut state) = nerf_train::open_to_resume(&args.out)
-            .with_context(|| format!("--resume: cannot read the run in {}", args.out.display()))?;
-        if let Some(file) = &args.config {
-            anyhow::bail!(
-                "--config {} applies when a run starts; a resumed run keeps its checkpoint's \
-                 settings (change the learning rate, batch size or logging with --set)",
-                file.display()
-            );
-        }
-        for assignment in &args.set {
-            state.config = state.config.clone().set_on_resume(assignment)?;
-        }
-        flags(args).apply(&mut state.config, true)?;
-        if !args.exclude.is_empty() {
-            anyhow::bail!(
-                "--exclude is fixed when a run starts (this one leaves out: {:?})",
-                state.excluded
-            );
-        }
-        let mut data =
-            crate::progress::load(&args.data, state.config.schedule.downscale, [1.0; 3], false)?;
-        if !state.excluded.is_empty() {
-            data = data.exclude(&state.excluded, &args.data)?;
-        }
-        state.data = args.data.clone();
-        Trainer::resume_with(saved, state, data).with_context(|| format!("{}", ckpt.display()))?
-    } else {
-        let mut config =
-            nerf_train::TrainConfig::layered(args.preset, args.config.as_deref(), &args.set)?;
-        flags(args).apply(&mut config, false)?;
-        let mut data =
-            crate::progress::load(&args.data, config.schedule.downscale, [1.0; 3], false)?;
-        if !args.exclude.is_empty() {
-            data = data.exclude(&args.exclude, &args.data)?;
-            eprintln!(
-                "left out {} image(s): {}",
-                args.exclude.len(),
-                args.exclude.join(", ")
-            );
-        }
-        crate::check::warn_at_start(&args.data, &data);
-        Trainer::new(config, data, args.data.clone())?.with_excluded(args.exclude.clone())
+pub fn prepare(args: &TrainArgs, dir: &RunDir) -> Result<Trainer> {
+    let request = TrainRequest {
+        data: args.data.clone(),
+        preset: args.preset,
+        config_file: args.config.clone(),
+        sets: args.set.clone(),
+        flags: nerf_train::ScheduleFlags {
+            downscale: args.downscale,
+            steps: args.steps,
+            minutes: args.minutes,
+            seed: args.seed,
+            scene: args.scene,
+        },
+        exclude: args.exclude.clone(),
     };
-    Ok(trainer.with_checkpoint(ckpt))
+    let bar = crate::progress::bar(0, "loading images");
+    let report = |done: usize, total: usize| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    };
+    if args.resume {
+        let t = request.resume(dir, Some(&report)).context("--resume");
+        bar.finish_and_clear();
+        return t;
+    }
+    let t = request.start(dir, Some(&report));
+    bar.finish_and_clear();
+    let t = t?;
+    if !args.exclude.is_empty() {
+        let names = args.exclude.join(", ");
+        eprintln!("left out {} image(s): {names}", args.exclude.len());
+    }
+    crate::check::warn_at_start(&args.data, t.data());
+    Ok(t)
 }
 
 /// The CLI's observer: the progress bar, `log.csv` (through the run's [`RunLog`]),
@@ -182,7 +158,8 @@ fn summary(config_text: &str) -> String {
 }
 
 pub fn run(args: &TrainArgs) -> Result<()> {
-    let mut t = prepare(args)?;
+    // The folder is made once the run is ready: bad settings or data leave nothing behind.
+    let mut t = prepare(args, &RunDir::planned(&args.out))?;
     let dir = RunDir::create(&args.out)?;
     let config_text = dir.write_config(t.config())?;
     let (step, restart) = (t.state().step, t.state().restarts);

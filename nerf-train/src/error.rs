@@ -28,6 +28,14 @@ pub enum TrainError {
         /// update had just emptied much of it.
         advice: String,
     },
+    /// A run folder whose run cannot be continued: no checkpoint, or one that does not read.
+    #[error("cannot read the run in {}: {source}", run.display())]
+    Unreadable {
+        /// The run folder.
+        run: std::path::PathBuf,
+        /// Why.
+        source: Box<TrainError>,
+    },
     /// The model or its file.
     #[error(transparent)]
     Model(#[from] nerf_model::ModelError),

@@ -41,6 +41,7 @@ mod config;
 mod error;
 mod eval;
 mod kind;
+mod request;
 mod run;
 mod run_dir;
 mod state;
@@ -63,6 +64,7 @@ pub use eval::{
     evaluate_appearance, evaluate_halves, evaluate_with, fit_appearance, ground_truth,
 };
 pub use kind::{SceneChoice, SceneDetection, detect_scene};
+pub use request::{LoadProgress, TrainRequest};
 pub use run::{
     ScheduleFlags, TrainRecord, TrainedRun, finite_or_string, log_up_to, open_to_resume,
 };

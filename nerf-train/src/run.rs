@@ -49,7 +49,7 @@ impl TrainedRun {
             (Some(d), _) => Ok(d.to_path_buf()),
             (None, Some(s)) => Ok(s.data.clone()),
             (None, None) => Err(TrainError::Data(
-                "--data is required: this run does not record its dataset".into(),
+                "this run does not record its dataset: name one".into(),
             )),
         }
     }
@@ -107,7 +107,7 @@ pub fn open_to_resume(dir: &Path) -> Result<(Saved, TrainState), TrainError> {
     let ckpt = checkpoint_path(dir);
     if !ckpt.is_file() {
         return Err(TrainError::Data(format!(
-            "{} does not exist: {} has no checkpoint yet (start without --resume)",
+            "{} does not exist: {} has no checkpoint yet (start a new run there instead)",
             ckpt.display(),
             dir.display()
         )));
@@ -149,7 +149,7 @@ impl ScheduleFlags {
         let s = &mut config.schedule;
         let keep = |flag: &str, was: u64, now: Option<u64>| match now {
             Some(now) if resumed && now != was => Err(TrainError::Config(format!(
-                "--resume: the run was trained with --{flag} {was}, not {now}"
+                "the run was trained with {flag} {was}, not {now} (a resumed run keeps it)"
             ))),
             _ => Ok(()),
         };
@@ -162,7 +162,7 @@ impl ScheduleFlags {
         if let Some(scene) = self.scene {
             if resumed && scene != config.sampling.scene {
                 return Err(TrainError::Config(format!(
-                    "--resume: the run was trained with --scene {}, not {scene}",
+                    "the run was trained with scene {}, not {scene} (a resumed run keeps it)",
                     config.sampling.scene
                 )));
             }
@@ -179,7 +179,7 @@ impl ScheduleFlags {
         config.validate()?;
         if config.schedule.steps == 0 && config.schedule.minutes == 0.0 {
             return Err(TrainError::Config(
-                "nothing to do: give --steps or --minutes".into(),
+                "nothing to do: neither a step nor a time budget".into(),
             ));
         }
         Ok(())
@@ -306,14 +306,14 @@ mod tests {
             ..Default::default()
         };
         let e = seed.apply(&mut c.clone(), true).unwrap_err().to_string();
-        assert!(e.contains("--seed"), "{e}");
+        assert!(e.contains("with seed 0, not 1"), "{e}");
         seed.apply(&mut c, false).unwrap();
         let down = ScheduleFlags {
             downscale: Some(c.schedule.downscale + 1),
             ..Default::default()
         };
         let e = down.apply(&mut c.clone(), true).unwrap_err().to_string();
-        assert!(e.contains("--downscale"), "{e}");
+        assert!(e.contains("with downscale"), "{e}");
         let none = ScheduleFlags {
             steps: Some(0),
             ..Default::default()

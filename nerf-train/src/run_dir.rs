@@ -75,6 +75,15 @@ impl RunDir {
         })
     }
 
+    /// The run folder `root` as a new run will make it, without touching the disk
+    /// ([`RunDir::create`] makes it).
+    pub fn planned(root: impl Into<PathBuf>) -> Self {
+        Self {
+            root: root.into(),
+            format: RUN_FORMAT,
+        }
+    }
+
     /// Opens the existing run folder `root`: its format is that of `run.json`, or 0 for a
     /// folder written before it.
     ///
