@@ -85,7 +85,7 @@ impl Dataset {
             return Err(ColmapError::Model {
                 path: source.into(),
                 message: format!(
-                    "--exclude: no image is named {}",
+                    "no image is named {} (of the images to leave out)",
                     unknown
                         .iter()
                         .map(|n| format!("{n:?}"))
@@ -100,7 +100,7 @@ impl Dataset {
         if keep.is_empty() {
             return Err(ColmapError::Model {
                 path: source.into(),
-                message: "--exclude leaves no image".into(),
+                message: "leaving these images out leaves none".into(),
             });
         }
         let new_index: BTreeMap<usize, usize> =
@@ -283,7 +283,7 @@ mod tests {
         assert!(e.to_string().contains("\"zz\""), "{e}");
         let all: Vec<String> = ["a", "b", "c", "d"].map(String::from).to_vec();
         let e = d.exclude(&all, Path::new("scene")).unwrap_err();
-        assert!(e.to_string().contains("leaves no image"), "{e}");
+        assert!(e.to_string().contains("leaves none"), "{e}");
     }
 
     #[test]

@@ -146,11 +146,11 @@ mod tests {
                 steps: Some(2),
                 ..Default::default()
             },
-            exclude: vec!["r_1".into()],
+            exclude: vec!["train/r_001.png".into()],
             ..Default::default()
         };
         let mut t = request.start(&dir, None).unwrap();
-        assert_eq!(t.data().views.len(), 7, "r_1 is left out");
+        assert_eq!(t.data().views.len(), 7, "r_001 is left out");
         t.run(crate::Budget::of(t.config()), &mut ()).unwrap();
         assert!(dir.checkpoint().is_file());
         let more = TrainRequest {
@@ -184,7 +184,7 @@ mod tests {
             ),
             (
                 TrainRequest {
-                    exclude: vec!["r_2".into()],
+                    exclude: vec!["r_002".into()],
                     ..more.clone()
                 },
                 "fixed when a run starts",
