@@ -8,6 +8,10 @@ pub type ObserverError = Box<dyn std::error::Error + Send + Sync>;
 #[non_exhaustive]
 pub enum TrainError {
     /// A setting that does not read or does not fit.
+    #[error(transparent)]
+    Setting(#[from] crate::ConfigError),
+    /// A configuration that does not go with the run (a resumed run's seed changed, no
+    /// budget, a checkpoint without a training state).
     #[error("{0}")]
     Config(String),
     /// A dataset that cannot be trained on (no training or held-out views, no valid ray).

@@ -60,8 +60,11 @@ impl TrainRequest {
             run: dir.root().to_path_buf(),
             source: Box::new(e),
         };
-        // A folder of a newer format is refused before anything is read from it.
-        RunDir::open(dir.root()).map_err(unreadable)?;
+        // A folder of a newer format is refused before anything is read from it (a missing
+        // folder is named by its missing checkpoint).
+        if dir.root().is_dir() {
+            RunDir::open(dir.root()).map_err(unreadable)?;
+        }
         let (saved, mut state) = dir.to_resume().map_err(unreadable)?;
         if let Some(file) = &self.config_file {
             return Err(TrainError::Config(format!(
