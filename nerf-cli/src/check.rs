@@ -27,7 +27,7 @@ pub struct CheckArgs {
 }
 
 pub fn run(args: &CheckArgs) -> Result<()> {
-    let cameras = crate::progress::load(&args.data, 1, [1.0; 3], true)?;
+    let cameras = crate::progress::load(&args.data, 1, [1.0; 3], true, None)?;
     let width = cameras
         .views
         .iter()
@@ -35,7 +35,7 @@ pub fn run(args: &CheckArgs) -> Result<()> {
         .max()
         .unwrap_or(1);
     let downscale = args.downscale.unwrap_or(width.div_ceil(CHECK_WIDTH)).max(1);
-    let data = crate::progress::load(&args.data, downscale, [1.0; 3], false)?;
+    let data = crate::progress::load(&args.data, downscale, [1.0; 3], false, None)?;
     let (report, kind) = nerf_train::check_capture(&args.data, &data, &CheckOptions::default())?;
     println!(
         "{}: {} images ({} training, {} held out), scene {kind}, checked at 1/{downscale}",

@@ -55,9 +55,7 @@ fn write_recording(rec: &FlightRecorder, args: &ExploreArgs, k: &Intrinsics) -> 
     let Some(path) = &args.record else {
         return Ok(());
     };
-    if !(args.fps.is_finite() && args.fps > 0.0) {
-        bail!("--fps {}: use a positive number", args.fps);
-    }
+    nerf_video::check_fps(args.fps).context("--fps")?;
     let Some(file) = rec.camera_path(k, args.fps) else {
         bail!(
             "--record {}: no keyframe was marked (Space in the window, ' ' in --keys); nothing written",

@@ -136,22 +136,19 @@ struct SceneArgs {
     scale: f64,
 }
 
-fn scene_config(args: &SceneArgs) -> nerf_scene::SceneConfig {
-    nerf_scene::SceneConfig {
+fn scene(args: &SceneArgs) -> Result<()> {
+    if !(args.scale.is_finite() && args.scale > 0.0) {
+        anyhow::bail!("--scale {}: need a positive number", args.scale);
+    }
+    let config = nerf_scene::SceneConfig {
         width: args.size,
         height: args.size,
         train_views: args.train_views,
         test_views: args.test_views,
         scale: args.scale,
         ..nerf_scene::SceneConfig::default()
-    }
-}
-
-fn scene(args: &SceneArgs) -> Result<()> {
-    if !(args.scale.is_finite() && args.scale > 0.0) {
-        anyhow::bail!("--scale {}: need a positive number", args.scale);
-    }
-    nerf_scene::write_blender(&scene_config(args), &args.out)?;
+    };
+    nerf_scene::write_blender(&config, &args.out)?;
     println!(
         "wrote the procedural scene to {} ({} + {} views of {}x{})",
         args.out.display(),

@@ -24,65 +24,44 @@ pub fn seconds_bar(total_seconds: u64, message: &'static str) -> ProgressBar {
     bar
 }
 
-/// A bar over the images a load reads (`cameras_only`: the cameras alone), and the
-/// [`nerf_data::LoadOptions`] reporting to it.
-fn loading<'a>(
-    cameras_only: bool,
-    downscale: u32,
-    background: [f32; 3],
-    report: &'a (dyn Fn(usize, usize) + Sync),
-) -> nerf_data::LoadOptions<'a> {
-    nerf_data::LoadOptions {
-        downscale,
-        background,
-        progress: Some(report),
-        cameras_only,
-    }
+/// Runs `f` with a bar over the images it reports loading (`message` beside it).
+pub fn loading<T, E: Into<anyhow::Error>>(
+    message: &'static str,
+    f: impl FnOnce(nerf_train::LoadProgress<'_>) -> Result<T, E>,
+) -> anyhow::Result<T> {
+    let bar = bar(0, message);
+    let report = |done: usize, total: usize| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    };
+    let result = f(Some(&report));
+    bar.finish_and_clear();
+    result.map_err(Into::into)
 }
 
-fn load_bar(cameras_only: bool) -> ProgressBar {
-    bar(
-        0,
-        if cameras_only {
-            "loading cameras"
-        } else {
-            "loading images"
-        },
-    )
-}
-
-/// `nerf_data::load` with a bar over the images (`cameras_only`: the cameras alone).
+/// `nerf_data::load` with a bar over the images (`cameras_only`: the cameras alone); with
+/// `run`, its dataset less the images it left out ([`nerf_train::TrainedRun::dataset`]).
 pub fn load(
     path: &std::path::Path,
     downscale: u32,
     background: [f32; 3],
     cameras_only: bool,
+    run: Option<&nerf_train::TrainedRun>,
 ) -> anyhow::Result<nerf_data::Dataset> {
-    let bar = load_bar(cameras_only);
-    let report = |done: usize, total: usize| {
-        bar.set_length(total as u64);
-        bar.set_position(done as u64);
+    let message = match cameras_only {
+        true => "loading cameras",
+        false => "loading images",
     };
-    let data = nerf_data::load(path, &loading(cameras_only, downscale, background, &report))?;
-    bar.finish_and_clear();
-    Ok(data)
-}
-
-/// [`load`] for a trained run: [`nerf_train::TrainedRun::dataset`], its dataset less the
-/// images it left out.
-pub fn load_run(
-    run: &nerf_train::TrainedRun,
-    path: &std::path::Path,
-    downscale: u32,
-    background: [f32; 3],
-    cameras_only: bool,
-) -> anyhow::Result<nerf_data::Dataset> {
-    let bar = load_bar(cameras_only);
-    let report = |done: usize, total: usize| {
-        bar.set_length(total as u64);
-        bar.set_position(done as u64);
-    };
-    let data = run.dataset(path, &loading(cameras_only, downscale, background, &report))?;
-    bar.finish_and_clear();
-    Ok(data)
+    loading(message, |progress| {
+        let options = nerf_data::LoadOptions {
+            downscale,
+            background,
+            progress,
+            cameras_only,
+        };
+        match run {
+            Some(run) => run.dataset(path, &options),
+            None => Ok(nerf_data::load(path, &options)?),
+        }
+    })
 }

@@ -36,7 +36,7 @@ impl RunArgs {
         let data_path = run.data_path(self.data.as_deref()).context("--data")?;
         let downscale = run.downscale(downscale);
         let background = run.model.config().background;
-        let data = crate::progress::load_run(&run, &data_path, downscale, background, !images)?;
+        let data = crate::progress::load(&data_path, downscale, background, !images, Some(&run))?;
         Ok(OpenRun {
             dir,
             run,

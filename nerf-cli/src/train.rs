@@ -75,19 +75,11 @@ pub fn prepare(args: &TrainArgs, dir: &RunDir) -> Result<Trainer> {
         },
         exclude: args.exclude.clone(),
     };
-    let bar = crate::progress::bar(0, "loading images");
-    let report = |done: usize, total: usize| {
-        bar.set_length(total as u64);
-        bar.set_position(done as u64);
-    };
     if args.resume {
-        let t = request.resume(dir, Some(&report)).context("--resume");
-        bar.finish_and_clear();
-        return t;
+        let resumed = crate::progress::loading("loading images", |p| request.resume(dir, p));
+        return resumed.context("--resume");
     }
-    let t = request.start(dir, Some(&report));
-    bar.finish_and_clear();
-    let t = t?;
+    let t = crate::progress::loading("loading images", |progress| request.start(dir, progress))?;
     if !args.exclude.is_empty() {
         let names = args.exclude.join(", ");
         eprintln!("left out {} image(s): {names}", args.exclude.len());

@@ -14,7 +14,7 @@ use nerf_train::{EvalRequest, Motion, PathRequest, TrainedRun, finite_or_string,
 use crate::files::write_png;
 use crate::runs::{OpenRun, RunArgs};
 use nerf_model::{Model, Rendered, checkpoint_path};
-use nerf_video::{Animation, Frames};
+use nerf_video::{Finished, Frames};
 
 #[derive(Debug, clap::Args)]
 pub struct ImportArgs {
@@ -374,11 +374,8 @@ fn write_frames(
     write_view: &ViewWriter<'_>,
 ) -> Result<()> {
     let total = poses.len();
-    let animation = Animation::of(&args.out);
     nerf_video::check_ffmpeg(&args.out).context("--out")?;
-    if !(args.fps.is_finite() && args.fps > 0.0) {
-        bail!("--fps {}: use a positive number", args.fps);
-    }
+    nerf_video::check_fps(args.fps).context("--fps")?;
     let frames = Frames::for_output(&args.out, total);
     crate::files::create_dir(&frames.dir)?;
     CameraPathFile::new(poses, k, args.fps).write(&frames.dir.join("camera_path.json"))?;
@@ -400,36 +397,23 @@ fn write_frames(
         k.height,
         frames.dir.display()
     );
-    if animation == Animation::None {
-        return Ok(());
-    }
-    let present = frames.present();
-    if present < total {
-        println!(
+    match frames.finish(&args.out, args.fps, args.depth)? {
+        Finished::Frames => {}
+        Finished::Incomplete(present) => println!(
             "{} of {total} frames exist: the animation is written by the call that completes them",
             present.max(range.len())
-        );
-        return Ok(());
-    }
-    if animation == Animation::Gif {
-        nerf_video::write_gif(&args.out, &frames.pngs(), args.fps)?;
-        println!("wrote {} ({total} frames)", args.out.display());
-        return Ok(());
-    }
-    nerf_video::write_mp4(&args.out, &frames, "", args.fps)?;
-    println!(
-        "wrote {} ({total} frames, H.264, {} fps)",
-        args.out.display(),
-        args.fps
-    );
-    if args.depth {
-        let stem = args
-            .out
-            .file_stem()
-            .map_or("video".into(), |s| s.to_string_lossy().into_owned());
-        let depth = args.out.with_file_name(format!("{stem}_depth.mp4"));
-        nerf_video::write_mp4(&depth, &frames, "_depth", args.fps)?;
-        println!("wrote {} (depth)", depth.display());
+        ),
+        Finished::Gif => println!("wrote {} ({total} frames)", args.out.display()),
+        Finished::Mp4(depth) => {
+            let fps = args.fps;
+            println!(
+                "wrote {} ({total} frames, H.264, {fps} fps)",
+                args.out.display()
+            );
+            if let Some(depth) = depth {
+                println!("wrote {} (depth)", depth.display());
+            }
+        }
     }
     Ok(())
 }

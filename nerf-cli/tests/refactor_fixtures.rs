@@ -1,23 +1,18 @@
-//! Nothing changed for users when training moved into nerf-model and nerf-train: fixed-step
-//! runs log the losses the build before the move logged (`fixtures/prerefactor/*.log.csv`,
-//! 60 steps, written by that build with `--seed 0 --set lanes=2 --set log_every=1`), and its
-//! checkpoints (metadata `run`, checkpoint version 2) still load and render its numbers.
+//! Fixed-step runs log the losses a build before the move of training into nerf-model and
+//! nerf-train logged (`fixtures/prerefactor/*.log.csv`, 60 steps, `--seed 0`), and that
+//! build's checkpoints (metadata `run`, checkpoint version 2) still load and render its
+//! numbers.
 //!
-//! The CI runs compare the first 10 steps of each log (the full 60 were compared when the
-//! fixtures were made, see the closing note of issue 14; 20 until CI's time on a 2-core
-//! machine without AVX-512 ran over its budget: these two tests took 300 s of it). The
-//! comparison is bit for bit where this machine runs the fixtures' matrix kernels
-//! (`info.txt`), else within 1e-3: the
-//! kernels' sums run in another order, and training carries the difference from step to step
-//! (measured on an AVX2 machine against the fixtures' AVX-512 kernels: the tiny lego's rows
-//! differ by up to 2.0e-4 relative in 20 steps, 1.7e-4 at step 16; with `--seed 1` they differ
-//! by 5e-3 or more at every step, 7e-2 at the first).
-//! The `fast` logs are compared within 1e-4 on the fixtures' kernels since issue 16: the hash
-//! grid's parameter gradient now sums every lane's samples in ray order in one pass, where the
-//! build before summed each lane's samples and then the lanes (the losses differ from the
-//! seventh significant digit). The checkpoints' metrics are compared to 1e-3 dB / 1e-5
-//! SSIM since issue 15's colour only where seen (inference leaves out the colour of samples
-//! that weigh under 1e-4 in their pixel).
+//! The runs take their settings from pinned configuration files
+//! (`fixtures/prerefactor/{tiny,fast}.toml`: every setting as that build had it, lanes=2 and
+//! a log row per step), so that the presets may change without touching these fixtures. The
+//! first 10 steps of each log are compared: bit for bit where this machine runs the
+//! fixtures' matrix kernels (`info.txt`), else within 1e-3, since other kernels sum in
+//! another order and training carries the difference from step to step. The `fast` logs are
+//! compared within 1e-4 on the fixtures' kernels: the hash grid's parameter gradient sums
+//! every lane's samples in ray order in one pass, where that build summed each lane's samples
+//! and then the lanes. The checkpoints' metrics are compared to 1e-3 dB / 1e-5 SSIM:
+//! inference leaves out the colour of samples that weigh under 1e-4 in their pixel.
 #![allow(clippy::unwrap_used)]
 
 use std::path::{Path, PathBuf};
@@ -63,27 +58,12 @@ fn compare(name: &str, data: &str, extra: &[&str], steps: usize) {
     // One step more than compared: the last step of a run is evaluated (held out), which
     // the fixtures' 60-step runs did not do at these steps.
     let n = (steps + 1).to_string();
-    let mut args = vec!["train", "--data", data, "--out"];
     let run_s = s(&run);
-    args.push(&run_s);
-    args.extend_from_slice(&["--preset", preset, "--steps", &n, "--seed", "0"]);
-    // One held-out view for the final evaluation, which lands after the compared rows (two
-    // cost the tiny lego 13 s).
-    args.extend_from_slice(&["--set", "lanes=2", "--set", "log_every=1"]);
-    args.extend_from_slice(&["--set", "eval_views=1"]);
-    // The fixtures were made with every ray on the fixed background (the presets composite
-    // images with alpha on random colours since session 21).
-    args.extend_from_slice(&["--set", "random_background=off"]);
-    // The fixtures were made with Adam's beta2 at 0.999, `fast`'s until session 18, and
-    // with every marched sample trained (`fast` leaves out those behind opaque since
-    // session 19, and the all but empty ones since session 22), and with one colour layer
-    // (`fast` has two since session 23), and without a cooldown at the end of the budget
-    // (`fast` cools its last quarter down since session 26: these runs' steps 9-11).
-    if preset == "fast" {
-        args.extend_from_slice(&["--set", "adam_beta2=0.999", "--set", "stop_transmittance=0"]);
-        args.extend_from_slice(&["--set", "min_alpha=0", "--set", "colour_depth=1"]);
-        args.extend_from_slice(&["--set", "cooldown=0"]);
-    }
+    let config = fixtures().join(format!("{preset}.toml"));
+    let config_s = s(&config);
+    let mut args = vec!["train", "--data", data, "--out", &run_s, "--preset", preset];
+    args.extend_from_slice(&["--config", &config_s]);
+    args.extend_from_slice(&["--steps", &n, "--seed", "0"]);
     args.extend_from_slice(extra);
     ok(&nerf(&args));
     let want = rows(&fixtures().join(format!("{name}.log.csv")), steps);

@@ -90,7 +90,7 @@ fn resumed_run_reproduces_the_uninterrupted_losses() {
     // The documented config is there and reads back as the run's settings.
     let config = std::fs::read_to_string(straight.join("config.toml")).unwrap();
     assert!(
-        config.contains("# Width of the network's trunk layers.\nwidth = 32"),
+        config.contains("# Width of the trunk layers.\nwidth = 32"),
         "{config}"
     );
     assert!(straight.join("curve.png").is_file());

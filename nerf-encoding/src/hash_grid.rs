@@ -785,6 +785,7 @@ impl<T: Float> Encoding<T> for HashGrid<T> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nerf_gradcheck::Tolerance;
 
     fn small() -> HashGrid<f64> {
         // Levels 2, 3, 5, 8 with T = 5 (32 entries): the first two dense, the rest hashed.
@@ -852,20 +853,13 @@ mod tests {
         let h = 1e-6;
         let touched: Vec<usize> = (0..dp.len()).filter(|&i| dp[i] != 0.0).collect();
         assert!(touched.len() > 20);
-        for &i in &touched {
-            let p0 = g.params[i];
-            g.params[i] = p0 + h;
-            let lp = loss(&g, &x);
-            g.params[i] = p0 - h;
-            let lm = loss(&g, &x);
-            g.params[i] = p0;
-            let numeric = (lp - lm) / (2.0 * h);
-            assert!(
-                (numeric - dp[i]).abs() < 1e-7,
-                "entry {i}: {numeric} vs {}",
-                dp[i]
-            );
-        }
+        let analytic: Vec<f64> = touched.iter().map(|&i| dp[i]).collect();
+        let moved = |k: usize, delta: f64| {
+            let mut g = g.clone();
+            g.params[touched[k]] += delta;
+            loss(&g, &x)
+        };
+        nerf_gradcheck::check(&analytic, h, Tolerance::new(1e-7, 0.0), moved).unwrap();
         // The parameter-only pass gives the same parameter gradient.
         let mut dp2 = vec![0.0; g.num_params()];
         g.backward_params(&x.view(), &w.view(), &mut dp2).unwrap();
@@ -879,19 +873,13 @@ mod tests {
         g.params[untouched] += 1.0;
         assert_eq!(loss(&g, &x), loss(&small(), &x));
         let g = small();
-        for r in 0..6 {
-            for c in 0..3 {
-                let (mut xp, mut xm) = (x.clone(), x.clone());
-                xp[[r, c]] += h;
-                xm[[r, c]] -= h;
-                let numeric = (loss(&g, &xp) - loss(&g, &xm)) / (2.0 * h);
-                assert!(
-                    (numeric - dx[[r, c]]).abs() < 1e-5 * (1.0 + numeric.abs()),
-                    "x[{r},{c}]: {numeric} vs {}",
-                    dx[[r, c]]
-                );
-            }
-        }
+        let moved = |i: usize, delta: f64| {
+            let mut x = x.clone();
+            x[[i / 3, i % 3]] += delta;
+            loss(&g, &x)
+        };
+        let analytic: Vec<f64> = dx.iter().copied().collect();
+        nerf_gradcheck::check(&analytic, h, Tolerance::new(1e-5, 1e-5), moved).unwrap();
     }
 
     /// The level-major passes give the point-major ones' outputs and gradients bit for bit,

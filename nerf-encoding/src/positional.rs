@@ -206,6 +206,7 @@ impl<T: Float> Encoding<T> for PositionalEncoding {
 mod tests {
     use super::*;
     use ndarray::array;
+    use nerf_gradcheck::Tolerance;
 
     #[test]
     fn layout_matches_the_original() {
@@ -266,22 +267,15 @@ mod tests {
             });
             let loss = |x: &Array2<f64>| (pe.encode(&x.view()).unwrap() * &w).sum();
             let dx = pe.backward(&x.view(), &w.view(), &mut []).unwrap();
-            let h = 1e-6;
-            for i in 0..4 {
-                for j in 0..d {
-                    let (mut xp, mut xm) = (x.clone(), x.clone());
-                    xp[[i, j]] += h;
-                    xm[[i, j]] -= h;
-                    let numeric = (loss(&xp) - loss(&xm)) / (2.0 * h);
-                    // abs + rel * scale; sin(2^5 x) has curvature ~ 2^10, so h^2 error ~ 1e-9.
-                    let tol = 1e-6 + 1e-6 * numeric.abs();
-                    assert!(
-                        (numeric - dx[[i, j]]).abs() < tol,
-                        "({i},{j}): {numeric} vs {}",
-                        dx[[i, j]]
-                    );
-                }
-            }
+            let moved = |i: usize, delta: f64| {
+                let mut x = x.clone();
+                x[[i / d, i % d]] += delta;
+                loss(&x)
+            };
+            let analytic: Vec<f64> = dx.iter().copied().collect();
+            // sin(2^5 x) has curvature ~ 2^10, so the h^2 error is ~ 1e-9.
+            let tolerance = Tolerance::new(1e-6, 1e-6);
+            nerf_gradcheck::check(&analytic, 1e-6, tolerance, moved).unwrap();
         }
     }
 }

@@ -172,6 +172,7 @@ fn check(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nerf_gradcheck::Tolerance;
 
     #[allow(clippy::needless_range_loop)]
     /// The basis is orthonormal on the sphere: a Fibonacci-sphere quadrature of the Gram
@@ -210,20 +211,13 @@ mod tests {
         let w = Array2::from_shape_fn((5, 16), |(i, j)| ((i * 5 + j * 3) % 7) as f64 / 7.0 - 0.5);
         let loss = |x: &Array2<f64>| (sh.encode(&x.view()).unwrap() * &w).sum();
         let dx = sh.backward(&x.view(), &w.view(), &mut []).unwrap();
-        let h = 1e-6;
-        for r in 0..5 {
-            for c in 0..3 {
-                let (mut xp, mut xm) = (x.clone(), x.clone());
-                xp[[r, c]] += h;
-                xm[[r, c]] -= h;
-                let numeric = (loss(&xp) - loss(&xm)) / (2.0 * h);
-                assert!(
-                    (numeric - dx[[r, c]]).abs() < 1e-6,
-                    "[{r},{c}]: {numeric} vs {}",
-                    dx[[r, c]]
-                );
-            }
-        }
+        let moved = |i: usize, delta: f64| {
+            let mut x = x.clone();
+            x[[i / 3, i % 3]] += delta;
+            loss(&x)
+        };
+        let analytic: Vec<f64> = dx.iter().copied().collect();
+        nerf_gradcheck::check(&analytic, 1e-6, Tolerance::new(1e-6, 0.0), moved).unwrap();
         assert!(SphericalHarmonics::new(5).is_err());
         let zero = Array2::<f64>::zeros((1, 3));
         assert!(

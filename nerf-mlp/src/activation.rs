@@ -74,17 +74,16 @@ mod tests {
 
     #[test]
     fn derivatives_match_central_differences() {
-        let h = 1e-6;
+        let xs = [-7.3_f64, -1.2, -0.31, 0.27, 0.9, 3.1, 8.0];
         for act in ALL {
-            for &x in &[-7.3_f64, -1.2, -0.31, 0.27, 0.9, 3.1, 8.0] {
-                let numeric = (act.apply(x + h) - act.apply(x - h)) / (2.0 * h);
-                let analytic = act.derivative_from_output(act.apply(x));
-                let tol = 1e-7 + 1e-6 * analytic.abs();
-                assert!(
-                    (numeric - analytic).abs() < tol,
-                    "{act:?} at {x}: {numeric} vs {analytic}"
-                );
-            }
+            let analytic: Vec<f64> = xs
+                .iter()
+                .map(|&x| act.derivative_from_output(act.apply(x)))
+                .collect();
+            let moved = |i: usize, delta: f64| act.apply(xs[i] + delta);
+            let tolerance = nerf_gradcheck::Tolerance::new(1e-7, 1e-6);
+            nerf_gradcheck::check(&analytic, 1e-6, tolerance, moved)
+                .unwrap_or_else(|e| panic!("{act:?}: {e}"));
         }
     }
 

@@ -8,6 +8,7 @@
 #![allow(clippy::unwrap_used)]
 
 use ndarray::{Array1, Array2};
+use nerf_gradcheck::Tolerance;
 use nerf_mlp::{Activation, Init, Mlp, MlpConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -27,10 +28,6 @@ fn loss(
         .forward(&pos.view(), dir.map(|d| d.view()).as_ref())
         .unwrap();
     (&out.rgb * a).sum() + (&out.density * b).sum()
-}
-
-fn close(numeric: f64, analytic: f64) -> bool {
-    (numeric - analytic).abs() <= 1e-7 + 1e-5 * numeric.abs().max(analytic.abs())
 }
 
 fn check(config: MlpConfig, seed: u64) {
@@ -57,52 +54,36 @@ fn check(config: MlpConfig, seed: u64) {
         .unwrap();
 
     let h = 1e-6;
-    for (i, &analytic) in grads.iter().enumerate() {
-        let (mut plus, mut minus) = (mlp.clone(), mlp.clone());
-        plus.params_mut()[i] += h;
-        minus.params_mut()[i] -= h;
-        let numeric = (loss(&plus, &pos, dir.as_ref(), &a, &b)
-            - loss(&minus, &pos, dir.as_ref(), &a, &b))
-            / (2.0 * h);
-        let layer = mlp.layers().iter().rfind(|l| l.offset <= i).unwrap();
-        assert!(
-            close(numeric, analytic),
-            "{config:?}: parameter {i} ({}): numeric {numeric}, analytic {analytic}",
-            layer.name
-        );
+    let tolerance = Tolerance::new(1e-7, 1e-5);
+    let moved = |i: usize, delta: f64| {
+        let mut m = mlp.clone();
+        m.params_mut()[i] += delta;
+        loss(&m, &pos, dir.as_ref(), &a, &b)
+    };
+    if let Err(e) = nerf_gradcheck::check(&grads, h, tolerance, moved) {
+        let layer = mlp.layers().iter().rfind(|l| l.offset <= e.index).unwrap();
+        panic!("{config:?}: parameter in {}: {e}", layer.name);
     }
-    for r in 0..n {
-        for c in 0..config.position_dim {
-            let (mut p, mut m) = (pos.clone(), pos.clone());
-            p[[r, c]] += h;
-            m[[r, c]] -= h;
-            let numeric = (loss(&mlp, &p, dir.as_ref(), &a, &b)
-                - loss(&mlp, &m, dir.as_ref(), &a, &b))
-                / (2.0 * h);
-            let analytic = input_grads.position[[r, c]];
-            assert!(
-                close(numeric, analytic),
-                "position ({r},{c}): {numeric} vs {analytic}"
-            );
-        }
-    }
+    let cols = config.position_dim;
+    let moved = |i: usize, delta: f64| {
+        let mut p = pos.clone();
+        p[[i / cols, i % cols]] += delta;
+        loss(&mlp, &p, dir.as_ref(), &a, &b)
+    };
+    let analytic: Vec<f64> = input_grads.position.iter().copied().collect();
+    nerf_gradcheck::check(&analytic, h, tolerance, moved)
+        .unwrap_or_else(|e| panic!("position: {e}"));
     match (&dir, &input_grads.direction) {
         (Some(dir), Some(d_dir)) => {
-            for r in 0..n {
-                for c in 0..config.direction_dim {
-                    let (mut p, mut m) = (dir.clone(), dir.clone());
-                    p[[r, c]] += h;
-                    m[[r, c]] -= h;
-                    let numeric = (loss(&mlp, &pos, Some(&p), &a, &b)
-                        - loss(&mlp, &pos, Some(&m), &a, &b))
-                        / (2.0 * h);
-                    let analytic = d_dir[[r, c]];
-                    assert!(
-                        close(numeric, analytic),
-                        "direction ({r},{c}): {numeric} vs {analytic}"
-                    );
-                }
-            }
+            let cols = config.direction_dim;
+            let moved = |i: usize, delta: f64| {
+                let mut p = dir.clone();
+                p[[i / cols, i % cols]] += delta;
+                loss(&mlp, &pos, Some(&p), &a, &b)
+            };
+            let analytic: Vec<f64> = d_dir.iter().copied().collect();
+            nerf_gradcheck::check(&analytic, h, tolerance, moved)
+                .unwrap_or_else(|e| panic!("direction: {e}"));
         }
         (None, None) => {}
         _ => panic!("direction gradient present without directions or missing with them"),

@@ -248,25 +248,23 @@ mod tests {
                 let (_, d) = base.apply(*o, *d);
                 (d, a.map(|v| v as f32), b.map(|v| v as f32))
             }));
-            let h = 1e-6;
-            for k in 0..6 {
-                let (mut p, mut m) = (base, base);
-                let (gp, gm) = if k < 3 {
-                    (&mut p.rotation[k], &mut m.rotation[k])
-                } else {
-                    (&mut p.translation[k - 3], &mut m.translation[k - 3])
-                };
-                *gp += h;
-                *gm -= h;
-                let numeric = (loss(&p) - loss(&m)) / (2.0 * h);
-                let analytic = if k < 3 {
-                    g.rotation[k]
-                } else {
-                    g.translation[k - 3]
-                };
-                // The ray directions went through f32.
-                assert_relative_eq!(numeric, analytic, epsilon = 1e-5, max_relative = 1e-5);
-            }
+            let analytic: Vec<f64> = g
+                .rotation
+                .iter()
+                .chain(g.translation.iter())
+                .copied()
+                .collect();
+            let moved = |k: usize, delta: f64| {
+                let mut c = base;
+                match k {
+                    0..3 => c.rotation[k] += delta,
+                    _ => c.translation[k - 3] += delta,
+                }
+                loss(&c)
+            };
+            // The ray directions went through f32.
+            let tolerance = nerf_gradcheck::Tolerance::new(1e-5, 1e-5);
+            nerf_gradcheck::check(&analytic, 1e-6, tolerance, moved).unwrap();
         }
     }
 

@@ -2,6 +2,7 @@
 //! weights; sampling: determinism and where hierarchical samples go.
 #![allow(clippy::unwrap_used)]
 
+use nerf_gradcheck::Tolerance;
 use nerf_render::{
     DensityActivation, RaySamples, RenderError, Spacing, composite, composite_backward, ray_rng,
     sample_pdf, stratified,
@@ -17,6 +18,12 @@ struct Ray {
     /// Per-sample intervals (marching with growing steps), or `None`.
     steps: Option<Vec<f32>>,
 }
+
+/// How far a central difference of step 1e-2 may be from an `f32` gradient.
+const TOLERANCE: Tolerance = Tolerance {
+    abs: 2e-4,
+    rel: 1e-3,
+};
 
 fn random_ray(seed: u64, n: usize, low: f32, high: f32) -> Ray {
     let mut rng = ray_rng(seed, 0);
@@ -79,31 +86,23 @@ fn backward_matches_finite_differences() {
             steps: r.steps.as_deref(),
         };
         let grads = composite_backward(&s, [0.2, 0.5, 0.9], act, 0, g.0, g.1, g.2).unwrap();
-        let h = 1e-2;
-        for i in 0..r.t.len() {
+        let h = f64::from(1e-2_f32);
+        let analytic: Vec<f64> = grads.raw_density.iter().map(|&v| f64::from(v)).collect();
+        let moved = |i: usize, delta: f64| {
             let mut p = r.clone();
-            let mut m = r.clone();
-            p.raw[i] += h;
-            m.raw[i] -= h;
-            let numeric = (loss(&p, act, g) - loss(&m, act, g)) / (2.0 * f64::from(h));
-            let analytic = f64::from(grads.raw_density[i]);
-            assert!(
-                (numeric - analytic).abs() <= 2e-4 + 1e-3 * numeric.abs(),
-                "{act:?} density {i}: {numeric} vs {analytic}"
-            );
-            for c in 0..3 {
-                let mut p = r.clone();
-                let mut m = r.clone();
-                p.rgb[i][c] += h;
-                m.rgb[i][c] -= h;
-                let numeric = (loss(&p, act, g) - loss(&m, act, g)) / (2.0 * f64::from(h));
-                let analytic = f64::from(grads.rgb[i][c]);
-                assert!(
-                    (numeric - analytic).abs() <= 2e-4 + 1e-3 * numeric.abs(),
-                    "rgb {i},{c}: {numeric} vs {analytic}"
-                );
-            }
-        }
+            p.raw[i] += delta as f32;
+            loss(&p, act, g)
+        };
+        nerf_gradcheck::check(&analytic, h, TOLERANCE, moved)
+            .unwrap_or_else(|e| panic!("{act:?} density: {e}"));
+        let analytic: Vec<f64> = grads.rgb.iter().flatten().map(|&v| f64::from(v)).collect();
+        let moved = |k: usize, delta: f64| {
+            let mut p = r.clone();
+            p.rgb[k / 3][k % 3] += delta as f32;
+            loss(&p, act, g)
+        };
+        nerf_gradcheck::check(&analytic, h, TOLERANCE, moved)
+            .unwrap_or_else(|e| panic!("{act:?} rgb (sample * 3 + channel): {e}"));
     }
 }
 
@@ -320,18 +319,12 @@ fn distortion_loss_backward_matches_finite_differences() {
         + (0..6).map(|i| w[i] * w[i] * d[i] / 3.0).sum::<f64>();
     let (loss, grad) = distortion_loss(&m, &d, &w);
     assert!((loss - brute).abs() < 1e-12, "{loss} vs {brute}");
-    for k in 0..6 {
-        let h = 1e-6;
-        let (mut p, mut q) = (w, w);
-        p[k] += h;
-        q[k] -= h;
-        let numeric = (distortion_loss(&m, &d, &p).0 - distortion_loss(&m, &d, &q).0) / (2.0 * h);
-        assert!(
-            (numeric - grad[k]).abs() < 1e-7,
-            "weight {k}: {numeric} vs {}",
-            grad[k]
-        );
-    }
+    let moved = |k: usize, delta: f64| {
+        let mut p = w;
+        p[k] += delta;
+        distortion_loss(&m, &d, &p).0
+    };
+    nerf_gradcheck::check(&grad, 1e-6, Tolerance::new(1e-7, 0.0), moved).unwrap();
     // Through the weights to raw densities: L = distortion(weights(raw)).
     let r = random_ray(7, 8, -1.0, 1.5);
     let steps: Vec<f32> = r.t.iter().map(|t| 0.05 * t).collect();
@@ -381,18 +374,13 @@ fn distortion_loss_backward_matches_finite_differences() {
         )
         .is_err()
     );
-    let h = 1e-2;
-    for i in 0..r.raw.len() {
-        let (mut p, mut q) = (r.raw.clone(), r.raw.clone());
-        p[i] += h;
-        q[i] -= h;
-        let numeric = (dist(&p).0 - dist(&q).0) / (2.0 * f64::from(h));
-        let analytic = f64::from(g.raw_density[i]);
-        assert!(
-            (numeric - analytic).abs() <= 2e-4 + 1e-3 * numeric.abs(),
-            "density {i}: {numeric} vs {analytic}"
-        );
-    }
+    let analytic: Vec<f64> = g.raw_density.iter().map(|&v| f64::from(v)).collect();
+    let moved = |i: usize, delta: f64| {
+        let mut p = r.raw.clone();
+        p[i] += delta as f32;
+        dist(&p).0
+    };
+    nerf_gradcheck::check(&analytic, f64::from(1e-2_f32), TOLERANCE, moved).unwrap();
 }
 
 /// The depth loss is zero with all the weight at the target and grows with weight away from
@@ -454,19 +442,13 @@ fn depth_loss_backward_matches_finite_differences() {
         Some(&d_w),
     )
     .unwrap();
-    let h = 1e-2;
-    let mut largest = 0.0_f64;
-    for i in 0..r.raw.len() {
-        let (mut p, mut q) = (r.raw.clone(), r.raw.clone());
-        p[i] += h;
-        q[i] -= h;
-        let numeric = (loss(&p).0 - loss(&q).0) / (2.0 * f64::from(h));
-        let analytic = f64::from(g.raw_density[i]);
-        largest = largest.max(numeric.abs());
-        assert!(
-            (numeric - analytic).abs() <= 2e-4 + 1e-3 * numeric.abs(),
-            "density {i}: {numeric} vs {analytic}"
-        );
-    }
+    let analytic: Vec<f64> = g.raw_density.iter().map(|&v| f64::from(v)).collect();
+    let moved = |i: usize, delta: f64| {
+        let mut p = r.raw.clone();
+        p[i] += delta as f32;
+        loss(&p).0
+    };
+    nerf_gradcheck::check(&analytic, f64::from(1e-2_f32), TOLERANCE, moved).unwrap();
+    let largest = analytic.iter().fold(0.0_f64, |m, a| m.max(a.abs()));
     assert!(largest > 1e-3, "the check saw no gradient: {largest}");
 }

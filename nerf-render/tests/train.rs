@@ -131,11 +131,11 @@ fn gradient_matches_central_differences() {
             } else {
                 2e-3
             };
-            let mut eval = |sign: f32| {
+            let eval = |delta: f64| {
                 let base = if fine { &mut s.fine } else { &mut s.coarse };
                 let p0 = base.params().to_vec();
                 for (p, x) in base.params_mut().iter_mut().zip(&v) {
-                    *p += sign * h * x;
+                    *p += delta as f32 * x;
                 }
                 let st = {
                     let (c, f) = (field(&s.coarse, &s), field(&s.fine, &s));
@@ -149,7 +149,7 @@ fn gradient_matches_central_differences() {
                     st.coarse_mse
                 }
             };
-            let numeric = (eval(1.0) - eval(-1.0)) / (2.0 * f64::from(h));
+            let numeric = nerf_gradcheck::central(f64::from(h), eval);
             assert!(
                 analytic.abs() > 1e-4,
                 "{activation:?} fine={fine}: the gradient is too small to check ({analytic})"
@@ -447,10 +447,10 @@ fn marched_hash_grid_gradients() {
         .map(|(g, x)| f64::from(*g) * f64::from(*x))
         .sum();
     let h = 2e-3_f32;
-    let mut eval = |sign: f32| {
+    let eval = |delta: f64| {
         let p0 = m.grid.params().to_vec();
         for (p, x) in m.grid.params_mut().iter_mut().zip(&v) {
-            *p += sign * h * x;
+            *p += delta as f32 * x;
         }
         let l = loss(&m.field(), None, &s.rays, &s.targets, &cfg, 3)
             .unwrap()
@@ -458,7 +458,7 @@ fn marched_hash_grid_gradients() {
         m.grid.params_mut().copy_from_slice(&p0);
         l
     };
-    let numeric = (eval(1.0) - eval(-1.0)) / (2.0 * f64::from(h));
+    let numeric = nerf_gradcheck::central(f64::from(h), eval);
     let rel = (numeric - analytic).abs() / analytic.abs();
     assert!(rel < 0.02, "analytic {analytic}, numeric {numeric}");
 }
@@ -476,7 +476,7 @@ fn appearance_codes_get_their_rays_gradient() {
         ..MlpConfig::small(s.pos.output_dim(), s.dir.output_dim() + dim)
     };
     let mlp = Mlp::<f32>::new(small, 5).unwrap();
-    let mut codes: Vec<f32> = (0..2 * dim).map(|i| 0.3 * (i as f32 - 2.5)).collect();
+    let codes: Vec<f32> = (0..2 * dim).map(|i| 0.3 * (i as f32 - 2.5)).collect();
     let field = |codes: &[f32], rows: AppearanceRows<'_>| -> f64 {
         let f = Field {
             mlp: &mlp,
@@ -503,13 +503,11 @@ fn appearance_codes_get_their_rays_gradient() {
     assert!(g[..dim].iter().all(|&v| v == 0.0), "row 0 is not used");
     let h = 3e-3_f32;
     for i in dim..2 * dim {
-        let c0 = codes[i];
-        codes[i] = c0 + h;
-        let up = field(&codes, AppearanceRows::All(1));
-        codes[i] = c0 - h;
-        let down = field(&codes, AppearanceRows::All(1));
-        codes[i] = c0;
-        let numeric = (up - down) / (2.0 * f64::from(h));
+        let numeric = nerf_gradcheck::central(f64::from(h), |delta| {
+            let mut moved = codes.clone();
+            moved[i] += delta as f32;
+            field(&moved, AppearanceRows::All(1))
+        });
         let analytic = f64::from(g[i]);
         assert!(
             (numeric - analytic).abs() <= 5e-3 * numeric.abs().max(analytic.abs()) + 1e-6,
@@ -630,19 +628,19 @@ fn ray_gradients_match_central_differences() {
             .sum();
         // Small: the grid is trilinear per cell, and a larger step crosses its kinks.
         let h = 1e-4_f32;
-        let eval = |sign: f32| {
+        let eval = |delta: f64| {
             let moved: Vec<Ray> = s
                 .rays
                 .iter()
                 .zip(&moves)
                 .map(|(r, (o, d))| Ray {
-                    origin: std::array::from_fn(|k| r.origin[k] + sign * h * o[k]),
-                    direction: std::array::from_fn(|k| r.direction[k] + sign * h * d[k]),
+                    origin: std::array::from_fn(|k| r.origin[k] + delta as f32 * o[k]),
+                    direction: std::array::from_fn(|k| r.direction[k] + delta as f32 * d[k]),
                 })
                 .collect();
             loss(&f, None, &moved, &s.targets, &cfg, 3).unwrap().loss
         };
-        let numeric = (eval(1.0) - eval(-1.0)) / (2.0 * f64::from(h));
+        let numeric = nerf_gradcheck::central(f64::from(h), eval);
         assert!(
             analytic.abs() > 1e-3,
             "grid={with_grid}: too small ({analytic})"
@@ -840,16 +838,16 @@ fn depth_targets_add_their_term_and_its_gradient() {
         .map(|(g, x)| f64::from(*g) * f64::from(*x))
         .sum();
     let h = 2e-3_f32;
-    let mut eval = |sign: f32| {
+    let eval = |delta: f64| {
         let p0 = m.grid.params().to_vec();
         for (p, x) in m.grid.params_mut().iter_mut().zip(&v) {
-            *p += sign * h * x;
+            *p += delta as f32 * x;
         }
         let (st, _) = step(&m, 1, &cfg);
         m.grid.params_mut().copy_from_slice(&p0);
         st.depth_loss
     };
-    let numeric = (eval(1.0) - eval(-1.0)) / (2.0 * f64::from(h));
+    let numeric = nerf_gradcheck::central(f64::from(h), eval);
     let rel = (numeric - analytic).abs() / analytic.abs();
     assert!(rel < 0.02, "analytic {analytic}, numeric {numeric}");
     let short = Targets {

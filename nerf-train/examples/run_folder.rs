@@ -1,15 +1,31 @@
 //! A run folder made from Rust, the one `nerf train` makes: writes the procedural scene as a
-//! Blender folder, trains it, stops, resumes from the checkpoint to the full budget and
-//! evaluates the held-out views into `RUN/eval/metrics.json`, which `nerf eval --run RUN`
-//! reproduces.
+//! Blender folder, trains it, stops half-way (as Ctrl-C does), resumes from the checkpoint to
+//! the end of the budget and evaluates the held-out views into `RUN/eval/metrics.json`,
+//! which `nerf eval --run RUN` reproduces.
 //!
 //! `cargo run --release -p nerf-train --example run_folder -- OUT [STEPS]` (OUT/scene is the
-//! dataset, OUT/run the run folder; STEPS defaults to 200, stopping at half of them).
+//! dataset, OUT/run the run folder; STEPS defaults to 200).
 #![allow(clippy::print_stdout)]
 
 use std::path::PathBuf;
 
-use nerf_train::{Budget, EvalRequest, Preset, RunDir, ScheduleFlags, Trainer, evaluate_run};
+use nerf_train::{
+    Budget, EvalRequest, Observer, ObserverError, Preset, Progress, RunDir, ScheduleFlags, Trainer,
+    evaluate_run,
+};
+
+/// Asks the run to stop once it has made `.0` steps (`.1`: the steps so far).
+struct StopAt(u64, u64);
+
+impl Observer for StopAt {
+    fn on_step(&mut self, p: &Progress) -> Result<(), ObserverError> {
+        self.1 = p.step;
+        Ok(())
+    }
+    fn should_stop(&mut self) -> bool {
+        self.1 >= self.0
+    }
+}
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
@@ -28,7 +44,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     nerf_scene::write_blender(&scene, &scene_dir)?;
     let load = nerf_data::LoadOptions::default();
 
-    // Train the first half of the budget, as `nerf train --steps STEPS` stopped half-way.
+    // Train, stopping half-way as Ctrl-C stops `nerf train` (the checkpoint is saved).
     let dir = RunDir::create(out.join("run"))?;
     let mut config = Preset::Fast.config();
     let flags = ScheduleFlags {
@@ -40,13 +56,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut trainer = Trainer::new(config, data, &scene_dir)?.with_checkpoint(dir.checkpoint());
     dir.write_config(trainer.config())?;
     let mut log = dir.log(trainer.state())?;
-    let first = trainer.run(
-        Budget {
-            steps: steps / 2,
-            seconds: 0.0,
-        },
-        &mut log,
-    )?;
+    let mut stop = StopAt(steps / 2, 0);
+    let budget = Budget::of(trainer.config());
+    let first = trainer.run(budget, &mut (&mut log, &mut stop))?;
     println!(
         "stopped at step {} in {}",
         first.steps,

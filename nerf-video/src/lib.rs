@@ -121,6 +121,51 @@ impl Frames {
     }
 }
 
+/// What [`Frames::finish`] wrote.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Finished {
+    /// Nothing: the output is the frames' folder.
+    Frames,
+    /// Nothing yet: only this many of the frames exist (another call completes them).
+    Incomplete(usize),
+    /// The GIF.
+    Gif,
+    /// The MP4, and with depth frames (`frame_0000_depth.png`...) their MP4 beside it.
+    Mp4(Option<PathBuf>),
+}
+
+impl Frames {
+    /// Once every frame exists, the animation `out` asks for at `fps` (with `depth`, an MP4's
+    /// depth video `STEM_depth.mp4` too).
+    ///
+    /// # Errors
+    /// As [`write_gif`] and [`write_mp4`].
+    pub fn finish(&self, out: &Path, fps: f64, depth: bool) -> Result<Finished, VideoError> {
+        let animation = Animation::of(out);
+        if animation == Animation::None {
+            return Ok(Finished::Frames);
+        }
+        let present = self.present();
+        if present < self.total {
+            return Ok(Finished::Incomplete(present));
+        }
+        if animation == Animation::Gif {
+            write_gif(out, &self.pngs(), fps)?;
+            return Ok(Finished::Gif);
+        }
+        write_mp4(out, self, "", fps)?;
+        if !depth {
+            return Ok(Finished::Mp4(None));
+        }
+        let stem = out
+            .file_stem()
+            .map_or("video".into(), |s| s.to_string_lossy().into_owned());
+        let depth_video = out.with_file_name(format!("{stem}_depth.mp4"));
+        write_mp4(&depth_video, self, "_depth", fps)?;
+        Ok(Finished::Mp4(Some(depth_video)))
+    }
+}
+
 /// Fails when writing `out` needs ffmpeg (an MP4) and there is none: called before any
 /// frame is rendered.
 ///
@@ -142,7 +187,11 @@ pub fn check_ffmpeg(out: &Path) -> Result<(), VideoError> {
     }
 }
 
-fn check_fps(fps: f64) -> Result<(), VideoError> {
+/// Fails for frames per second that are not a positive number.
+///
+/// # Errors
+/// [`VideoError::Fps`].
+pub fn check_fps(fps: f64) -> Result<(), VideoError> {
     match fps.is_finite() && fps > 0.0 {
         true => Ok(()),
         false => Err(VideoError::Fps(fps)),
@@ -269,5 +318,27 @@ mod tests {
             let e = write_gif(&tmp.path().join("a.gif"), &[], fps).unwrap_err();
             assert!(matches!(e, VideoError::Fps(_)), "{e}");
         }
+    }
+
+    #[test]
+    fn finishing_writes_the_animation_once_every_frame_exists() {
+        let tmp = tempfile::tempdir().unwrap();
+        let out = tmp.path().join("orbit.gif");
+        let frames = Frames::for_output(&out, 2);
+        std::fs::create_dir_all(&frames.dir).unwrap();
+        frame(&frames.png(0), 10);
+        assert_eq!(
+            frames.finish(&out, 10.0, false).unwrap(),
+            Finished::Incomplete(1)
+        );
+        assert!(!out.exists());
+        frame(&frames.png(1), 90);
+        assert_eq!(frames.finish(&out, 10.0, false).unwrap(), Finished::Gif);
+        assert!(out.is_file());
+        let folder = Frames::for_output(&frames.dir, 2);
+        assert_eq!(
+            folder.finish(&frames.dir, 10.0, false).unwrap(),
+            Finished::Frames
+        );
     }
 }

@@ -3,6 +3,7 @@ use super::grid::*;
 use super::march::*;
 use super::*;
 use crate::Ray;
+use nerf_gradcheck::{Tolerance, central};
 use nerf_pose::Intrinsics;
 use nerf_pose::pose_spherical;
 use rand::Rng;
@@ -200,13 +201,14 @@ fn contraction_backward_matches_finite_differences() {
     ] {
         let analytic = c.backward(p, g);
         for k in 0..3 {
-            let h = 1e-2_f32 * p[k].abs().max(1.0);
-            let (mut a, mut b) = (p, p);
-            a[k] += h;
-            b[k] -= h;
-            let numeric = (loss(a) - loss(b)) / f64::from(2.0 * h);
+            let h = f64::from(1e-2_f32 * p[k].abs().max(1.0));
+            let numeric = central(h, |delta| {
+                let mut a = p;
+                a[k] += delta as f32;
+                loss(a)
+            });
             assert!(
-                (numeric - f64::from(analytic[k])).abs() < 2e-3 * (1.0 + numeric.abs()),
+                Tolerance::new(2e-3, 2e-3).accepts(numeric, f64::from(analytic[k])),
                 "{p:?} axis {k}: {numeric} vs {}",
                 analytic[k]
             );
@@ -268,18 +270,15 @@ fn perspective_backward_matches_finite_differences() {
     };
     for p in [[1.7, 2.1, 3.2], [4.0, 0.5, 2.0], [11.0, 5.0, -1.0]] {
         let analytic = c.backward(p, g);
-        for k in 0..3 {
-            let h = 1e-3_f32;
-            let (mut a, mut b) = (p, p);
-            a[k] += h;
-            b[k] -= h;
-            let numeric = (loss(a) - loss(b)) / f64::from(2.0 * h);
-            assert!(
-                (numeric - f64::from(analytic[k])).abs() < 2e-3 * (1.0 + numeric.abs()),
-                "{p:?} axis {k}: {numeric} vs {}",
-                analytic[k]
-            );
-        }
+        let analytic: Vec<f64> = analytic.iter().map(|&a| f64::from(a)).collect();
+        let moved = |k: usize, delta: f64| {
+            let mut a = p;
+            a[k] += delta as f32;
+            loss(a)
+        };
+        let h = f64::from(1e-3_f32);
+        nerf_gradcheck::check(&analytic, h, Tolerance::new(2e-3, 2e-3), moved)
+            .unwrap_or_else(|e| panic!("{p:?}: {e}"));
     }
     assert_eq!(c.backward([0.0, 2.0, 3.0], g), [0.0; 3]);
 }

@@ -202,7 +202,10 @@ impl Trainer {
                 }
             }
         }
-        self.save_own(observer)?;
+        // The last step's checkpoint is written once (it may be a regular one already).
+        if self.saved != Some((self.state.restarts, self.state.step)) {
+            self.save_own(observer)?;
+        }
         let heldout_psnr = match evaluated {
             _ if interrupted => None,
             Some((step, p)) if step == self.state.step => Some(p),
