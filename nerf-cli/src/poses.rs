@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use nerf_data::LoadOptions;
+use nerf_data::{Dataset, LoadOptions};
 use nerf_plot::Cameras;
 
 #[derive(Debug, clap::Args)]
@@ -17,37 +17,36 @@ pub struct PosesArgs {
     pub out: PathBuf,
 }
 
-/// The cameras of the dataset at `path` (and COLMAP points, in the same frame).
-pub fn scene_of(path: &Path) -> Result<Cameras> {
-    let data = nerf_data::load(
-        path,
-        &LoadOptions {
-            cameras_only: true,
-            ..LoadOptions::default()
-        },
-    )?;
+/// The cameras of the dataset at `path`, loaded as `data` (any downscale, images or not), and
+/// its COLMAP points in the same frame.
+pub fn cameras(path: &Path, data: &Dataset) -> Result<Cameras> {
     let points = nerf_data::points(path)?;
     let held_out = data.train_test_split().test;
+    let seen = match points.len() {
+        0 => String::new(),
+        n => format!(", {n} COLMAP points"),
+    };
     Ok(Cameras {
         title: format!(
-            "{}: {} cameras ({} held out, orange){}",
+            "{}: {} cameras ({} held out, orange){seen}",
             path.display(),
             data.views.len(),
             held_out.len(),
-            if points.is_empty() {
-                String::new()
-            } else {
-                format!(", {} COLMAP points", points.len())
-            }
         ),
-        views: data.views,
+        views: data.views.clone(),
         held_out,
         points,
     })
 }
 
 pub fn run(args: &PosesArgs) -> Result<()> {
-    let scene = scene_of(&args.data)
+    let options = LoadOptions {
+        cameras_only: true,
+        ..LoadOptions::default()
+    };
+    let scene = nerf_data::load(&args.data, &options)
+        .map_err(anyhow::Error::from)
+        .and_then(|data| cameras(&args.data, &data))
         .with_context(|| format!("{}: cannot read the cameras", args.data.display()))?;
     nerf_plot::poses_plot(&args.out, &scene)?;
     println!("wrote {} ({})", args.out.display(), scene.title);

@@ -169,7 +169,9 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     if !args.resume {
         let poses = dir.poses_file();
         if let Err(e) =
-            crate::poses::scene_of(&args.data).and_then(|s| Ok(nerf_plot::poses_plot(&poses, &s)?))
+            // The cameras as loaded for training: the dataset is not read again.
+            crate::poses::cameras(&args.data, t.data())
+                .and_then(|s| Ok(nerf_plot::poses_plot(&poses, &s)?))
         {
             eprintln!("warning: {}: {e:#}", poses.display());
         }
