@@ -30,7 +30,7 @@ fn a_library_run_folder_evaluates_the_same_through_nerf_eval() {
         steps: Some(12),
         ..Default::default()
     };
-    flags.apply(&mut config, false).unwrap();
+    let config = flags.apply(&mut config, false).unwrap();
 
     // Train 6 of 12 steps, then resume from the folder alone to the end.
     let mut t = Trainer::new(config, load(&scene), &scene)

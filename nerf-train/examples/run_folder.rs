@@ -51,7 +51,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         steps: Some(steps),
         ..Default::default()
     };
-    flags.apply(&mut config, false)?;
+    let config = flags.apply(&mut config, false)?;
     let data = nerf_data::load(&scene_dir, &load)?;
     let mut trainer = Trainer::new(config, data, &scene_dir)?.with_checkpoint(dir.checkpoint());
     dir.write_config(trainer.config())?;

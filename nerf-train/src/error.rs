@@ -62,3 +62,10 @@ pub enum TrainError {
     #[error("{0}")]
     Observer(ObserverError),
 }
+
+/// A conversion that cannot fail (a [`crate::CheckedConfig`] handed on as it is).
+impl From<std::convert::Infallible> for TrainError {
+    fn from(never: std::convert::Infallible) -> Self {
+        match never {}
+    }
+}

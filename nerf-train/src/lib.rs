@@ -54,9 +54,9 @@ pub use bench::{
 };
 pub use capture::{check_capture, view_names};
 pub use config::{
-    ComputeSettings, ConfigError, DirectionKind, EncodingSettings, FIELDS, Field, ForwardMap,
-    NetworkSettings, OccupancySettings, OptimizerSettings, PositionKind, Preset, RESUMABLE,
-    RandomBackground, SamplingSettings, ScheduleSettings, TrainConfig,
+    CheckedConfig, ComputeSettings, ConfigError, DirectionKind, EncodingSettings, FIELDS, Field,
+    ForwardMap, NetworkSettings, OccupancySettings, OptimizerSettings, PositionKind, Preset,
+    RESUMABLE, RandomBackground, SamplingSettings, ScheduleSettings, TrainConfig,
 };
 pub use error::{ObserverError, TrainError};
 pub use eval::{

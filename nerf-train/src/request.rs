@@ -36,7 +36,7 @@ impl TrainRequest {
     pub fn start(&self, dir: &RunDir, progress: LoadProgress<'_>) -> Result<Trainer, TrainError> {
         let mut config =
             TrainConfig::layered(self.preset, self.config_file.as_deref(), &self.sets)?;
-        self.flags.apply(&mut config, false)?;
+        let config = self.flags.apply(&mut config, false)?;
         let mut data = self.load(config.schedule.downscale, progress)?;
         if !self.exclude.is_empty() {
             data = data.exclude(&self.exclude, &self.data)?;

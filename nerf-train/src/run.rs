@@ -139,13 +139,18 @@ pub struct ScheduleFlags {
 }
 
 impl ScheduleFlags {
-    /// Lays the flags over `config` and validates it. A `resumed` run keeps its downscale,
-    /// seed and scene kind: a different one is an error, not a silent change.
+    /// Lays the flags over `config` and checks it: the configuration a run starts with. A
+    /// `resumed` run keeps its downscale, seed and scene kind: a different one is an error,
+    /// not a silent change.
     ///
     /// # Errors
     /// [`TrainError::Config`]: a resumed run's downscale or seed changed, an invalid
     /// configuration, or no budget at all.
-    pub fn apply(&self, config: &mut TrainConfig, resumed: bool) -> Result<(), TrainError> {
+    pub fn apply(
+        &self,
+        config: &mut TrainConfig,
+        resumed: bool,
+    ) -> Result<crate::CheckedConfig, TrainError> {
         let s = &mut config.schedule;
         let keep = |flag: &str, was: u64, now: Option<u64>| match now {
             Some(now) if resumed && now != was => Err(TrainError::Config(format!(
@@ -176,13 +181,12 @@ impl ScheduleFlags {
             (None, Some(m)) => (s.steps, s.minutes) = (0, m),
             (None, None) => {}
         }
-        config.validate()?;
         if config.schedule.steps == 0 && config.schedule.minutes == 0.0 {
             return Err(TrainError::Config(
                 "nothing to do: neither a step nor a time budget".into(),
             ));
         }
-        Ok(())
+        Ok(config.clone().check()?)
     }
 }
 

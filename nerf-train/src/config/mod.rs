@@ -19,7 +19,7 @@ mod validate;
 
 use fields::settings;
 pub use fields::{FIELDS, Field, RESUMABLE};
-pub use validate::ConfigError;
+pub use validate::{CheckedConfig, ConfigError};
 
 /// A complete starting configuration.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]

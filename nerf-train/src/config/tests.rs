@@ -229,3 +229,18 @@ fn flat_json_of_old_checkpoints_reads() {
     assert_eq!((c.network.width, c.compute.lanes), (32, 2));
     assert!(TrainConfig::from_flat_json(&serde_json::json!({"bogus": 1})).is_err());
 }
+
+#[test]
+fn a_checked_configuration_names_the_setting_that_fails() {
+    let checked = TrainConfig::fast().check().unwrap();
+    assert_eq!(checked.network.width, 64, "it reads as the configuration");
+    assert_eq!(checked.into_inner(), TrainConfig::fast());
+    let mut bad = TrainConfig::fast();
+    bad.occupancy.decay = 1.5;
+    let e = bad.check().unwrap_err();
+    assert_eq!(
+        (e.key.as_str(), e.value.as_str()),
+        ("occupancy.decay", "1.5")
+    );
+    assert_eq!(e.to_string(), "occupancy.decay = 1.5: need 0 < decay <= 1");
+}

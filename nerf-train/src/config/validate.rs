@@ -65,7 +65,43 @@ fn need(
     }
 }
 
+/// A configuration that passed [`TrainConfig::validate`], as [`crate::Trainer::new`] takes it:
+/// checked where it is made (from a preset, a file, overrides and flags), not again where it
+/// is used.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CheckedConfig(TrainConfig);
+
+impl CheckedConfig {
+    /// The configuration.
+    pub fn into_inner(self) -> TrainConfig {
+        self.0
+    }
+}
+
+impl std::ops::Deref for CheckedConfig {
+    type Target = TrainConfig;
+    fn deref(&self) -> &TrainConfig {
+        &self.0
+    }
+}
+
+impl TryFrom<TrainConfig> for CheckedConfig {
+    type Error = ConfigError;
+    fn try_from(config: TrainConfig) -> Result<Self, ConfigError> {
+        config.validate()?;
+        Ok(Self(config))
+    }
+}
+
 impl TrainConfig {
+    /// The configuration, checked ([`TrainConfig::validate`]).
+    ///
+    /// # Errors
+    /// [`ConfigError`] naming the first setting that does not fit.
+    pub fn check(self) -> Result<CheckedConfig, ConfigError> {
+        CheckedConfig::try_from(self)
+    }
+
     /// Checks every setting.
     ///
     /// # Errors

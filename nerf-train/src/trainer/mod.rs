@@ -17,7 +17,7 @@ use nerf_data::{Dataset, TrainTestSplit};
 use nerf_model::{Model, Optimizers, Saved};
 use nerf_render::TrainWorkspace;
 
-use crate::{LossWatch, TrainConfig, TrainError, TrainState, detect_scene};
+use crate::{CheckedConfig, LossWatch, TrainConfig, TrainError, TrainState, detect_scene};
 
 mod batch;
 mod observer;
@@ -74,18 +74,19 @@ impl std::fmt::Debug for Trainer {
 
 impl Trainer {
     /// A fresh run of `config` on `data` (loaded from `source`, recorded for evaluation):
-    /// networks initialised from the seed, the scene box from the training cameras.
+    /// networks initialised from the seed, the scene box from the training cameras. A
+    /// [`CheckedConfig`] is taken as it is; a [`TrainConfig`] is checked first.
     ///
     /// # Errors
-    /// [`TrainError::Config`] for a configuration [`TrainConfig::validate`] refuses,
+    /// [`TrainError::Setting`] for a configuration [`TrainConfig::validate`] refuses,
     /// [`TrainError::Data`] for a dataset without training or held-out views, and the
     /// model's errors.
-    pub fn new(
-        config: TrainConfig,
-        data: Dataset,
-        source: impl Into<PathBuf>,
-    ) -> Result<Self, TrainError> {
-        config.validate()?;
+    pub fn new<C>(config: C, data: Dataset, source: impl Into<PathBuf>) -> Result<Self, TrainError>
+    where
+        C: TryInto<CheckedConfig>,
+        TrainError: From<C::Error>,
+    {
+        let config = config.try_into()?.into_inner();
         let source = source.into();
         let split = checked_split(&data, &source)?;
         let model_config = model_config_for(&config, &data, &split.train)?;
