@@ -40,7 +40,9 @@ struct RunFile {
     format: u32,
 }
 
-/// A run folder (see the [module documentation](self) for its files).
+/// A run folder: `run.json` (its format version), `checkpoint.npz`, `config.toml`,
+/// `log.csv`, `train.json`, `refined_cameras.json`, `eval/metrics.json`, and the plots
+/// `curve.png` and `poses.png`, each named by a method here.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct RunDir {
     root: PathBuf,

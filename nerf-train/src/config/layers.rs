@@ -33,7 +33,7 @@ fn comment(text: &str) -> String {
 
 impl TrainConfig {
     /// [`TrainConfig::set`] for a run that continues from its checkpoint: only the
-    /// [`struct@RESUMABLE`] settings may change; the model's shape, its sampling and the data
+    /// [`RESUMABLE`] settings may change; the model's shape, its sampling and the data
     /// are the checkpoint's.
     ///
     /// # Errors

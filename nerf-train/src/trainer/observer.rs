@@ -98,7 +98,7 @@ pub enum RestartCause {
         min_psnr: f64,
     },
     /// The run diverged before its first checkpoint (a later divergence stops it with
-    /// [`TrainError::Diverged`]).
+    /// [`crate::TrainError::Diverged`]).
     Diverged {
         /// What was seen: the loss watch's finding, a non-finite value.
         cause: String,
