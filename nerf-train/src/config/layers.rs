@@ -187,4 +187,45 @@ impl TrainConfig {
         }
         Ok(out)
     }
+
+    /// Every setting as a Markdown table: its `section.key`, flat key, whether a resumed run
+    /// may change it, its value in each preset and its documentation, the text of
+    /// `docs/settings.md`.
+    pub fn settings_markdown() -> String {
+        let tables: Vec<toml::Table> = Preset::ALL
+            .iter()
+            .map(|p| toml::Table::try_from(p.config()).unwrap_or_default())
+            .collect();
+        let value = |table: &toml::Table, path: &str| -> String {
+            let v = match path.split_once('.') {
+                Some((sec, key)) => table.get(sec).and_then(|t| t.get(key)),
+                None => table.get(path),
+            };
+            v.map_or_else(|| "-".into(), |v| format!("`{v}`"))
+        };
+        let names: Vec<String> = Preset::ALL.iter().map(|p| format!("`{p}`")).collect();
+        let mut out = String::from(
+            "# Training settings\n\nEvery setting of `nerf train` (`--set section.key=value`, or the flat key; \
+             `RUN/config.toml`), generated from the settings' declarations \
+             (`TrainConfig::settings_markdown`). A resumed run may change only those marked \
+             resumable.\n\n",
+        );
+        out.push_str(&format!(
+            "| setting | flat key | resumable | {} | what it does |\n",
+            names.join(" | ")
+        ));
+        out.push_str(&format!("|{}\n", " --- |".repeat(4 + names.len())));
+        for field in FIELDS.iter() {
+            let values: Vec<String> = tables.iter().map(|t| value(t, field.path)).collect();
+            out.push_str(&format!(
+                "| `{}` | `{}` | {} | {} | {} |\n",
+                field.path,
+                field.flat,
+                if field.resumable { "yes" } else { "" },
+                values.join(" | "),
+                field.text().replace('|', "\\|")
+            ));
+        }
+        out
+    }
 }

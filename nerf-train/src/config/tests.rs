@@ -244,3 +244,24 @@ fn a_checked_configuration_names_the_setting_that_fails() {
     );
     assert_eq!(e.to_string(), "occupancy.decay = 1.5: need 0 < decay <= 1");
 }
+
+/// docs/settings.md is the settings' own table (regenerate it with
+/// `NERF_WRITE_SETTINGS=1 cargo test -p nerf-train --lib settings_page`).
+#[test]
+fn the_settings_page_is_generated_from_the_declarations() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/settings.md");
+    let want = TrainConfig::settings_markdown();
+    if std::env::var_os("NERF_WRITE_SETTINGS").is_some() {
+        std::fs::write(&path, &want).unwrap();
+    }
+    let have = std::fs::read_to_string(&path).unwrap_or_default();
+    assert!(
+        have == want,
+        "{} is out of date: regenerate it with NERF_WRITE_SETTINGS=1 cargo test -p nerf-train --lib settings_page",
+        path.display()
+    );
+    assert_eq!(want.lines().count(), FIELDS.len() + 6, "a row per setting");
+    assert!(want.contains(
+        "| `optimizer.learning_rate` | `learning_rate` | yes | `0.01` | `0.005` | `0.0005` |"
+    ));
+}
