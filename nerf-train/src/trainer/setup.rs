@@ -292,10 +292,8 @@ fn foreground_box(
 }
 
 /// The colour branch's layers for `scene`: the configuration's, or with `colour_depth = 0`
-/// two for an object and one for photos. Measured at equal steps, both at once, one thread
-/// each (session 23): lego 200x200 +0.34 and +0.39 dB on 25 views over two seeds; lab360
-/// (1,000 steps, `--downscale 2`) 26.82 dB against 27.16 on 6 views, and its second seed
-/// diverged at step 35 with two layers; the clubroom 20.66 against 20.63.
+/// two for an object (a second layer fits its view-dependent colour better) and one for
+/// photos (a second layer gained nothing there and made training less stable).
 pub fn colour_layers(c: &TrainConfig, scene: SceneKind) -> usize {
     match (c.network.colour_depth, scene) {
         (0, SceneKind::Object) => 2,
