@@ -27,31 +27,41 @@ pub struct CheckArgs {
 }
 
 pub fn run(args: &CheckArgs) -> Result<()> {
-    let cameras = crate::progress::load(&args.data, 1, [1.0; 3], true, None)?;
+    check_into(&args.data, &args.out, args.downscale).map(|_| ())
+}
+
+/// Checks the dataset at `data`, prints the table and writes `check.json` and `check.png`
+/// into `out`.
+pub fn check_into(
+    data_path: &Path,
+    out: &Path,
+    downscale: Option<u32>,
+) -> Result<nerf_check::Report> {
+    let cameras = crate::progress::load(data_path, 1, [1.0; 3], true, None)?;
     let width = cameras
         .views
         .iter()
         .map(|v| v.intrinsics.width)
         .max()
         .unwrap_or(1);
-    let downscale = args.downscale.unwrap_or(width.div_ceil(CHECK_WIDTH)).max(1);
-    let data = crate::progress::load(&args.data, downscale, [1.0; 3], false, None)?;
-    let (report, kind) = nerf_train::check_capture(&args.data, &data, &CheckOptions::default())?;
+    let downscale = downscale.unwrap_or(width.div_ceil(CHECK_WIDTH)).max(1);
+    let data = crate::progress::load(data_path, downscale, [1.0; 3], false, None)?;
+    let (report, kind) = nerf_train::check_capture(data_path, &data, &CheckOptions::default())?;
     println!(
         "{}: {} images ({} training, {} held out), scene {kind}, checked at 1/{downscale}",
-        args.data.display(),
+        data_path.display(),
         report.images,
         report.train,
         report.test
     );
     print!("{}", report.table(TABLE_ALL));
-    crate::files::create_dir(&args.out)?;
-    let json = args.out.join("check.json");
+    crate::files::create_dir(out)?;
+    let json = out.join("check.json");
     crate::files::write_atomically(&json, serde_json::to_string_pretty(&report)?.as_bytes())?;
-    let png = args.out.join("check.png");
+    let png = out.join("check.png");
     nerf_plot::check_plot(&png, &report)?;
     println!("wrote {} and {}", json.display(), png.display());
-    Ok(())
+    Ok(report)
 }
 
 /// The check's warnings at the start of `nerf train` (notes stay quiet); a check that cannot

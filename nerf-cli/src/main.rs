@@ -10,6 +10,7 @@ mod explore;
 mod export;
 mod files;
 mod poses;
+mod process;
 mod progress;
 mod runs;
 mod train;
@@ -32,6 +33,8 @@ enum Command {
     Demo(demo::DemoArgs),
     /// Print the build and the compute backend this machine runs (matrix kernels, threads).
     Info,
+    /// Make a capture from photos or videos with COLMAP (images/, sparse/0/), then check it.
+    Process(process::ProcessArgs),
     /// Convert a COLMAP model into a NeRF dataset (transforms.json).
     Colmap2nerf(colmap2nerf::Args),
     /// Turn the original NeRF's trained weights into a run folder.
@@ -66,6 +69,7 @@ fn main() -> std::process::ExitCode {
     let result = match cli.command {
         Command::Demo(args) => demo::run(&args),
         Command::Info => info(),
+        Command::Process(args) => process::run(&args),
         Command::Colmap2nerf(args) => colmap2nerf::run(&args),
         Command::ImportWeights(args) => views::import_weights(&args),
         Command::Train(args) => train::run(&args),

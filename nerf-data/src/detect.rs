@@ -28,12 +28,23 @@ pub enum Format {
     },
 }
 
+/// The marker file `nerf process` keeps in a capture while it works on it: a capture that
+/// holds it is refused until a run of `nerf process` finishes it.
+pub const PROCESS_IN_PROGRESS: &str = ".nerf-process-in-progress";
+
 /// Which format `path` holds.
 ///
 /// # Errors
-/// [`ColmapError::Model`] naming `path` when it is none of them.
+/// [`ColmapError::Model`] naming `path` when it is none of them, or when it is a capture
+/// `nerf process` has not finished ([`PROCESS_IN_PROGRESS`]).
 pub fn detect(path: &Path) -> Result<Format, ColmapError> {
     let is = |name: &str| path.join(name).exists();
+    if is(PROCESS_IN_PROGRESS) {
+        return Err(ColmapError::Model {
+            path: path.into(),
+            message: "this capture is still being made (or its making was interrupted): run the same `nerf process` command again to finish it".into(),
+        });
+    }
     if path.is_file() {
         return match path.extension().and_then(|e| e.to_str()) {
             Some("json") => Ok(Format::Transforms(path.into())),

@@ -28,7 +28,10 @@ mod splits;
 mod transforms;
 
 pub use colmap::load_colmap;
-pub use detect::{Format, ObservedPoints, detect, load, observed_points, points, to_source_frame};
+pub use detect::{
+    Format, ObservedPoints, PROCESS_IN_PROGRESS, detect, load, observed_points, points,
+    to_source_frame,
+};
 pub use images::{alpha_bytes, downscale_image, has_alpha, read_image};
 pub use llff::{LlffPose, load_llff, parse_poses_bounds};
 pub use nerf_colmap::ColmapError;
