@@ -138,6 +138,13 @@ struct SceneArgs {
     /// same): the scene in other units, for testing scale invariance.
     #[arg(long, default_value_t = 1.0)]
     scale: f64,
+    /// A fine texture on every surface and a textured ground, so that COLMAP finds features
+    /// (for testing `nerf process`; the plain scene is the demo's).
+    #[arg(long)]
+    textured: bool,
+    /// Training views along one smooth orbit, in order, as a video's frames.
+    #[arg(long)]
+    orbit: bool,
 }
 
 fn scene(args: &SceneArgs) -> Result<()> {
@@ -150,6 +157,8 @@ fn scene(args: &SceneArgs) -> Result<()> {
         train_views: args.train_views,
         test_views: args.test_views,
         scale: args.scale,
+        textured: args.textured,
+        orbit: args.orbit,
         ..nerf_scene::SceneConfig::default()
     };
     nerf_scene::write_blender(&config, &args.out)?;

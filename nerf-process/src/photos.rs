@@ -52,16 +52,16 @@ pub fn exif_camera(raw: &[u8]) -> ExifCamera {
     let Ok(exif) = exif::Reader::new().read_raw(raw.to_vec()) else {
         return ExifCamera::default();
     };
-    let text = |tag| {
-        exif.get_field(tag, exif::In::PRIMARY)
-            .map(|f| {
-                f.display_value()
-                    .to_string()
-                    .trim_matches('"')
-                    .trim()
+    let text = |tag| match &exif.get_field(tag, exif::In::PRIMARY)?.value {
+        exif::Value::Ascii(parts) => parts
+            .iter()
+            .map(|p| {
+                String::from_utf8_lossy(p)
+                    .trim_matches(['\0', ' '])
                     .to_string()
             })
-            .filter(|s| !s.is_empty())
+            .find(|s| !s.is_empty()),
+        _ => None,
     };
     let model = match (text(exif::Tag::Make), text(exif::Tag::Model)) {
         (Some(make), Some(model)) if model.starts_with(&make) => Some(model),

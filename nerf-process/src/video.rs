@@ -288,14 +288,15 @@ pub fn select(candidates: &[Candidate], wanted: usize) -> (Vec<usize>, usize) {
     (kept, repeats)
 }
 
-/// The name of a video's frame in `images/`: the video's name and the frame number, so
-/// frames sort in time and name what the user knows.
-pub fn frame_name(video: &Path, frame: u64) -> String {
+/// The name of a video's frame in `images/`: the video's name (spaces as `_`) and the frame
+/// number, zero-padded to the video's length (at least 3 digits) so frames sort in time.
+pub fn frame_name(video: &Path, frame: u64, frames: u64) -> String {
     let stem = video
         .file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
+        .map(|s| s.to_string_lossy().replace(char::is_whitespace, "_"))
         .unwrap_or_else(|| "video".into());
-    format!("{stem}_{frame:06}.jpg")
+    let width = frames.saturating_sub(1).max(1).ilog10() as usize + 1;
+    format!("{stem}_{frame:0width$}.jpg", width = width.max(3))
 }
 
 /// Moves the chosen candidates into `images` as [`frame_name`]s.
@@ -312,7 +313,7 @@ pub fn keep_frames(
     let mut out = Vec::new();
     for &i in kept {
         let c = &candidates[i];
-        let name = frame_name(video, c.frame);
+        let name = frame_name(video, c.frame, info.frames);
         let dest = images.join(&name);
         std::fs::rename(&c.path, &dest)
             .or_else(|_| std::fs::copy(&c.path, &dest).map(|_| ()))
@@ -376,6 +377,13 @@ mod tests {
     fn fewer_candidates_than_wanted_keeps_them_all() {
         let c: Vec<_> = (0..3).map(|i| candidate(i, 1.0, i as f32)).collect();
         assert_eq!(select(&c, 10).0, [0, 1, 2]);
+    }
+
+    #[test]
+    fn frame_names_sort_in_time() {
+        let v = Path::new("my clip.MOV");
+        assert_eq!(frame_name(v, 7, 60), "my_clip_007.jpg");
+        assert_eq!(frame_name(v, 7, 12_000), "my_clip_00007.jpg");
     }
 
     #[test]

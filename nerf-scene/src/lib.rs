@@ -74,6 +74,13 @@ pub struct SceneConfig {
     /// multiplied by it, the images stay the same (the same scene measured in other units:
     /// 1e-3 for kilometres, 1e3 for millimetres).
     pub scale: f64,
+    /// Opt-in: a fine solid texture on every surface and a textured ground disc under the
+    /// shapes, so that feature detectors (COLMAP's SIFT) find points to match; the default
+    /// scene, its numbers and its tests do not change.
+    pub textured: bool,
+    /// Opt-in: the training views follow one smooth orbit (azimuth in order, elevation
+    /// rising and falling between 15 and 45 degrees), as frames of a video do.
+    pub orbit: bool,
 }
 
 impl Default for SceneConfig {
@@ -86,6 +93,8 @@ impl Default for SceneConfig {
             test_views: 10,
             supersample: 3,
             scale: 1.0,
+            textured: false,
+            orbit: false,
         }
     }
 }
@@ -147,9 +156,16 @@ impl SceneConfig {
     pub fn poses(&self) -> Vec<CameraToWorld> {
         let golden = 180.0 * (3.0 - 5.0_f64.sqrt());
         let n = self.train_views.max(1) as f64;
-        let train = (0..self.train_views).map(|i| {
-            let elevation = 10.0 + 60.0 * (i as f64 + 0.5) / n;
-            pose_spherical(i as f64 * golden, -elevation, CAMERA_RADIUS)
+        let orbit = self.orbit;
+        let train = (0..self.train_views).map(move |i| {
+            let u = i as f64 / n;
+            if orbit {
+                let elevation = 30.0 + 15.0 * (std::f64::consts::TAU * 2.0 * u).sin();
+                pose_spherical(360.0 * u, -elevation, CAMERA_RADIUS)
+            } else {
+                let elevation = 10.0 + 60.0 * (i as f64 + 0.5) / n;
+                pose_spherical(i as f64 * golden, -elevation, CAMERA_RADIUS)
+            }
         });
         let m = self.test_views.max(1) as f64;
         let test = (0..self.test_views).map(|i| {
@@ -310,13 +326,72 @@ fn cylinder(o: &Point3<f64>, d: &Vector3<f64>) -> Option<Hit> {
 
 /// The colour where the ray `o + t d` (`d` unit) first hits the scene, or `None`.
 pub fn trace(o: &Point3<f64>, d: &Vector3<f64>) -> Option<[f64; 3]> {
-    let hit = [sphere(o, d), cube(o, d), cylinder(o, d)]
-        .into_iter()
-        .flatten()
-        .min_by(|a, b| a.t.total_cmp(&b.t))?;
+    trace_with(o, d, false)
+}
+
+/// The textured scene's ground: a disc under the shapes.
+const GROUND_Z: f64 = -0.5;
+const GROUND_RADIUS: f64 = 1.8;
+
+fn ground(o: &Point3<f64>, d: &Vector3<f64>) -> Option<Hit> {
+    if d.z.abs() < 1e-12 {
+        return None;
+    }
+    let t = (GROUND_Z - o.z) / d.z;
+    let p = o + d * t;
+    (t > 0.0 && p.x.hypot(p.y) <= GROUND_RADIUS).then_some(Hit {
+        t,
+        normal: Vector3::new(0.0, 0.0, o.z.signum()),
+        albedo: [0.75, 0.65, 0.5],
+    })
+}
+
+/// A hash of a lattice point to `[0, 1)`.
+fn lattice(x: i64, y: i64, z: i64) -> f64 {
+    let mut h = (x as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ (y as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
+        ^ (z as u64).wrapping_mul(0x1656_67B1_9E37_79F9);
+    h ^= h >> 31;
+    h = h.wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    h ^= h >> 29;
+    (h >> 11) as f64 / (1u64 << 53) as f64
+}
+
+/// Trilinear value noise in `[0, 1)` at `p * frequency`.
+fn value_noise(p: &Point3<f64>, frequency: f64) -> f64 {
+    let q = p.coords * frequency;
+    let f = q.map(f64::floor);
+    let (x, y, z) = (f.x as i64, f.y as i64, f.z as i64);
+    let w = (q - f).map(|t| t * t * (3.0 - 2.0 * t));
+    let mut sum = 0.0;
+    for (dx, dy, dz) in (0..8).map(|c| (c & 1, (c >> 1) & 1, (c >> 2) & 1)) {
+        let weight = |d: i64, t: f64| if d == 1 { t } else { 1.0 - t };
+        sum +=
+            weight(dx, w.x) * weight(dy, w.y) * weight(dz, w.z) * lattice(x + dx, y + dy, z + dz);
+    }
+    sum
+}
+
+/// [`trace`], of the textured variant when `textured` ([`SceneConfig::textured`]).
+pub fn trace_with(o: &Point3<f64>, d: &Vector3<f64>, textured: bool) -> Option<[f64; 3]> {
+    let hit = [
+        sphere(o, d),
+        cube(o, d),
+        cylinder(o, d),
+        textured.then(|| ground(o, d)).flatten(),
+    ]
+    .into_iter()
+    .flatten()
+    .min_by(|a, b| a.t.total_cmp(&b.t))?;
     let light = Vector3::new(0.4, -0.3, 0.85).normalize();
     let shade = 0.35 + 0.65 * hit.normal.dot(&light).max(0.0);
-    Some(hit.albedo.map(|a| (a * shade).min(1.0)))
+    let texture = if textured {
+        let p = o + d * hit.t;
+        0.45 + 0.35 * value_noise(&p, 9.0) + 0.3 * value_noise(&p, 23.0)
+    } else {
+        1.0
+    };
+    Some(hit.albedo.map(|a| (a * shade * texture).min(1.0)))
 }
 
 /// The depth `t` at which the ray `o + t d` (`d` unit) first hits the scene, or `None`.
@@ -360,6 +435,16 @@ pub fn surface_distance(p: &Point3<f64>) -> f64 {
 /// Renders one view as RGBA in `[0, 1]` (`H x W x 4`): colour averaged over the rays that
 /// hit, alpha the fraction that hit.
 pub fn render(c2w: &CameraToWorld, k: &Intrinsics, supersample: u32) -> Array3<f32> {
+    render_with(c2w, k, supersample, false)
+}
+
+/// [`render`], of the textured variant when `textured`.
+pub fn render_with(
+    c2w: &CameraToWorld,
+    k: &Intrinsics,
+    supersample: u32,
+    textured: bool,
+) -> Array3<f32> {
     let (w, h) = (k.width as usize, k.height as usize);
     let s = supersample.max(1);
     let o = c2w.position();
@@ -374,7 +459,7 @@ pub fn render(c2w: &CameraToWorld, k: &Intrinsics, supersample: u32) -> Array3<f
                     let py = y + (f64::from(sy) + 0.5) / f64::from(s);
                     let cam = Vector3::new((px - k.cx) / k.fx, -(py - k.cy) / k.fy, -1.0);
                     let d = c2w.direction_to_world(&cam).normalize();
-                    if let Some(c) = trace(&o, &d) {
+                    if let Some(c) = trace_with(&o, &d, textured) {
                         hits += 1;
                         for (acc, v) in sum.iter_mut().zip(c) {
                             *acc += v;
@@ -415,7 +500,7 @@ pub fn dataset(config: &SceneConfig) -> Dataset {
     let (images, alphas) = poses
         .iter()
         .map(|c2w| {
-            let rgba = render(c2w, &k, config.supersample);
+            let rgba = render_with(c2w, &k, config.supersample, config.textured);
             let alpha = nerf_data::alpha_bytes(&rgba.index_axis(Axis(2), 3));
             (composite(&rgba, [1.0; 3]), alpha)
         })
@@ -468,7 +553,7 @@ pub fn write_blender(config: &SceneConfig, dir: &Path) -> Result<(), SceneError>
         std::fs::create_dir_all(&path).map_err(|source| SceneError::Io { path, source })?;
     }
     poses.par_iter().enumerate().try_for_each(|(i, c2w)| {
-        let rgba = render(c2w, &k, config.supersample);
+        let rgba = render_with(c2w, &k, config.supersample, config.textured);
         let (h, w, _) = rgba.dim();
         let img = image::RgbaImage::from_fn(w as u32, h as u32, |x, y| {
             image::Rgba(std::array::from_fn(|c| {
