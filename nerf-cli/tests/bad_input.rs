@@ -393,3 +393,73 @@ fn r17_checkpoint_with_a_changed_byte() {
         &["run/checkpoint.npz", "checksum"],
     );
 }
+
+/// A folder of one photo (the procedural scene's first view).
+fn photo_folder(dir: &Path) {
+    scene(dir);
+    std::fs::create_dir_all(dir.join("photos")).unwrap();
+    std::fs::copy(
+        dir.join("scene/train/r_000.png"),
+        dir.join("photos/r_000.png"),
+    )
+    .unwrap();
+}
+
+#[test]
+fn r18_capture_still_being_made() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cap = tmp.path().join("cap");
+    std::fs::create_dir_all(cap.join("images")).unwrap();
+    std::fs::create_dir_all(cap.join("sparse/0")).unwrap();
+    std::fs::write(cap.join(".nerf-process-in-progress"), "").unwrap();
+    check(
+        "R18",
+        tmp.path(),
+        &["train", "--data", "cap", "--out", "run"],
+        &["cap", "still being made"],
+    );
+}
+
+#[test]
+fn r19_no_colmap_program() {
+    let tmp = tempfile::tempdir().unwrap();
+    photo_folder(tmp.path());
+    check(
+        "R19",
+        tmp.path(),
+        &["process", "photos", "--out", "cap", "--colmap", "no-colmap"],
+        &["no-colmap", "apt-get install colmap"],
+    );
+    assert!(!tmp.path().join("cap").exists(), "nothing is written");
+}
+
+#[test]
+fn r20_folder_without_photos() {
+    let tmp = tempfile::tempdir().unwrap();
+    std::fs::create_dir_all(tmp.path().join("notes")).unwrap();
+    std::fs::write(tmp.path().join("notes/list.txt"), "milk").unwrap();
+    check(
+        "R20",
+        tmp.path(),
+        &["process", "notes", "--out", "cap"],
+        &["notes", "no photos or videos"],
+    );
+}
+
+#[test]
+fn r21_out_folder_with_other_files() {
+    let tmp = tempfile::tempdir().unwrap();
+    photo_folder(tmp.path());
+    std::fs::create_dir_all(tmp.path().join("full")).unwrap();
+    std::fs::write(tmp.path().join("full/thesis.tex"), "keep me").unwrap();
+    check(
+        "R21",
+        tmp.path(),
+        &["process", "photos", "--out", "full"],
+        &["full", "not a capture made by nerf process"],
+    );
+    assert_eq!(
+        std::fs::read_to_string(tmp.path().join("full/thesis.tex")).unwrap(),
+        "keep me"
+    );
+}

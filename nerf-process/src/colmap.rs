@@ -189,20 +189,40 @@ pub struct ColmapSettings {
     pub seed: u64,
 }
 
+/// What every COLMAP stage works on: the program, the database, the images it reads, the
+/// settings and the log.
+#[derive(Debug)]
+pub struct Session<'a> {
+    /// The program.
+    pub colmap: &'a mut Colmap,
+    /// The database (`database.db`).
+    pub database: PathBuf,
+    /// The images COLMAP reads.
+    pub images: PathBuf,
+    /// The stages' options.
+    pub settings: ColmapSettings,
+    /// `colmap.log`.
+    pub log: &'a Log,
+}
+
 /// Runs `feature_extractor` once per camera group into a new database.
 ///
 /// # Errors
 /// [`ProcessError::Stage`] with the log's tail.
 pub fn extract_features(
-    colmap: &mut Colmap,
-    database: &Path,
-    images: &Path,
+    session: &mut Session<'_>,
     groups: &[CameraGroup],
     sizes: &BTreeMap<String, (u32, u32)>,
-    settings: &ColmapSettings,
-    log: &Log,
     progress: &mut dyn FnMut(u64, u64),
 ) -> Result<(BTreeMap<String, u64>, Vec<String>), ProcessError> {
+    let Session {
+        colmap,
+        database,
+        images,
+        settings,
+        log,
+    } = session;
+    let (database, images, log): (&Path, &Path, &Log) = (database, images, log);
     let total: usize = groups.iter().map(|g| g.images.len()).sum();
     let mut done = 0u64;
     let mut features = BTreeMap::new();
@@ -301,14 +321,19 @@ pub fn sequential_pairs(names: &[String], overlap: usize) -> Vec<(usize, usize)>
 /// # Errors
 /// [`ProcessError::Stage`].
 pub fn match_features(
-    colmap: &mut Colmap,
-    database: &Path,
+    session: &mut Session<'_>,
     names: &[String],
     matcher: Matcher,
-    settings: &ColmapSettings,
-    log: &Log,
     progress: &mut dyn FnMut(u64, u64),
 ) -> Result<Vec<String>, ProcessError> {
+    let Session {
+        colmap,
+        database,
+        settings,
+        log,
+        ..
+    } = session;
+    let (database, log): (&Path, &Log) = (database, log);
     let spaces = names.iter().any(|n| n.contains(char::is_whitespace));
     let (command, prefix) = match matcher {
         Matcher::Exhaustive | Matcher::Auto => ("exhaustive_matcher", "Matching block"),
@@ -373,15 +398,19 @@ pub struct ModelSize {
 /// # Errors
 /// [`ProcessError::Stage`], also when no model came out.
 pub fn map(
-    colmap: &mut Colmap,
-    database: &Path,
-    images: &Path,
+    session: &mut Session<'_>,
     sparse: &Path,
     total: usize,
-    settings: &ColmapSettings,
-    log: &Log,
     progress: &mut dyn FnMut(u64, u64),
 ) -> Result<(Vec<ModelSize>, Vec<String>), ProcessError> {
+    let Session {
+        colmap,
+        database,
+        images,
+        settings,
+        log,
+    } = session;
+    let (database, images, log): (&Path, &Path, &Log) = (database, images, log);
     std::fs::create_dir_all(sparse).map_err(|e| ProcessError::io(sparse, e))?;
     let mut cmd = headless(Command::new(&colmap.path));
     cmd.arg("mapper")
@@ -444,13 +473,18 @@ pub fn map(
 /// # Errors
 /// [`ProcessError::Stage`].
 pub fn undistort(
-    colmap: &mut Colmap,
-    images: &Path,
+    session: &mut Session<'_>,
     model: &Path,
     out: &Path,
-    log: &Log,
     progress: &mut dyn FnMut(u64, u64),
 ) -> Result<Vec<String>, ProcessError> {
+    let Session {
+        colmap,
+        images,
+        log,
+        ..
+    } = session;
+    let (images, log): (&Path, &Log) = (images, log);
     let mut cmd = headless(Command::new(&colmap.path));
     cmd.arg("image_undistorter")
         .arg("--image_path")

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 pub enum ProcessError {
     /// A program the inputs need is not installed.
     #[error(
-        "{program} not found ({why}): install Debian's `{package}` package (apt-get install {package}){hint}"
+        "{program}: cannot run it ({why}): install Debian's `{package}` package (apt-get install {package}){hint}"
     )]
     MissingProgram {
         /// The program (`colmap`, `ffmpeg`, ...).

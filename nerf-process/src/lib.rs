@@ -204,8 +204,9 @@ pub fn check_out(options: &ProcessOptions) -> Result<(), ProcessError> {
     if non_empty && !paths.record().is_file() && !paths.marker().is_file() {
         return Err(ProcessError::Output {
             path: out.clone(),
-            message: "is not empty and is not a capture made by nerf process: name a new folder"
-                .into(),
+            message:
+                "not empty, and not a capture made by nerf process: name a new folder for --out"
+                    .into(),
         });
     }
     let replaced = [paths.images(), paths.work(), paths.root.join("sparse")];

@@ -245,10 +245,17 @@ pub(crate) fn run(
     .map(|o| o.clone().into_iter().collect())
     .unwrap_or_default();
     record.cameras = colmap::groups(&record.images, options.camera_model.as_deref());
-    let settings = ColmapSettings {
-        max_features: options.max_features,
-        overlap: options.overlap,
-        seed: options.seed,
+    let database = paths.database();
+    let mut session = colmap::Session {
+        colmap,
+        database: database.clone(),
+        images: colmap_images.clone(),
+        settings: ColmapSettings {
+            max_features: options.max_features,
+            overlap: options.overlap,
+            seed: options.seed,
+        },
+        log,
     };
     let sizes: BTreeMap<String, (u32, u32)> = record
         .images
@@ -260,7 +267,6 @@ pub(crate) fn run(
 
     // 2. Features.
     let key = format!("{key}|{:?}|{}", record.cameras, options.max_features);
-    let database = paths.database();
     let stage = match plan.skip(Stage::Features, &key, database.is_file()) {
         Some(s) => {
             record.features = previous.map(|p| p.features.clone()).unwrap_or_default();
@@ -270,16 +276,10 @@ pub(crate) fn run(
             remove(&database)?;
             let t = Instant::now();
             observer.started(Stage::Features, names.len() as u64);
-            let (features, commands) = colmap::extract_features(
-                colmap,
-                &database,
-                &colmap_images,
-                &record.cameras,
-                &sizes,
-                &settings,
-                log,
-                &mut |d, n| observer.progress(Stage::Features, d, n),
-            )?;
+            let (features, commands) =
+                colmap::extract_features(&mut session, &record.cameras, &sizes, &mut |d, n| {
+                    observer.progress(Stage::Features, d, n)
+                })?;
             record.features = features;
             StageRecord {
                 stage: Stage::Features,
@@ -299,15 +299,9 @@ pub(crate) fn run(
         None => {
             let t = Instant::now();
             observer.started(Stage::Matching, 0);
-            let commands = colmap::match_features(
-                colmap,
-                &database,
-                &names,
-                matcher,
-                &settings,
-                log,
-                &mut |d, n| observer.progress(Stage::Matching, d, n),
-            )?;
+            let commands = colmap::match_features(&mut session, &names, matcher, &mut |d, n| {
+                observer.progress(Stage::Matching, d, n)
+            })?;
             StageRecord {
                 stage: Stage::Matching,
                 key: key.clone(),
@@ -341,16 +335,10 @@ pub(crate) fn run(
             observer.started(Stage::Mapping, names.len() as u64);
             let sparse = paths.work().join("sparse");
             remove(&sparse)?;
-            let (models, commands) = colmap::map(
-                colmap,
-                &database,
-                &colmap_images,
-                &sparse,
-                names.len(),
-                &settings,
-                log,
-                &mut |d, n| observer.progress(Stage::Mapping, d, n),
-            )?;
+            let (models, commands) =
+                colmap::map(&mut session, &sparse, names.len(), &mut |d, n| {
+                    observer.progress(Stage::Mapping, d, n)
+                })?;
             replace_model(&models[0].path, &final_model)?;
             record.models = models;
             StageRecord {
@@ -378,14 +366,9 @@ pub(crate) fn run(
                 observer.started(Stage::Undistortion, 0);
                 let out = paths.work().join("undistorted");
                 remove(&out)?;
-                let commands = colmap::undistort(
-                    colmap,
-                    &colmap_images,
-                    &final_model,
-                    &out,
-                    log,
-                    &mut |d, n| observer.progress(Stage::Undistortion, d, n),
-                )?;
+                let commands = colmap::undistort(&mut session, &final_model, &out, &mut |d, n| {
+                    observer.progress(Stage::Undistortion, d, n)
+                })?;
                 remove(&paths.images())?;
                 std::fs::rename(out.join("images"), paths.images())
                     .map_err(|e| ProcessError::io(paths.images(), e))?;

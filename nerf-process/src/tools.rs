@@ -139,6 +139,11 @@ impl Ffmpeg {
 }
 
 fn missing(path: &Path, package: &'static str, why: &str, hint: &'static str) -> ProcessError {
+    let why = if why.contains("os error 2") {
+        "no such program"
+    } else {
+        why
+    };
     ProcessError::MissingProgram {
         program: path.display().to_string(),
         why: why.to_string(),

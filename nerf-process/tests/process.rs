@@ -2,6 +2,7 @@
 //! COLMAP and ffmpeg, COLMAP's renamed options through a stand-in, and the quirks of phone
 //! footage (EXIF rotation, mixed sizes, odd files, broken videos), each a clear error or
 //! warning with nothing half-written.
+#![allow(clippy::unwrap_used, clippy::print_stderr)]
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
