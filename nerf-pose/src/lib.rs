@@ -39,6 +39,7 @@ mod controller;
 mod correction;
 mod error;
 mod intrinsics;
+mod orbit;
 mod paths;
 mod pose;
 mod quaternion;
@@ -54,6 +55,7 @@ pub use controller::{Action, Flight, Move, Turn, fly, turn};
 pub use correction::{CorrectionGradient, PoseCorrection, remove_common_motion};
 pub use error::PoseError;
 pub use intrinsics::Intrinsics;
+pub use orbit::{Orbit, POLE_MARGIN, ZOOM_RANGE};
 pub use paths::{
     FrameRange, OrbitConfig, SpiralConfig, frustum_corners, look_at, orbit, pose_spherical, spiral,
 };
