@@ -14,6 +14,7 @@ mod process;
 mod progress;
 mod runs;
 mod train;
+mod view;
 mod views;
 
 use anyhow::Result;
@@ -43,6 +44,8 @@ enum Command {
     Train(train::TrainArgs),
     /// Measure the speed/accuracy trade: presets x time budgets (bench.csv, bench.md, bench.png).
     Bench(bench::BenchArgs),
+    /// A trained run in the browser: orbit, pan, zoom, fly; its cameras and photos; camera paths.
+    View(view::ViewArgs),
     /// Fly through a trained scene (a window with WASD keys, or headless with --keys).
     Explore(explore::ExploreArgs),
     /// Draw a dataset's cameras in 3-D (PNG or SVG).
@@ -65,6 +68,10 @@ enum Command {
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
+    // Library crates log through the `log` facade; RUST_LOG picks the level (info by default).
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info"))
+        .format_target(false)
+        .init();
     nerf_plot::prefer_font(std::env::var_os("NERF_FONT").map(std::path::PathBuf::from));
     let result = match cli.command {
         Command::Demo(args) => demo::run(&args),
@@ -76,6 +83,7 @@ fn main() -> std::process::ExitCode {
         Command::Scene(args) => scene(&args),
         Command::Poses(args) => poses::run(&args),
         Command::Bench(args) => bench::run(&args),
+        Command::View(args) => view::run(&args),
         Command::Explore(args) => explore::run(&args),
         Command::Render(args) => views::render(&args),
         Command::Eval(args) => views::eval(&args),

@@ -1,0 +1,401 @@
+//! One page's WebSocket: its camera, what it shows, and the progressive rendering loop.
+
+use std::net::{SocketAddr, TcpStream};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use nerf_pose::{CameraToWorld, Intrinsics, Move, Orbit};
+use serde_json::json;
+use tungstenite::protocol::WebSocketConfig;
+use tungstenite::{Message, WebSocket};
+
+use crate::frame::{self, Mode};
+use crate::protocol::{self, MAX_MESSAGE, Request};
+use crate::scene::Scene;
+
+/// How long the camera must stand still before the full-size frame is rendered.
+const SETTLE: Duration = Duration::from_millis(120);
+/// Previews are this many times smaller on each side.
+const PREVIEW_DIVISOR: u32 = 4;
+/// A page that does not take a frame within this long is dropped.
+const WRITE_TIMEOUT: Duration = Duration::from_secs(5);
+/// How long a read waits for the next message.
+const POLL: Duration = Duration::from_millis(10);
+
+/// A page's view.
+struct View {
+    orbit: Orbit,
+    fov_deg: f64,
+    width: u32,
+    height: u32,
+    mode: Mode,
+    frustums: bool,
+    /// Exact intrinsics of a training camera jumped to (until the camera moves).
+    exact: Option<(usize, Intrinsics)>,
+    keyframes: Vec<CameraToWorld>,
+}
+
+impl View {
+    fn reset(scene: &Scene) -> Self {
+        let k = scene.intrinsics();
+        let distance = (scene.start.position() - scene.target).norm().max(1e-6);
+        let orbit = Orbit::from_pose(&scene.start, distance, &scene.up)
+            .or_else(|_| Orbit::from_pose(&scene.start, 1.0, &nerf_pose::nalgebra::Vector3::z()));
+        let orbit = orbit.unwrap_or(Orbit {
+            target: scene.target,
+            distance,
+            yaw: 0.0,
+            pitch: 0.3,
+            up: scene.up,
+            start_distance: distance,
+        });
+        Self {
+            orbit,
+            fov_deg: (2.0 * (0.5 * f64::from(k.height) / k.fy).atan()).to_degrees(),
+            width: k.width,
+            height: k.height,
+            mode: Mode::Rgb,
+            frustums: false,
+            exact: None,
+            keyframes: Vec::new(),
+        }
+    }
+
+    fn pose(&self, scene: &Scene) -> CameraToWorld {
+        match self.exact {
+            Some((i, _)) => scene.cameras[i].c2w,
+            None => self.orbit.pose(),
+        }
+    }
+
+    fn intrinsics(&self, divisor: u32) -> Intrinsics {
+        let (w, h) = match self.exact {
+            Some((_, k)) => (k.width, k.height),
+            None => (self.width, self.height),
+        };
+        let (w, h) = ((w / divisor).max(8), (h / divisor).max(8));
+        match self.exact {
+            Some((_, k)) if divisor == 1 => k,
+            Some((_, k)) => k.downscaled(divisor),
+            None => {
+                let fy = 0.5 * f64::from(h) / (0.5 * self.fov_deg.to_radians()).tan();
+                Intrinsics::pinhole(fy, fy, f64::from(w) / 2.0, f64::from(h) / 2.0, w, h)
+            }
+        }
+    }
+}
+
+fn hello(scene: &Scene, view: &View) -> String {
+    let cameras: Vec<_> = scene
+        .cameras
+        .iter()
+        .map(
+            |c| json!({"name": c.name, "width": c.intrinsics.width, "height": c.intrinsics.height}),
+        )
+        .collect();
+    json!({
+        "type": "hello", "cameras": cameras, "info": scene.info(),
+        "fov": view.fov_deg, "width": view.width, "height": view.height,
+        "photos": scene.photos.iter().any(Option::is_some),
+    })
+    .to_string()
+}
+
+/// Applies one request; a text reply to send, if any.
+fn apply(scene: &Scene, view: &mut View, request: Request) -> Option<String> {
+    let leave_exact = |view: &mut View| {
+        if let Some((i, _)) = view.exact.take() {
+            // Continue orbiting from the camera jumped to.
+            let c2w = scene.cameras[i].c2w;
+            let distance = (c2w.position() - scene.target).norm().max(1e-6);
+            if let Ok(o) = Orbit::from_pose(&c2w, distance, &scene.up) {
+                view.orbit = Orbit {
+                    start_distance: view.orbit.start_distance,
+                    ..o
+                };
+            }
+        }
+    };
+    match request {
+        Request::Orbit { dx, dy } => {
+            leave_exact(view);
+            view.orbit.rotate(dx, dy);
+        }
+        Request::Pan { dx, dy } => {
+            leave_exact(view);
+            view.orbit.pan(dx, dy);
+        }
+        Request::Zoom { factor } => {
+            leave_exact(view);
+            view.orbit.zoom(factor);
+        }
+        Request::Fly { key } => {
+            leave_exact(view);
+            let mv = match key.as_str() {
+                "w" => Move::Forward,
+                "s" => Move::Backward,
+                "a" => Move::Left,
+                "d" => Move::Right,
+                "q" => Move::Down,
+                _ => Move::Up,
+            };
+            let step = 0.05 * view.orbit.distance;
+            let moved = nerf_pose::fly(&view.orbit.pose(), mv, step);
+            let shift = moved.position() - view.orbit.pose().position();
+            view.orbit.target += shift;
+        }
+        Request::Fov { degrees } => {
+            leave_exact(view);
+            view.fov_deg = degrees;
+        }
+        Request::Size { width, height } => {
+            view.width = width;
+            view.height = height;
+        }
+        Request::View { mode } => view.mode = Mode::from_name(&mode),
+        Request::Frustums { show } => view.frustums = show,
+        Request::Reset => {
+            let keyframes = std::mem::take(&mut view.keyframes);
+            *view = View {
+                keyframes,
+                width: view.width,
+                height: view.height,
+                mode: view.mode,
+                frustums: view.frustums,
+                ..View::reset(scene)
+            };
+        }
+        Request::Jump { camera } => {
+            let Some(c) = scene.cameras.get(camera) else {
+                return Some(
+                    json!({"type": "error", "message": format!("no camera {camera}")}).to_string(),
+                );
+            };
+            view.exact = Some((camera, c.intrinsics));
+        }
+        Request::Keyframe => {
+            view.keyframes.push(view.pose(scene));
+            return Some(json!({"type": "keyframes", "count": view.keyframes.len()}).to_string());
+        }
+        Request::ClearKeyframes => {
+            view.keyframes.clear();
+            return Some(json!({"type": "keyframes", "count": 0}).to_string());
+        }
+        Request::SavePath {
+            seconds_per_keyframe,
+        } => return Some(save_path(scene, view, seconds_per_keyframe.unwrap_or(2.0))),
+    }
+    None
+}
+
+fn save_path(scene: &Scene, view: &View, seconds: f64) -> String {
+    if view.keyframes.len() < 2 {
+        return json!({"type": "error", "message": "a camera path needs at least 2 keyframes"})
+            .to_string();
+    }
+    let mut recorder = nerf_colmap::FlightRecorder::new(true);
+    for pose in &view.keyframes {
+        recorder.mark(pose);
+    }
+    // FlightRecorder spaces keyframes 2 s apart at `fps`; other spacings scale the rate.
+    let fps = 24.0 * 2.0 / seconds;
+    let path = scene.run_dir.join("camera_path.json");
+    let result = recorder
+        .camera_path(&view.intrinsics(1), fps)
+        .ok_or_else(|| "no keyframes".to_string())
+        .and_then(|file| file.write(&path).map_err(|e| e.to_string()));
+    match result {
+        Ok(()) => {
+            log::info!(
+                "saved {} keyframes to {}",
+                view.keyframes.len(),
+                path.display()
+            );
+            json!({
+                "type": "saved", "path": path.display().to_string(),
+                "command": format!("nerf render --run {} --path {} --out video.mp4", scene.run_dir.display(), path.display()),
+            })
+            .to_string()
+        }
+        Err(e) => {
+            json!({"type": "error", "message": format!("{}: {e}", path.display())}).to_string()
+        }
+    }
+}
+
+/// Renders and sends one frame; `false` when the page is gone.
+fn send_frame(
+    ws: &mut WebSocket<TcpStream>,
+    scene: &Scene,
+    view: &View,
+    still: bool,
+    seq: u64,
+) -> bool {
+    let divisor = if still { 1 } else { PREVIEW_DIVISOR };
+    let k = view.intrinsics(divisor);
+    let pose = view.pose(scene);
+    let start = Instant::now();
+    let rendered = match scene.render(&pose, &k) {
+        Ok(r) => r,
+        Err(e) => {
+            log::warn!("render: {e}");
+            return ws
+                .send(Message::text(
+                    json!({"type": "error", "message": e}).to_string(),
+                ))
+                .is_ok();
+        }
+    };
+    let mut img = frame::picture(&rendered, view.mode);
+    if view.frustums {
+        let size = 0.08 * (pose.position() - scene.target).norm().max(1e-6);
+        frame::draw_frustums(&mut img, &pose, &k, &scene.cameras, size);
+    }
+    let render_ms = start.elapsed().as_secs_f64() * 1e3;
+    let (bytes, format) = if still {
+        (frame::png(&img), "png")
+    } else {
+        (frame::jpeg(&img, 85), "jpeg")
+    };
+    let c2w = pose.to_matrix();
+    let mut header = json!({
+        "kind": if still { "still" } else { "preview" }, "seq": seq, "format": format,
+        "width": k.width, "height": k.height, "render_ms": render_ms, "rays": rendered.rays,
+        "c2w": (0..3).map(|r| (0..4).map(|c| c2w[(r, c)]).collect::<Vec<_>>()).collect::<Vec<_>>(),
+        "fov": view.fov_deg, "info": scene.info(),
+    });
+    let mut photo = None;
+    if let (true, Some((i, _))) = (still, view.exact)
+        && let Some(Some(p)) = scene.photos.get(i)
+    {
+        if let Ok(psnr) = nerf_metrics::psnr(&rendered.rgb.view(), &p.view()) {
+            header["psnr"] = json!(psnr);
+        }
+        header["camera"] = json!(scene.cameras[i].name);
+        photo = Some(frame::jpeg(&frame::rgb_image(p), 90));
+    }
+    if ws
+        .send(Message::binary(frame::message(&header, &bytes)))
+        .is_err()
+    {
+        return false;
+    }
+    if let Some(photo) = photo {
+        let h = json!({"kind": "photo", "seq": seq, "format": "jpeg"});
+        if ws
+            .send(Message::binary(frame::message(&h, &photo)))
+            .is_err()
+        {
+            return false;
+        }
+    }
+    true
+}
+
+/// Runs one page's connection until it closes, misbehaves, or `stop` is set.
+pub(crate) fn run(stream: TcpStream, peer: SocketAddr, scene: &Scene, stop: &AtomicBool) {
+    let config = WebSocketConfig::default()
+        .max_message_size(Some(MAX_MESSAGE))
+        .max_frame_size(Some(MAX_MESSAGE));
+    let _ = stream.set_read_timeout(Some(Duration::from_secs(5)));
+    let _ = stream.set_write_timeout(Some(WRITE_TIMEOUT));
+    let mut ws = match tungstenite::accept_with_config(stream, Some(config)) {
+        Ok(ws) => ws,
+        Err(e) => {
+            log::warn!("{peer}: WebSocket handshake failed: {e}");
+            return;
+        }
+    };
+    let _ = ws.get_ref().set_read_timeout(Some(POLL));
+    log::info!("{peer}: page connected");
+    let mut view = View::reset(scene);
+    if ws.send(Message::text(hello(scene, &view))).is_err() {
+        return;
+    }
+    let (mut dirty, mut still_due, mut changed) = (true, false, Instant::now());
+    let mut seq = 0u64;
+    let mut version = scene.version();
+    loop {
+        if stop.load(Ordering::Relaxed) {
+            let _ = ws.close(None);
+            let _ = ws.flush();
+            return;
+        }
+        // Every message waiting is applied before the next render: superseded cameras are
+        // never rendered.
+        loop {
+            match ws.read() {
+                Ok(Message::Text(text)) => match protocol::parse(text.as_str()) {
+                    Ok(request) => {
+                        let moves = !matches!(
+                            request,
+                            Request::Keyframe | Request::ClearKeyframes | Request::SavePath { .. }
+                        );
+                        if let Some(reply) = apply(scene, &mut view, request)
+                            && ws.send(Message::text(reply)).is_err()
+                        {
+                            return;
+                        }
+                        if moves {
+                            dirty = true;
+                            changed = Instant::now();
+                        }
+                    }
+                    Err(why) => {
+                        log::warn!("{peer}: closed: {why}");
+                        let frame = tungstenite::protocol::CloseFrame {
+                            code: tungstenite::protocol::frame::coding::CloseCode::Policy,
+                            reason: why.0.chars().take(100).collect::<String>().into(),
+                        };
+                        let _ = ws.close(Some(frame));
+                        let _ = ws.flush();
+                        return;
+                    }
+                },
+                Ok(Message::Close(_)) => {
+                    log::info!("{peer}: page closed");
+                    return;
+                }
+                Ok(Message::Binary(_)) => {
+                    log::warn!("{peer}: closed: a binary message (the page sends text)");
+                    let _ = ws.close(None);
+                    let _ = ws.flush();
+                    return;
+                }
+                Ok(_) => {}
+                Err(tungstenite::Error::Io(e))
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                    ) =>
+                {
+                    break;
+                }
+                Err(e) => {
+                    log::warn!("{peer}: closed: {e}");
+                    return;
+                }
+            }
+        }
+        let now_version = scene.version();
+        if now_version != version {
+            version = now_version;
+            dirty = true;
+        }
+        if dirty {
+            seq += 1;
+            if !send_frame(&mut ws, scene, &view, false, seq) {
+                log::info!("{peer}: gone");
+                return;
+            }
+            dirty = false;
+            still_due = true;
+        } else if still_due && changed.elapsed() >= SETTLE {
+            if !send_frame(&mut ws, scene, &view, true, seq) {
+                log::info!("{peer}: gone");
+                return;
+            }
+            still_due = false;
+        }
+    }
+}
