@@ -38,13 +38,13 @@ o = rec['options']
 inl = sum(1 for i in al['images'] if i['inlier'])
 print(f"| {name} | {o['max_size']} px, {o['max_features']} features, {o['matcher']}"
       f" | {sec.get('images', 0):.0f} | {sec.get('features', 0):.0f} | {sec.get('matching', 0):.0f}"
-      f" | {sec.get('mapping', 0):.0f} | **{rec['total_seconds']:.0f}** | {rec['registered']}/{rec['given']}"
+      f" | {sec.get('mapping', 0):.0f} | **{sum(sec.values()):.0f}** | {rec['registered']}/{rec['given']}"
       f" | {al['median_rotation_deg']:.3f} / {al['max_rotation_deg']:.3f} | {100 * al['max_centre_fraction']:.2f} % | {inl}/{len(al['images'])} |")
 PY
 }
 
 header() {
-    echo "| input | settings | images s | features s | matching s | mapping s | total s | registered | rotation error median / max, deg | max centre error (of the camera radius) | inliers |"
+    echo "| input | settings | images s | features s | matching s | mapping s | total s (stages) | registered | rotation error median / max, deg | max centre error (of the camera radius) | inliers |"
     echo "|---|---|---|---|---|---|---|---|---|---|---|"
 }
 
@@ -56,7 +56,9 @@ reference() {
 
 process() { # process OUT INPUT... [-- OPTIONS]
     local out="$1"; shift
-    rm -rf "$out"
+    # BENCH_REUSE=1 keeps a capture made before (nerf process then skips its finished stages,
+    # and the table shows the seconds they took when they ran).
+    if [ -z "${BENCH_REUSE:-}" ] || [ ! -f "$out/process.json" ]; then rm -rf "$out"; fi
     echo "\$ nerf process $* --out CAPTURE" >&2
     "$nerf" process "$@" --out "$out" > "$out.stdout" 2>&1 || { tail -20 "$out.stdout"; exit 1; }
 }
@@ -81,9 +83,11 @@ for part in "${parts[@]}"; do
         gt="$data/lego_colmap/gt_transforms_train.json"
         process "$work/lego" "$data/lego_colmap/images"
         process "$work/lego_2k" "$data/lego_colmap/images" --max-features 2048
+        process "$work/lego_seq" "$data/lego_colmap/images" --matcher sequential
         { echo "The 100 lego training images (800x800, JPEG); reference: the ground-truth poses. COLMAP's own defaults (8192 features, exhaustive) took 7 min of extraction and 58 min of matching for 100/100 registered, median rotation error 0.113 degrees over the 99 inliers (lego_colmap/PROVENANCE.md)."; echo; header
           row "lego, defaults" "$work/lego" "$gt"
-          row "lego, 2048 features" "$work/lego_2k" "$gt"; } | write_part lego "100 lego images against the ground truth"
+          row "lego, 2048 features" "$work/lego_2k" "$gt"
+          row "lego, sequential (its names are not in shooting order)" "$work/lego_seq" "$gt"; } | write_part lego "100 lego images against the ground truth"
         ;;
     lab360)
         ref=$(reference "$data/colmap_lab360/sparse/0" "$data/colmap_lab360/images" "$work/lab360_ref")
@@ -133,7 +137,7 @@ PY
         [ -d "$work/statue" ] || process "$work/statue" "$data/colmap_statue/images"
         [ -d "$work/lego" ] || process "$work/lego" "$data/lego_colmap/images"
         {
-          echo "\`nerf train --data CAPTURE --steps $steps\` (the fast preset), then `nerf eval --run RUN`: mean held-out PSNR in dB over every 8th view."; echo
+          echo "\`nerf train --data CAPTURE --steps $steps\` (the fast preset), then \`nerf eval --run RUN\`: mean held-out PSNR in dB over every 8th view."; echo
           echo "| capture | processed by nerf process | reference poses | difference |"; echo "|---|---|---|---|"
           a=$(train "$work/statue" "$work/run_statue"); b=$(train "$data/colmap_statue" "$work/run_statue_ref")
           echo "| statue (23 photos; reference: the shipped model) | $a | $b | $(python3 -c "print(f'{$a-$b:+.2f}')") |"

@@ -56,6 +56,17 @@ ensure_trimesh() {
         || echo "note: could not install trimesh: the independent mesh reader test will skip" >&2
 }
 
+# ensure_selenium: python3's selenium, which drives Debian's chromium through its
+# chromedriver in the browser test of `nerf view` (selenium downloads nothing when both paths
+# are given).
+ensure_selenium() {
+    python3 -c "import selenium" 2>/dev/null && return 0
+    echo "installing python3's selenium (the browser test of nerf view)" >&2
+    python3 -m pip install --quiet selenium 2>/dev/null \
+        || python3 -m pip install --quiet --break-system-packages selenium \
+        || echo "note: could not install selenium: the browser test will skip" >&2
+}
+
 # The system packages every build needs: a C toolchain (the linker, and `cc` for build scripts).
 BUILD_PACKAGES=(gcc libc6-dev)
 # The font the plots' labels are drawn with.
