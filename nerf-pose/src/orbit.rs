@@ -52,7 +52,7 @@ impl Orbit {
         distance: f64,
         up: &Vector3<f64>,
     ) -> Result<Self, PoseError> {
-        if !(distance.is_finite() && distance > 0.0) || !up.iter().all(|v| v.is_finite()) {
+        if !(distance.is_finite() && distance > 0.0 && up.iter().all(|v| v.is_finite())) {
             return Err(PoseError::NonFinite {
                 what: "orbit distance or up vector",
             });
