@@ -110,6 +110,16 @@ fn next_frame(ws: &mut Socket) -> serde_json::Value {
     }
 }
 
+/// The next preview's header: a still of the view before may arrive first.
+fn next_preview(ws: &mut Socket) -> serde_json::Value {
+    loop {
+        let f = next_frame(ws);
+        if f["kind"] == "preview" {
+            return f;
+        }
+    }
+}
+
 fn http_status(addr: SocketAddr, request: &str) -> u16 {
     let mut s = TcpStream::connect(addr).unwrap();
     s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
@@ -150,8 +160,7 @@ fn frames_come_and_a_move_changes_them() {
     assert_eq!(still["format"], "png");
     ws.send(Message::text(r#"{"type":"orbit","dx":0.5,"dy":0.1}"#))
         .unwrap();
-    let moved = next_frame(&mut ws);
-    assert_eq!(moved["kind"], "preview");
+    let moved = next_preview(&mut ws);
     assert_ne!(moved["c2w"], first["c2w"], "the camera moved");
     // Jumping to a training camera renders it exactly, with the PSNR against its photo.
     ws.send(Message::text(r#"{"type":"jump","camera":1}"#))
@@ -273,7 +282,7 @@ fn too_many_pages_are_refused_and_a_stalled_page_blocks_no_one() {
                 r#"{{"type":"orbit","dx":0.{i},"dy":0}}"#
             )))
             .unwrap();
-        assert_eq!(next_frame(&mut served)["kind"], "preview");
+        assert_eq!(next_preview(&mut served)["kind"], "preview");
     }
     drop(stalled);
 }
