@@ -261,7 +261,7 @@ fn bad_messages_close_only_their_own_connection() {
     // The good page is still served.
     good.send(Message::text(r#"{"type":"orbit","dx":0.2,"dy":0}"#))
         .unwrap();
-    assert_eq!(next_frame(&mut good)["kind"], "preview");
+    assert_eq!(next_preview(&mut good)["kind"], "preview");
 }
 
 #[test]
