@@ -130,9 +130,14 @@ PY
         # Training on the processed capture against training on the reference poses: the
         # same images, the same held-out views (every 8th), the same steps.
         steps="${TRAIN_STEPS:-2000}"
-        train() { local d="$1" r="$2"; shift 2; rm -rf "$r"; set -- "$d" "$r" "$@"
+        train() { local d="$1" r="$2"; shift 2; set -- "$d" "$r" "$@"
+                  # BENCH_REUSE=1 keeps a run evaluated before with the same steps.
+                  if [ "${BENCH_REUSE:-0}" = 1 ] && [ -f "$2/eval/metrics.json" ] && [ "$(cat "$2.steps" 2>/dev/null)" = "$steps" ]; then
+                      python3 -c "import json,sys; print(f\"{json.load(open(sys.argv[1]))['mean_psnr']:.2f}\")" "$2/eval/metrics.json"; return; fi
+                  rm -rf "$2" "$2.steps"
                   "$nerf" train --data "$1" --out "$2" --steps "$steps" "${@:3}" > "$2.log" 2>&1 || { tail "$2.log" >&2; exit 1; }
                   "$nerf" eval --run "$2" > "$2.eval.log" 2>&1 || { tail "$2.eval.log" >&2; exit 1; }
+                  echo "$steps" > "$2.steps"
                   python3 -c "import json,sys; print(f\"{json.load(open(sys.argv[1]))['mean_psnr']:.2f}\")" "$2/eval/metrics.json"; }
         [ -d "$work/statue" ] || process "$work/statue" "$data/colmap_statue/images"
         [ -d "$work/lego" ] || process "$work/lego" "$data/lego_colmap/images"
