@@ -1,8 +1,8 @@
 """Drives `nerf view`'s page in headless Chromium (Debian's chromium and chromedriver, through
 selenium; nothing is downloaded): the page receives a frame, a scripted drag changes the
 camera and the next frame differs, choosing a training camera gives its still frame (saved as
-PNG for the caller to compare with `nerf render`), keyframes save a camera_path.json, and a
-screenshot of the page is written.
+PNG for the caller to compare with `nerf render`), keyframes save a camera_path.json that loads
+back and plays in the page, and a screenshot of the page is written.
 
 Usage: python3 scripts/browser_view.py URL OUT_DIR
 Writes OUT_DIR/still_camera0.png, OUT_DIR/page.png and prints one JSON line of what it saw.
@@ -73,6 +73,15 @@ try:
     saved = wait("return window.nerfView.messages.find(m => m.type === 'saved')", "the saved path")
     seen["saved"] = saved["path"]
     seen["command"] = saved["command"]
+    # The saved path loads back as the keyframes and plays in the page.
+    driver.find_element(By.ID, "clear").click()
+    wait("return document.getElementById('keys').textContent === '0'", "the keyframes cleared")
+    driver.find_element(By.ID, "load").click()
+    wait("return document.getElementById('keys').textContent === '2'", "the path loaded back")
+    frames_before = driver.execute_script("return window.nerfView.count")
+    driver.find_element(By.ID, "play").click()
+    wait("return window.nerfView.messages.some(m => m.type === 'played')", "the path played", timeout=120)
+    seen["played_frames"] = driver.execute_script(f"return window.nerfView.count - {frames_before}")
     Select(driver.find_element(By.ID, "mode")).select_by_visible_text("rgb")
     driver.find_element(By.ID, "frustums").click()
     time.sleep(1.0)

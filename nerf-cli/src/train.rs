@@ -57,6 +57,54 @@ pub struct TrainArgs {
     /// render and resume leave them out too.
     #[arg(long, value_delimiter = ',', value_name = "NAMES")]
     pub exclude: Vec<String>,
+    /// Show the run in the browser while it trains (the page of `nerf view`): while a page
+    /// is open, a copy of the model every few seconds, rendered as previews on one thread of
+    /// its own; with no page open, training runs as without it.
+    #[arg(long)]
+    pub view: bool,
+    /// --view's port (the next free one when it is taken).
+    #[arg(long, default_value_t = 7007, requires = "view")]
+    pub view_port: u16,
+    /// --view's address: 127.0.0.1 is this machine only (reach it through an SSH tunnel);
+    /// any other address requires a random token, printed in the URL.
+    #[arg(long, default_value = "127.0.0.1", requires = "view")]
+    pub view_host: std::net::IpAddr,
+}
+
+/// How often a page sees a new copy of the model while the run trains.
+const SNAPSHOT_EVERY: std::time::Duration = std::time::Duration::from_secs(3);
+
+/// Starts `--view`'s server on a thread of its own: the observer that feeds it, and the flag
+/// that stops it.
+fn start_view(
+    args: &TrainArgs,
+    t: &Trainer,
+    dir: &RunDir,
+) -> Result<(nerf_view::Live, Arc<AtomicBool>)> {
+    let cameras = t
+        .data()
+        .views
+        .iter()
+        .map(nerf_view::SceneCamera::from_view)
+        .collect();
+    let info = serde_json::json!({"steps": t.state().step, "training": true});
+    let model = t.model().snapshot()?;
+    let scene = nerf_view::Scene::new(model, cameras, Vec::new(), dir.root().to_path_buf(), info)
+        .while_training(1);
+    let scene = Arc::new(scene);
+    let options = nerf_view::ViewOptions {
+        host: args.view_host,
+        port: args.view_port,
+        ..nerf_view::ViewOptions::default()
+    };
+    let server = nerf_view::Server::bind(&options).context("--view")?;
+    crate::view::announce(&server);
+    let stop = Arc::new(AtomicBool::new(false));
+    let (s, flag) = (Arc::clone(&scene), Arc::clone(&stop));
+    std::thread::Builder::new()
+        .name("nerf-view".into())
+        .spawn(move || server.serve(s, flag))?;
+    Ok((nerf_view::Live::new(scene, SNAPSHOT_EVERY), stop))
 }
 
 /// Builds the trainer for `args`: a fresh run, or the checkpoint's with `--resume`.
@@ -200,7 +248,14 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         curve: dir.curve_file(),
         stop,
     };
-    let result = t.run(budget, &mut cli);
+    let result = if args.view {
+        let (live, stop_view) = start_view(args, &t, &dir)?;
+        let result = t.run(budget, &mut (&mut cli, live));
+        stop_view.store(true, Ordering::Relaxed);
+        result
+    } else {
+        t.run(budget, &mut cli)
+    };
     cli.bar.finish_and_clear();
     let summary = result?;
     nerf_plot::training_curves(&cli.curve, cli.log.rows())?;

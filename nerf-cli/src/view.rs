@@ -40,38 +40,8 @@ fn run_info(open: &crate::runs::OpenRun) -> serde_json::Value {
     serde_json::json!({ "steps": steps, "psnr": psnr, "run": open.dir.root().display().to_string() })
 }
 
-pub fn run(args: &ViewArgs) -> Result<()> {
-    let open = args.run.open(args.downscale, true)?;
-    let cameras: Vec<SceneCamera> = open
-        .data
-        .views
-        .iter()
-        .map(|v| SceneCamera {
-            name: v
-                .path
-                .file_name()
-                .map(|n| n.to_string_lossy().into_owned())
-                .unwrap_or_default(),
-            c2w: v.c2w,
-            intrinsics: v.intrinsics,
-        })
-        .collect();
-    anyhow::ensure!(
-        !cameras.is_empty(),
-        "{}: the dataset has no cameras",
-        open.data_path.display()
-    );
-    let info = run_info(&open);
-    let root = open.dir.root().to_path_buf();
-    let photos = open.data.images.into_iter().map(Some).collect();
-    let scene = Arc::new(Scene::new(open.run.model, cameras, photos, root, info));
-    let options = ViewOptions {
-        host: args.host,
-        port: args.port,
-        max_clients: args.max_clients,
-        token: args.token.clone(),
-    };
-    let server = Server::bind(&options).context("nerf view")?;
+/// Prints where the page is, and how to reach it safely from another machine.
+pub fn announce(server: &Server) {
     if let Some(port) = server.port_taken {
         eprintln!(
             "port {port} is taken; listening on {} instead",
@@ -90,6 +60,28 @@ pub fn run(args: &ViewArgs) -> Result<()> {
             p = server.addr.port()
         );
     }
+}
+
+pub fn run(args: &ViewArgs) -> Result<()> {
+    let open = args.run.open(args.downscale, true)?;
+    let cameras: Vec<SceneCamera> = open.data.views.iter().map(SceneCamera::from_view).collect();
+    anyhow::ensure!(
+        !cameras.is_empty(),
+        "{}: the dataset has no cameras",
+        open.data_path.display()
+    );
+    let info = run_info(&open);
+    let root = open.dir.root().to_path_buf();
+    let photos = open.data.images.into_iter().map(Some).collect();
+    let scene = Arc::new(Scene::new(open.run.model, cameras, photos, root, info));
+    let options = ViewOptions {
+        host: args.host,
+        port: args.port,
+        max_clients: args.max_clients,
+        token: args.token.clone(),
+    };
+    let server = Server::bind(&options).context("nerf view")?;
+    announce(&server);
     println!("Ctrl-C stops");
     let stop = Arc::new(AtomicBool::new(false));
     let flag = Arc::clone(&stop);

@@ -80,6 +80,9 @@ fn the_page_shows_the_scene_moves_and_saves_a_camera_path() {
     let seen: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
     assert_eq!(seen["drag_changed_camera"], true, "{seen}");
     assert!(seen["psnr_against_photo"].as_f64().unwrap() > 5.0, "{seen}");
+    // Two keyframes 2 s apart play as 20 frames at 10 per second (some may be skipped
+    // when a frame takes longer than its turn).
+    assert!(seen["played_frames"].as_u64().unwrap() >= 5, "{seen}");
 
     // The still frame of the first training camera is what `nerf render` makes of it.
     let rendered = tmp.path().join("render");

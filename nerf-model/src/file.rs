@@ -76,16 +76,44 @@ impl Model {
         optimizers: &Optimizers,
         train: serde_json::Value,
     ) -> Result<(), ModelError> {
-        let file = |cause: String| ModelError::File {
-            path: path.to_path_buf(),
-            cause,
-        };
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).map_err(|e| ModelError::File {
                 path: dir.to_path_buf(),
                 cause: format!("cannot create: {e}"),
             })?;
         }
+        let checkpoint =
+            self.to_checkpoint(optimizers, train)
+                .map_err(|cause| ModelError::File {
+                    path: path.to_path_buf(),
+                    cause,
+                })?;
+        nerf_mlp::save_checkpoint(path, &checkpoint)?;
+        Ok(())
+    }
+
+    /// An independent copy of the model, made in memory through its checkpoint form (what a
+    /// viewer shows of a run while it trains on).
+    ///
+    /// # Errors
+    /// [`ModelError::File`] (named `snapshot`) if the copy does not read back.
+    pub fn snapshot(&self) -> Result<Self, ModelError> {
+        let name = Path::new("snapshot");
+        let checkpoint = self
+            .to_checkpoint(&Optimizers::default(), serde_json::Value::Null)
+            .map_err(|cause| ModelError::File {
+                path: name.to_path_buf(),
+                cause,
+            })?;
+        Ok(Self::from_checkpoint(checkpoint, name)?.model)
+    }
+
+    /// The model (and the optimizer states and trainer state given) as a checkpoint.
+    fn to_checkpoint(
+        &self,
+        optimizers: &Optimizers,
+        train: serde_json::Value,
+    ) -> Result<Checkpoint<f32>, String> {
         let mut networks = vec![NetworkState {
             name: "coarse".into(),
             mlp: self.coarse().clone(),
@@ -100,7 +128,7 @@ impl Model {
         }
         let metadata =
             serde_json::to_string(&serde_json::json!({ "model": self.config(), "train": train }))
-                .map_err(|e| file(format!("cannot write the metadata: {e}")))?;
+                .map_err(|e| format!("cannot write the metadata: {e}"))?;
         let mut arrays = vec![];
         if self.position_encoding().num_params() > 0 {
             arrays.push(ArrayState {
@@ -140,15 +168,11 @@ impl Model {
                 adam: None,
             });
         }
-        nerf_mlp::save_checkpoint(
-            path,
-            &Checkpoint {
-                networks,
-                arrays,
-                metadata,
-            },
-        )?;
-        Ok(())
+        Ok(Checkpoint {
+            networks,
+            arrays,
+            metadata,
+        })
     }
 
     /// Reads the model of a checkpoint (`nerf eval`, `render`, `explore`).

@@ -6,7 +6,8 @@
 //! - [`Model`]: the networks, encodings and occupancy grid; [`Model::render_view`] renders a
 //!   camera in world units, [`Model::densities`] queries the density field.
 //! - The file: [`Model::save_checkpoint`] / [`Model::load_checkpoint`] (atomic writes; every
-//!   value read is checked before use, and files of earlier versions still load).
+//!   value read is checked before use, and files of earlier versions still load);
+//!   [`Model::snapshot`] copies a model in memory the same way.
 //!
 //! ```
 //! use nerf_model::{Model, ModelConfig, NetworkShape};
@@ -23,6 +24,10 @@
 //! model.save(&path)?;
 //! let back = Model::load(&path)?;
 //! assert_eq!(back.config(), model.config());
+//!
+//! // A copy in memory renders the same view.
+//! let copy = model.snapshot()?;
+//! assert_eq!(copy.render_view(&pose_spherical(0.0, -30.0, 4.0), &k, 1)?.rgb, view.rgb);
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 #![deny(missing_docs)]

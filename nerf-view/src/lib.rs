@@ -2,7 +2,9 @@
 //! address demands a random token, printed in the URL), [`Server::serve`] answers with one
 //! embedded page and a WebSocket: the page sends camera moves ([`protocol::Request`]), the
 //! server renders the view progressively (a small preview at once, the full frame when the
-//! camera stands still, superseded frames never rendered) and sends it back.
+//! camera stands still, superseded frames never rendered) and sends it back. [`Live`] shows a
+//! run while it trains: a trainer observer that publishes a copy of the model every few
+//! seconds while a page is open, rendered on a small pool of its own ([`Scene::while_training`]).
 //!
 //! Safe to leave running: no path from a request reaches the filesystem, a malformed,
 //! oversized or unknown message closes that one connection (and is logged), at most
@@ -12,6 +14,7 @@
 
 pub mod frame;
 pub mod http;
+mod live;
 pub mod protocol;
 mod scene;
 mod session;
@@ -21,6 +24,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::Duration;
 
+pub use live::Live;
 pub use scene::{Scene, SceneCamera};
 
 /// How many following ports are tried when the one asked for is taken.

@@ -75,6 +75,14 @@ pub enum Request {
         #[serde(default)]
         seconds_per_keyframe: Option<f64>,
     },
+    /// Replace the keyframes with the cameras of the run's camera_path.json.
+    LoadPath,
+    /// Play the keyframes as a path (any camera move stops it).
+    Play {
+        /// Seconds between keyframes.
+        #[serde(default)]
+        seconds_per_keyframe: Option<f64>,
+    },
 }
 
 /// Why a message was refused.
@@ -129,6 +137,9 @@ pub fn parse(text: &str) -> Result<Request, Refused> {
         }
         Request::SavePath {
             seconds_per_keyframe: Some(s),
+        }
+        | Request::Play {
+            seconds_per_keyframe: Some(s),
         } => finite("seconds_per_keyframe", *s, 0.05, 600.0)?,
         _ => {}
     }
@@ -146,6 +157,13 @@ mod tests {
             Request::Orbit { dx: 0.1, dy: -0.2 }
         );
         assert_eq!(parse(r#"{"type":"reset"}"#).unwrap(), Request::Reset);
+        assert_eq!(parse(r#"{"type":"load_path"}"#).unwrap(), Request::LoadPath);
+        assert_eq!(
+            parse(r#"{"type":"play","seconds_per_keyframe":1.5}"#).unwrap(),
+            Request::Play {
+                seconds_per_keyframe: Some(1.5)
+            }
+        );
         assert_eq!(
             parse(r#"{"type":"save_path"}"#).unwrap(),
             Request::SavePath {
@@ -166,6 +184,14 @@ mod tests {
             (r#"{"type":"zoom","factor":0}"#, "factor"),
             (r#"{"type":"orbit","dx":1e308,"dy":0}"#, "dx"),
             (r#"{"type":"fov","degrees":-3}"#, "degrees"),
+            (
+                r#"{"type":"play","seconds_per_keyframe":1e9}"#,
+                "seconds_per_keyframe",
+            ),
+            (
+                r#"{"type":"load_path","path":"/etc/passwd"}"#,
+                "not a message",
+            ),
             (r#"{"type":"fly","key":"x"}"#, "fly key"),
             (r#"{"type":"view","mode":"../../etc/passwd"}"#, "view"),
             (

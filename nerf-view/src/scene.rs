@@ -20,6 +20,24 @@ pub struct SceneCamera {
     pub intrinsics: Intrinsics,
 }
 
+impl SceneCamera {
+    /// The camera of a dataset's view, named by its image file.
+    pub fn from_view(view: &nerf_data::View) -> Self {
+        Self {
+            name: view
+                .path
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default(),
+            c2w: view.c2w,
+            intrinsics: view.intrinsics,
+        }
+    }
+}
+
+/// While a run trains: at most this many frames per second for each page.
+const TRAINING_FPS: f64 = 10.0;
+
 /// The scene a viewer serves.
 #[derive(Debug)]
 pub struct Scene {
@@ -39,6 +57,11 @@ pub struct Scene {
     /// The run's numbers shown in the page (steps, PSNR, ...), JSON.
     info: Mutex<serde_json::Value>,
     version: std::sync::atomic::AtomicU64,
+    pages: std::sync::atomic::AtomicUsize,
+    /// A small pool of its own for rendering (while a run trains), else rayon's global one.
+    pool: Option<rayon::ThreadPool>,
+    /// Only previews (no full-size stills): the trainer keeps the cores.
+    previews_only: bool,
 }
 
 impl Scene {
@@ -69,7 +92,51 @@ impl Scene {
             run_dir,
             info: Mutex::new(info),
             version: std::sync::atomic::AtomicU64::new(0),
+            pages: std::sync::atomic::AtomicUsize::new(0),
+            pool: None,
+            previews_only: false,
         }
+    }
+
+    /// For a run in training: rendering on `threads` threads of its own, previews only, so
+    /// that the page never starves the trainer.
+    pub fn while_training(mut self, threads: usize) -> Self {
+        self.pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads.max(1))
+            .thread_name(|i| format!("nerf-view render {i}"))
+            .build()
+            .ok();
+        self.previews_only = true;
+        self
+    }
+
+    /// Whether full-size stills are rendered.
+    pub fn stills(&self) -> bool {
+        !self.previews_only
+    }
+
+    /// The shortest time between two frames of a page (none unless training).
+    pub fn frame_interval(&self) -> std::time::Duration {
+        if self.previews_only {
+            std::time::Duration::from_secs_f64(1.0 / TRAINING_FPS)
+        } else {
+            std::time::Duration::ZERO
+        }
+    }
+
+    /// Pages connected now.
+    pub fn pages(&self) -> usize {
+        self.pages.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    pub(crate) fn page_opened(&self) {
+        self.pages
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    pub(crate) fn page_closed(&self) {
+        self.pages
+            .fetch_sub(1, std::sync::atomic::Ordering::Relaxed);
     }
 
     /// The model now.
@@ -121,8 +188,11 @@ impl Scene {
     /// # Errors
     /// The model's message.
     pub fn render(&self, c2w: &CameraToWorld, k: &Intrinsics) -> Result<Rendered, String> {
-        self.model()
-            .render_view(c2w, k, 1)
-            .map_err(|e| e.to_string())
+        let model = self.model();
+        let render = || model.render_view(c2w, k, 1).map_err(|e| e.to_string());
+        match &self.pool {
+            Some(pool) => pool.install(render),
+            None => render(),
+        }
     }
 }

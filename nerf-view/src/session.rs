@@ -21,6 +21,17 @@ const PREVIEW_DIVISOR: u32 = 4;
 const WRITE_TIMEOUT: Duration = Duration::from_secs(5);
 /// How long a read waits for the next message.
 const POLL: Duration = Duration::from_millis(10);
+/// Frames per second of a camera path played in the page.
+const PLAY_FPS: f64 = 10.0;
+/// The most keyframes read from a camera_path.json.
+const MAX_KEYFRAMES: usize = 2000;
+
+/// A camera path being played.
+struct Playback {
+    frames: Vec<CameraToWorld>,
+    start: Instant,
+    shown: usize,
+}
 
 /// A page's view.
 struct View {
@@ -33,6 +44,7 @@ struct View {
     /// Exact intrinsics of a training camera jumped to (until the camera moves).
     exact: Option<(usize, Intrinsics)>,
     keyframes: Vec<CameraToWorld>,
+    playing: Option<Playback>,
 }
 
 impl View {
@@ -58,14 +70,46 @@ impl View {
             frustums: false,
             exact: None,
             keyframes: Vec::new(),
+            playing: None,
         }
     }
 
     fn pose(&self, scene: &Scene) -> CameraToWorld {
+        if let Some(p) = &self.playing {
+            return p.frames[p.shown];
+        }
         match self.exact {
             Some((i, _)) => scene.cameras[i].c2w,
             None => self.orbit.pose(),
         }
+    }
+
+    /// Continues orbiting from `c2w` (a camera jumped to, the end of a path played).
+    fn orbit_from(&mut self, scene: &Scene, c2w: &CameraToWorld) {
+        let distance = (c2w.position() - scene.target).norm().max(1e-6);
+        if let Ok(o) = Orbit::from_pose(c2w, distance, &scene.up) {
+            self.orbit = Orbit {
+                start_distance: self.orbit.start_distance,
+                ..o
+            };
+        }
+    }
+
+    /// Advances a path being played; whether the frame changed, and whether it ended.
+    fn advance(&mut self, scene: &Scene) -> (bool, bool) {
+        let Some(p) = &mut self.playing else {
+            return (false, false);
+        };
+        let i = (p.start.elapsed().as_secs_f64() * PLAY_FPS) as usize;
+        if i < p.frames.len() {
+            let changed = i != p.shown;
+            p.shown = i;
+            return (changed, false);
+        }
+        let last = p.frames[p.frames.len() - 1];
+        self.playing = None;
+        self.orbit_from(scene, &last);
+        (true, true)
     }
 
     fn intrinsics(&self, divisor: u32) -> Intrinsics {
@@ -104,16 +148,12 @@ fn hello(scene: &Scene, view: &View) -> String {
 /// Applies one request; a text reply to send, if any.
 fn apply(scene: &Scene, view: &mut View, request: Request) -> Option<String> {
     let leave_exact = |view: &mut View| {
+        // A move stops a path being played, and continues from the frame shown.
+        if let Some(p) = view.playing.take() {
+            view.orbit_from(scene, &p.frames[p.shown]);
+        }
         if let Some((i, _)) = view.exact.take() {
-            // Continue orbiting from the camera jumped to.
-            let c2w = scene.cameras[i].c2w;
-            let distance = (c2w.position() - scene.target).norm().max(1e-6);
-            if let Ok(o) = Orbit::from_pose(&c2w, distance, &scene.up) {
-                view.orbit = Orbit {
-                    start_distance: view.orbit.start_distance,
-                    ..o
-                };
-            }
+            view.orbit_from(scene, &scene.cameras[i].c2w);
         }
     };
     match request {
@@ -166,6 +206,7 @@ fn apply(scene: &Scene, view: &mut View, request: Request) -> Option<String> {
             };
         }
         Request::Jump { camera } => {
+            view.playing = None;
             let Some(c) = scene.cameras.get(camera) else {
                 return Some(
                     json!({"type": "error", "message": format!("no camera {camera}")}).to_string(),
@@ -184,8 +225,75 @@ fn apply(scene: &Scene, view: &mut View, request: Request) -> Option<String> {
         Request::SavePath {
             seconds_per_keyframe,
         } => return Some(save_path(scene, view, seconds_per_keyframe.unwrap_or(2.0))),
+        Request::LoadPath => return Some(load_path(scene, view)),
+        Request::Play {
+            seconds_per_keyframe,
+        } => {
+            leave_exact(view);
+            return Some(play(view, seconds_per_keyframe.unwrap_or(2.0)));
+        }
     }
     None
+}
+
+fn error(message: impl std::fmt::Display) -> String {
+    json!({"type": "error", "message": message.to_string()}).to_string()
+}
+
+/// The run's camera_path.json as the keyframes (its own cameras, and its field of view).
+fn load_path(scene: &Scene, view: &mut View) -> String {
+    let path = scene.run_dir.join("camera_path.json");
+    if !path.is_file() {
+        return error(format!(
+            "no camera path in {}: add keyframes and save one first",
+            scene.run_dir.display()
+        ));
+    }
+    let file = match nerf_colmap::CameraPathFile::read(&path) {
+        Ok(f) => f,
+        Err(e) => return error(e),
+    };
+    let poses = (0..file.camera_path.len().min(MAX_KEYFRAMES))
+        .map(|i| file.pose(i, &path))
+        .collect::<Result<Vec<_>, _>>();
+    match poses {
+        Ok(poses) => {
+            if let Some(first) = file.camera_path.first()
+                && (5.0..=150.0).contains(&first.fov)
+            {
+                view.fov_deg = first.fov;
+            }
+            view.keyframes = poses;
+            log::info!(
+                "loaded {} keyframes from {}",
+                view.keyframes.len(),
+                path.display()
+            );
+            json!({"type": "keyframes", "count": view.keyframes.len(), "loaded": path.display().to_string()})
+                .to_string()
+        }
+        Err(e) => error(e),
+    }
+}
+
+/// Starts playing the keyframes, `seconds` apart, at [`PLAY_FPS`].
+fn play(view: &mut View, seconds: f64) -> String {
+    if view.keyframes.len() < 2 {
+        return error("playing a camera path needs at least 2 keyframes");
+    }
+    let n = ((view.keyframes.len() - 1) as f64 * seconds * PLAY_FPS).round() as usize;
+    match nerf_pose::resample_path(&view.keyframes, n.clamp(2, 100_000)) {
+        Ok(frames) => {
+            let count = frames.len();
+            view.playing = Some(Playback {
+                frames,
+                start: Instant::now(),
+                shown: 0,
+            });
+            json!({"type": "playing", "frames": count, "fps": PLAY_FPS}).to_string()
+        }
+        Err(e) => error(format!("the camera path: {e}")),
+    }
 }
 
 fn save_path(scene: &Scene, view: &View, seconds: f64) -> String {
@@ -292,6 +400,15 @@ fn send_frame(
     true
 }
 
+/// Counts a page as closed however its loop ends.
+struct OpenPage<'a>(&'a Scene);
+
+impl Drop for OpenPage<'_> {
+    fn drop(&mut self) {
+        self.0.page_closed();
+    }
+}
+
 /// Runs one page's connection until it closes, misbehaves, or `stop` is set.
 pub(crate) fn run(stream: TcpStream, peer: SocketAddr, scene: &Scene, stop: &AtomicBool) {
     let config = WebSocketConfig::default()
@@ -308,6 +425,8 @@ pub(crate) fn run(stream: TcpStream, peer: SocketAddr, scene: &Scene, stop: &Ato
     };
     let _ = ws.get_ref().set_read_timeout(Some(POLL));
     log::info!("{peer}: page connected");
+    scene.page_opened();
+    let _open = OpenPage(scene);
     let mut view = View::reset(scene);
     if ws.send(Message::text(hello(scene, &view))).is_err() {
         return;
@@ -315,6 +434,7 @@ pub(crate) fn run(stream: TcpStream, peer: SocketAddr, scene: &Scene, stop: &Ato
     let (mut dirty, mut still_due, mut changed) = (true, false, Instant::now());
     let mut seq = 0u64;
     let mut version = scene.version();
+    let mut last_frame = Instant::now() - Duration::from_secs(1);
     loop {
         if stop.load(Ordering::Relaxed) {
             let _ = ws.close(None);
@@ -329,7 +449,10 @@ pub(crate) fn run(stream: TcpStream, peer: SocketAddr, scene: &Scene, stop: &Ato
                     Ok(request) => {
                         let moves = !matches!(
                             request,
-                            Request::Keyframe | Request::ClearKeyframes | Request::SavePath { .. }
+                            Request::Keyframe
+                                | Request::ClearKeyframes
+                                | Request::SavePath { .. }
+                                | Request::LoadPath
                         );
                         if let Some(reply) = apply(scene, &mut view, request)
                             && ws.send(Message::text(reply)).is_err()
@@ -382,7 +505,23 @@ pub(crate) fn run(stream: TcpStream, peer: SocketAddr, scene: &Scene, stop: &Ato
             version = now_version;
             dirty = true;
         }
+        let (next_frame, ended) = view.advance(scene);
+        if next_frame {
+            dirty = true;
+            changed = Instant::now();
+        }
+        if ended
+            && ws
+                .send(Message::text(json!({"type": "played"}).to_string()))
+                .is_err()
+        {
+            return;
+        }
+        if dirty && last_frame.elapsed() < scene.frame_interval() {
+            continue;
+        }
         if dirty {
+            last_frame = Instant::now();
             seq += 1;
             if !send_frame(&mut ws, scene, &view, false, seq) {
                 log::info!("{peer}: gone");
@@ -390,6 +529,8 @@ pub(crate) fn run(stream: TcpStream, peer: SocketAddr, scene: &Scene, stop: &Ato
             }
             dirty = false;
             still_due = true;
+        } else if still_due && !scene.stills() {
+            still_due = false;
         } else if still_due && changed.elapsed() >= SETTLE {
             if !send_frame(&mut ws, scene, &view, true, seq) {
                 log::info!("{peer}: gone");

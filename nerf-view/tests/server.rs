@@ -286,3 +286,136 @@ fn too_many_pages_are_refused_and_a_stalled_page_blocks_no_one() {
     }
     drop(stalled);
 }
+
+/// Text messages until one of type `kind`.
+fn next_text(ws: &mut Socket, kind: &str) -> serde_json::Value {
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        assert!(Instant::now() < deadline, "no {kind} message");
+        if let Message::Text(t) = ws.read().unwrap() {
+            let v: serde_json::Value = serde_json::from_str(t.as_str()).unwrap();
+            if v["type"] == kind {
+                return v;
+            }
+        }
+    }
+}
+
+#[test]
+fn a_saved_path_loads_back_and_plays() {
+    let server = start(4, None);
+    let mut ws = connect(server.addr, "").unwrap();
+    // Nothing saved yet: a clear message, the page stays connected.
+    ws.send(Message::text(r#"{"type":"load_path"}"#)).unwrap();
+    assert!(
+        next_text(&mut ws, "error")["message"]
+            .as_str()
+            .unwrap()
+            .contains("no camera path")
+    );
+    for dx in ["0.0", "0.8", "0.8"] {
+        ws.send(Message::text(format!(
+            r#"{{"type":"orbit","dx":{dx},"dy":0}}"#
+        )))
+        .unwrap();
+        ws.send(Message::text(r#"{"type":"keyframe"}"#)).unwrap();
+    }
+    ws.send(Message::text(r#"{"type":"save_path"}"#)).unwrap();
+    next_text(&mut ws, "saved");
+    ws.send(Message::text(r#"{"type":"clear_keyframes"}"#))
+        .unwrap();
+    ws.send(Message::text(r#"{"type":"load_path"}"#)).unwrap();
+    let loaded = loop {
+        let v = next_text(&mut ws, "keyframes");
+        if v.get("loaded").is_some() {
+            break v;
+        }
+    };
+    assert_eq!(loaded["count"], 3);
+    // Two keyframe gaps of 0.3 s at 10 frames per second.
+    ws.send(Message::text(
+        r#"{"type":"play","seconds_per_keyframe":0.3}"#,
+    ))
+    .unwrap();
+    let playing = next_text(&mut ws, "playing");
+    assert_eq!(playing["frames"], 6);
+    let mut poses = std::collections::HashSet::new();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        assert!(Instant::now() < deadline, "the path never ended");
+        match ws.read().unwrap() {
+            Message::Binary(b) => {
+                let n = u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize;
+                let h: serde_json::Value = serde_json::from_slice(&b[4..4 + n]).unwrap();
+                poses.insert(h["c2w"].to_string());
+            }
+            Message::Text(t) if t.as_str().contains("\"played\"") => break,
+            _ => {}
+        }
+    }
+    assert!(poses.len() >= 3, "the path showed {} poses", poses.len());
+}
+
+#[test]
+fn twenty_pages_at_once_for_thirty_seconds() {
+    // 20 pages try for 30 s against 4 places: the 4 served keep moving and receiving frames,
+    // the others are refused with a 503 each time they try, and nothing else happens.
+    const PAGES: usize = 20;
+    const PLACES: usize = 4;
+    let server = start(PLACES, None);
+    let addr = server.addr;
+    let until = Instant::now() + Duration::from_secs(30);
+    let pages: Vec<_> = (0..PAGES)
+        .map(|i| {
+            std::thread::spawn(move || {
+                let (mut frames, mut refusals, mut other) = (0u32, 0u32, Vec::new());
+                while Instant::now() < until {
+                    match connect(addr, "") {
+                        Ok(mut ws) => {
+                            while Instant::now() < until {
+                                let dx = 0.01 * (i as f64 + 1.0);
+                                if ws
+                                    .send(Message::text(format!(
+                                        r#"{{"type":"orbit","dx":{dx},"dy":0}}"#
+                                    )))
+                                    .is_err()
+                                {
+                                    other.push("send failed".to_string());
+                                    break;
+                                }
+                                next_preview(&mut ws);
+                                frames += 1;
+                            }
+                            let _ = ws.close(None);
+                            break;
+                        }
+                        Err(tungstenite::Error::Http(r)) if r.status() == 503 => {
+                            refusals += 1;
+                            std::thread::sleep(Duration::from_millis(200));
+                        }
+                        Err(e) => {
+                            other.push(e.to_string());
+                            std::thread::sleep(Duration::from_millis(200));
+                        }
+                    }
+                }
+                (frames, refusals, other)
+            })
+        })
+        .collect();
+    let results: Vec<_> = pages.into_iter().map(|p| p.join().unwrap()).collect();
+    let served = results.iter().filter(|r| r.0 > 0).count();
+    let refused: u32 = results.iter().map(|r| r.1).sum();
+    let errors: Vec<&String> = results.iter().flat_map(|r| &r.2).collect();
+    assert_eq!(served, PLACES, "pages served: {results:?}");
+    assert!(
+        results.iter().filter(|r| r.0 > 0).all(|r| r.0 >= 10),
+        "the served pages kept receiving frames: {results:?}"
+    );
+    assert!(refused as usize >= PAGES - PLACES, "refusals: {refused}");
+    assert!(errors.is_empty(), "unexpected errors: {errors:?}");
+    // And the server serves a new page afterwards.
+    std::thread::sleep(Duration::from_millis(300));
+    let mut ws = connect(addr, "").unwrap();
+    assert_eq!(next_frame(&mut ws)["kind"], "preview");
+}

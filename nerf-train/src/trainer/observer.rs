@@ -166,6 +166,20 @@ pub trait Observer {
     fn should_stop(&mut self) -> bool {
         false
     }
+    /// Asked after every step: whether [`Observer::on_snapshot`] should see the model now (a
+    /// viewer's live picture of a run); keep it cheap, it is asked every step.
+    fn wants_snapshot(&mut self) -> bool {
+        false
+    }
+    /// The model as it is after the step `progress` describes, when
+    /// [`Observer::wants_snapshot`] asked for it.
+    fn on_snapshot(
+        &mut self,
+        _model: &nerf_model::Model,
+        _progress: &Progress,
+    ) -> Result<(), ObserverError> {
+        Ok(())
+    }
 }
 
 /// The observer that observes nothing.
@@ -198,6 +212,18 @@ impl<A: Observer, B: Observer> Observer for (A, B) {
         let a = self.0.should_stop();
         self.1.should_stop() || a
     }
+    fn wants_snapshot(&mut self) -> bool {
+        let a = self.0.wants_snapshot();
+        self.1.wants_snapshot() || a
+    }
+    fn on_snapshot(
+        &mut self,
+        model: &nerf_model::Model,
+        progress: &Progress,
+    ) -> Result<(), ObserverError> {
+        self.0.on_snapshot(model, progress)?;
+        self.1.on_snapshot(model, progress)
+    }
 }
 
 /// An observer lent for a run.
@@ -219,6 +245,16 @@ impl<O: Observer + ?Sized> Observer for &mut O {
     }
     fn should_stop(&mut self) -> bool {
         (**self).should_stop()
+    }
+    fn wants_snapshot(&mut self) -> bool {
+        (**self).wants_snapshot()
+    }
+    fn on_snapshot(
+        &mut self,
+        model: &nerf_model::Model,
+        progress: &Progress,
+    ) -> Result<(), ObserverError> {
+        (**self).on_snapshot(model, progress)
     }
 }
 

@@ -174,6 +174,9 @@ impl Trainer {
                 occupancy: self.model.marcher().map(|m| m.grid().occupancy()),
             };
             obs(observer.on_step(&progress))?;
+            if observer.wants_snapshot() {
+                obs(observer.on_snapshot(&self.model, &progress))?;
+            }
             if let Some(p) = heldout {
                 obs(observer.on_evaluation(&progress))?;
                 if step == s.restart_check_step
