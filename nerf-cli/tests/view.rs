@@ -135,3 +135,54 @@ fn the_page_shows_the_scene_moves_and_saves_a_camera_path() {
         std::fs::copy(out.join("page.png"), Path::new(&dir).join("view.png")).unwrap();
     }
 }
+
+/// `nerf train --view`: the page sees the run as it trains, and Ctrl-C stops both, keeping
+/// the checkpoint to resume from.
+#[test]
+fn training_shows_in_the_page_and_ctrl_c_keeps_the_checkpoint() {
+    use tungstenite::Message;
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = scene_at(&tmp.path().join("scene"), 32, 12, 2, 1.0);
+    let run = tmp.path().join("run");
+    let mut train = Command::new(env!("CARGO_BIN_EXE_nerf"))
+        .args(["train", "--data", &scene, "--out", &s(&run)])
+        .args(["--steps", "100000", "--view", "--view-port", "0"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(train.stdout.take().unwrap()).lines();
+    let url = lines
+        .by_ref()
+        .map_while(Result::ok)
+        .find_map(|l| l.strip_prefix("nerf view: open ").map(String::from))
+        .expect("the URL");
+    // http://127.0.0.1:PORT/ -> ws://127.0.0.1:PORT/ws
+    let socket = format!("{}ws", url.replacen("http://", "ws://", 1));
+    let (mut ws, _) = tungstenite::connect(&socket).unwrap();
+    let mut steps = Vec::new();
+    let mut kinds = std::collections::BTreeSet::new();
+    while steps.len() < 3 {
+        if let Message::Binary(b) = ws.read().unwrap() {
+            let n = u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize;
+            let h: serde_json::Value = serde_json::from_slice(&b[4..4 + n]).unwrap();
+            kinds.insert(h["kind"].as_str().unwrap().to_string());
+            if let Some(step) = h["info"]["steps"].as_u64()
+                && steps.last() != Some(&step)
+            {
+                steps.push(step);
+            }
+        }
+    }
+    assert!(steps.windows(2).all(|w| w[0] < w[1]), "{steps:?}");
+    assert_eq!(kinds.into_iter().collect::<Vec<_>>(), ["preview"]);
+    let _ = Command::new("kill")
+        .args(["-INT", &train.id().to_string()])
+        .status();
+    let status = train.wait().unwrap();
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(&mut train.stderr.take().unwrap(), &mut stderr).unwrap();
+    assert!(status.success(), "{status}: {stderr}");
+    assert!(stderr.contains("interrupted at step"), "{stderr}");
+    assert!(run.join("checkpoint.npz").is_file());
+}
