@@ -209,6 +209,13 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     };
     eprintln!("{verb} {}: {}", dir.root().display(), t.describe());
     eprintln!("scene: {}", t.scene_summary());
+    let plan = t.eval_plan();
+    if plan.every != t.config().schedule.eval_every || plan.stride > 1 {
+        eprintln!(
+            "held-out views: scored every {} steps on every {} pixel(s) along each axis ({} pixels), about a tenth of the training time; the last score at full size",
+            plan.every, plan.stride, plan.pixels
+        );
+    }
     eprintln!(
         "config ({}): {}",
         dir.config_file().display(),

@@ -128,9 +128,64 @@ impl Intrinsics {
     }
 }
 
+impl Intrinsics {
+    /// The intrinsics of every `stride`-th pixel along each axis: pixel `(i, j)` of the result
+    /// is pixel `(stride * i + stride / 2, stride * j + stride / 2)` of `self`, the same ray
+    /// (a sample of the image's own pixels, not a blurred smaller image).
+    pub fn pixel_subgrid(&self, stride: u32) -> Intrinsics {
+        let s = stride.max(1);
+        let (sf, o) = (f64::from(s), f64::from(s / 2));
+        let count = |n: u32| n.saturating_sub(s / 2).div_ceil(s).max(1);
+        Intrinsics {
+            fx: self.fx / sf,
+            fy: self.fy / sf,
+            cx: (self.cx - o - 0.5) / sf + 0.5,
+            cy: (self.cy - o - 0.5) / sf + 0.5,
+            width: count(self.width),
+            height: count(self.height),
+            ..*self
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_pixel_subgrid_keeps_each_pixels_ray() {
+        let k = Intrinsics {
+            k1: -0.2,
+            k2: 0.05,
+            p1: 1e-3,
+            p2: -2e-3,
+            ..Intrinsics::pinhole(410.0, 395.0, 201.3, 148.9, 401, 299)
+        };
+        for s in [1u32, 2, 3, 4, 7] {
+            let g = k.pixel_subgrid(s);
+            let o = s / 2;
+            // Every pixel of the subgrid is inside the image, and the next one along is not.
+            assert!(
+                s * (g.width - 1) + o < k.width && s * g.width + o >= k.width,
+                "{s}"
+            );
+            assert!(
+                s * (g.height - 1) + o < k.height && s * g.height + o >= k.height,
+                "{s}"
+            );
+            for (i, j) in [(0u32, 0u32), (g.width - 1, g.height - 1), (g.width / 2, 3)] {
+                let a = g.pixel_to_normalized(f64::from(i) + 0.5, f64::from(j) + 0.5);
+                let b =
+                    k.pixel_to_normalized(f64::from(s * i + o) + 0.5, f64::from(s * j + o) + 0.5);
+                let (a, b) = (a.unwrap(), b.unwrap());
+                assert!(
+                    (a.0 - b.0).abs() < 1e-12 && (a.1 - b.1).abs() < 1e-12,
+                    "{s} {i} {j}"
+                );
+            }
+        }
+        assert_eq!(k.pixel_subgrid(1), k);
+    }
 
     fn opencv() -> Intrinsics {
         Intrinsics {

@@ -73,7 +73,8 @@ pub use run_dir::{
 };
 pub use state::{LOG_HEADER, LogRow, LossWatch, TrainState, read_log};
 pub use trainer::{
-    Budget, CheckpointEvent, CooldownPlan, Observer, Progress, Restart, RestartCause, RunSummary,
-    StepReport, Trainer, colour_layers, depth_colour_range, model_config_for, network_shape,
+    Budget, CheckpointEvent, CooldownPlan, EVAL_PIXELS, EvalPlan, Observer, Progress, Restart,
+    RestartCause, RunSummary, StepReport, Trainer, colour_layers, depth_colour_range,
+    model_config_for, network_shape,
 };
 pub use video::{Motion, PathRequest, VideoPath, video_path};

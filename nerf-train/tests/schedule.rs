@@ -232,3 +232,37 @@ fn a_time_budget_fixes_its_cooldown_in_steps_and_a_resume_repeats_it() {
         straight.model().coarse().params()
     );
 }
+
+#[test]
+fn large_views_are_scored_on_a_pixel_grid_and_less_often() {
+    let data = |size: u32| {
+        nerf_scene::dataset(&nerf_scene::SceneConfig {
+            width: size,
+            height: size,
+            train_views: 2,
+            test_views: 1,
+            supersample: 1,
+            ..Default::default()
+        })
+    };
+    let fast = Preset::Fast.config().set("rays_per_step=256").unwrap();
+    // Small views: every pixel, the preset's cadence.
+    let small = Trainer::new(fast.clone(), data(32), "procedural").unwrap();
+    let plan = small.eval_plan();
+    assert_eq!((plan.stride, plan.every), (1, 100));
+    // 300x300: every other pixel (150x150); 22500 rays take about 29 steps' time at 256
+    // rays a step, so evaluations come every 300 steps (a multiple of the preset's 100, at
+    // least ten times 29).
+    let large = Trainer::new(fast.clone(), data(300), "procedural").unwrap();
+    let plan = large.eval_plan();
+    assert_eq!((plan.stride, plan.pixels, plan.every), (2, 150 * 150, 300));
+    // The grid's PSNR estimates the full view's.
+    let (grid, full) = (
+        large.heldout_psnr_on(plan.stride).unwrap(),
+        large.heldout_psnr().unwrap(),
+    );
+    assert!((grid - full).abs() < 0.5, "grid {grid} dB, full {full} dB");
+    // No evaluations stay none.
+    let none = Trainer::new(fast.set("eval_every=0").unwrap(), data(300), "procedural").unwrap();
+    assert_eq!(none.eval_plan().every, 0);
+}

@@ -349,7 +349,10 @@ settings! {
         downscale: u32 = "downscale",
         /// A log row every this many steps.
         log_every: u64 = "log_every" resumable,
-        /// A held-out evaluation every this many steps (0 = never).
+        /// A held-out evaluation every this many steps at least (0 = never); large images
+        /// are scored on a grid of at most 256x256 of their pixels, and evaluated less
+        /// often (a multiple of this) where they would take more than about a tenth of the
+        /// training time. The run's last held-out PSNR is at full resolution.
         eval_every: u64 = "eval_every" resumable,
         /// Held-out views per evaluation.
         eval_views: usize = "eval_views" resumable,

@@ -38,6 +38,24 @@ use schedule::Timing;
 use setup::{checked_split, fresh_optimizers, workspace_for};
 use step::OccupancyCut;
 
+/// During training, each held-out view is scored on a grid of at most this many pixels.
+pub const EVAL_PIXELS: u64 = 256 * 256;
+/// Training a ray (forward, backward, Adam) costs about this many rendered rays.
+const TRAIN_RAY_COST: f64 = 3.0;
+/// The share of the training time held-out evaluations may take.
+const EVAL_SHARE: f64 = 0.1;
+
+/// How held-out views are scored during training ([`Trainer::eval_plan`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EvalPlan {
+    /// Steps between evaluations (0: none).
+    pub every: u64,
+    /// Every this many pixels of a view along each axis are scored.
+    pub stride: u32,
+    /// Pixels rendered per evaluation.
+    pub pixels: u64,
+}
+
 /// A training run: the model, its optimizers, the state, the dataset and its split.
 pub struct Trainer {
     model: Model,
@@ -324,19 +342,73 @@ impl Trainer {
         self.checkpoint.as_deref()
     }
 
-    /// Mean PSNR of the first `eval_views` held-out views (with codes: each with the code
-    /// [`crate::ViewCodes`] gives it, [`crate::ViewAppearance::Auto`]).
-    ///
-    /// # Errors
-    /// Rendering and metric errors.
-    pub fn heldout_psnr(&self) -> Result<f64, TrainError> {
-        let views: Vec<usize> = self
-            .split
+    /// The first `eval_views` held-out views, scored during training.
+    fn eval_view_indices(&self) -> Vec<usize> {
+        self.split
             .test
             .iter()
             .take(self.state.config.schedule.eval_views.max(1))
             .copied()
-            .collect();
+            .collect()
+    }
+
+    /// How the held-out views are scored during training: on a grid of at most
+    /// [`EVAL_PIXELS`] of each view's pixels, and at least `eval_every` steps apart, further
+    /// when an evaluation would otherwise take more than about a tenth of the training time
+    /// (large images, small batches). The run's last held-out PSNR is at full resolution.
+    pub fn eval_plan(&self) -> EvalPlan {
+        let c = &self.state.config;
+        let views = self.eval_view_indices();
+        let pixels = views
+            .iter()
+            .map(|&i| {
+                let k = &self.data.views[i].intrinsics;
+                u64::from(k.width) * u64::from(k.height)
+            })
+            .max()
+            .unwrap_or(0);
+        let stride = ((pixels as f64 / EVAL_PIXELS as f64).sqrt().ceil() as u32).max(1);
+        let rays: u64 = views
+            .iter()
+            .map(|&i| {
+                let k = self.data.views[i].intrinsics.pixel_subgrid(stride);
+                u64::from(k.width) * u64::from(k.height)
+            })
+            .sum();
+        let every = c.schedule.eval_every;
+        let steps_per_eval =
+            rays as f64 / (TRAIN_RAY_COST * c.optimizer.rays_per_step.max(1) as f64);
+        let wanted = (steps_per_eval / EVAL_SHARE).ceil() as u64;
+        let every = if every == 0 || wanted <= every {
+            every
+        } else {
+            wanted.div_ceil(every) * every
+        };
+        EvalPlan {
+            every,
+            stride,
+            pixels: rays,
+        }
+    }
+
+    /// Mean PSNR of the first `eval_views` held-out views at full resolution (with codes:
+    /// each with the code [`crate::ViewCodes`] gives it, [`crate::ViewAppearance::Auto`]).
+    ///
+    /// # Errors
+    /// Rendering and metric errors.
+    pub fn heldout_psnr(&self) -> Result<f64, TrainError> {
+        self.heldout_psnr_on(1)
+    }
+
+    /// [`Trainer::heldout_psnr`] on every `stride`-th pixel of each view along each axis
+    /// ([`nerf_pose::Intrinsics::pixel_subgrid`]).
+    ///
+    /// # Errors
+    /// Rendering and metric errors.
+    pub fn heldout_psnr_on(&self, stride: u32) -> Result<f64, TrainError> {
+        let views = self.eval_view_indices();
+        let stride = stride.max(1);
+        let o = (stride / 2) as usize;
         // Each view with a code from its nearest training cameras', as `nerf eval` scores it.
         let chooser = crate::ViewCodes::of_training_views(
             &self.model,
@@ -347,10 +419,16 @@ impl Trainer {
         for &i in &views {
             let v = &self.data.views[i];
             let code = chooser.as_ref().map(|c| c.code(&v.c2w));
+            let k = v.intrinsics.pixel_subgrid(stride);
             let r = self
                 .model
-                .render_view_with_code(&v.c2w, &v.intrinsics, 1, code.as_deref())?;
-            sum += nerf_metrics::psnr(&r.rgb.view(), &self.data.images[i].view())?;
+                .render_view_with_code(&v.c2w, &k, 1, code.as_deref())?;
+            let truth = self.data.images[i].slice(ndarray::s![
+                o..;stride as usize,
+                o..;stride as usize,
+                ..
+            ]);
+            sum += nerf_metrics::psnr(&r.rgb.view(), &truth)?;
         }
         Ok(sum / views.len() as f64)
     }

@@ -100,6 +100,7 @@ impl Trainer {
         // The step of the last evaluation and its PSNR.
         let mut evaluated: Option<(u64, f64)> = None;
         let mut interrupted = false;
+        let plan = self.eval_plan();
         let spent = |step: u64, seconds: f64| {
             (budget.steps > 0 && step >= budget.steps)
                 || (budget.seconds > 0.0 && seconds >= budget.seconds)
@@ -138,11 +139,11 @@ impl Trainer {
             let step = self.state.step;
             let s = &c.schedule;
             // The last step is evaluated too, so that the held-out curve ends at the end.
-            let eval_now = (s.eval_every > 0 && step.is_multiple_of(s.eval_every))
+            let eval_now = (plan.every > 0 && step.is_multiple_of(plan.every))
                 || (s.restart_check_step > 0 && step == s.restart_check_step)
                 || spent(step, self.state.seconds);
             let heldout = if eval_now {
-                let p = self.heldout_psnr()?;
+                let p = self.heldout_psnr_on(plan.stride)?;
                 last_heldout = Some(p);
                 evaluated = Some((step, p));
                 Some(p)
@@ -211,7 +212,7 @@ impl Trainer {
         }
         let heldout_psnr = match evaluated {
             _ if interrupted => None,
-            Some((step, p)) if step == self.state.step => Some(p),
+            Some((step, p)) if step == self.state.step && plan.stride == 1 => Some(p),
             _ => Some(self.heldout_psnr()?),
         };
         Ok(RunSummary {
