@@ -201,7 +201,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     // The folder is made once the run is ready: bad settings or data leave nothing behind.
     let mut t = prepare(args, &RunDir::planned(&args.out))?;
     let dir = RunDir::create(&args.out)?;
-    let config_text = dir.write_config(t.config())?;
+    let config_text = dir.write_config_noted(t.config(), t.sizing())?;
     let (step, restart) = (t.state().step, t.state().restarts);
     let verb = match args.resume {
         true => format!("resuming from step {step} (restart {restart}) in"),
@@ -209,6 +209,9 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     };
     eprintln!("{verb} {}: {}", dir.root().display(), t.describe());
     eprintln!("scene: {}", t.scene_summary());
+    for note in t.sizing() {
+        eprintln!("{note}");
+    }
     let plan = t.eval_plan();
     if plan.every != t.config().schedule.eval_every || plan.stride > 1 {
         eprintln!(

@@ -197,7 +197,27 @@ impl RunDir {
     /// # Errors
     /// [`TrainError::Data`] when it cannot be written.
     pub fn write_config(&self, config: &TrainConfig) -> Result<String, TrainError> {
-        let text = config.to_documented_toml()?;
+        self.write_config_noted(config, &[])
+    }
+
+    /// [`RunDir::write_config`] with `notes` (what was chosen from the cameras, from
+    /// [`crate::Trainer::sizing`]) as comments at the top.
+    ///
+    /// # Errors
+    /// As [`RunDir::write_config`].
+    pub fn write_config_noted(
+        &self,
+        config: &TrainConfig,
+        notes: &[String],
+    ) -> Result<String, TrainError> {
+        let mut text = config.to_documented_toml()?;
+        if !notes.is_empty() {
+            let noted: String = notes
+                .iter()
+                .map(|n| format!("# Chosen automatically: {n}.\n"))
+                .collect();
+            text = format!("{noted}{text}");
+        }
         let path = self.config_file();
         nerf_fs::write_bytes(&path, text.as_bytes()).map_err(|e| io_error(&path, "write", e))?;
         Ok(text)

@@ -143,11 +143,14 @@ settings! {
         hash_levels: usize = "hash_levels",
         /// Features per hash grid entry F.
         hash_features: usize = "hash_features",
-        /// Hash table size per level, log2 (T).
+        /// Hash table size per level, log2 (T); 0: from the finest resolution (2^17 at 512,
+        /// twice as many per doubling).
         hash_log2_table_size: u32 = "hash_log2_table_size",
         /// Coarsest hash grid resolution.
         hash_base_resolution: u32 = "hash_base_resolution",
-        /// Finest hash grid resolution (in NDC at least twice the images' larger side).
+        /// Finest hash grid resolution; 0: from the cameras (two cells per training pixel
+        /// across the scene, a power of two from 512 to 4096). In NDC at least twice the
+        /// images' larger side.
         hash_finest_resolution: u32 = "hash_finest_resolution",
     }
 }

@@ -103,7 +103,8 @@ impl TrainConfig {
     }
 
     /// What the scene requires, on a CPU: instant-ngp's hash grid (16 levels x 2 features,
-    /// 2^17 entries, resolutions 16 to 512) over a box from the cameras, a one-layer 64-wide
+    /// from resolution 16 to one sized by the cameras: two cells per training pixel across
+    /// the scene, 512 to 4096, with 2^17 to 2^20 entries per level) over a box from the cameras, a one-layer 64-wide
     /// density network and a colour branch of 64-wide layers (two for an object, one for
     /// photos) on degree-4 spherical harmonics, rays marched through a 64^3 occupancy grid at
     /// a step of one pixel's footprint, no fine network, 2048 rays per step at a learning
@@ -133,6 +134,10 @@ impl TrainConfig {
         c.schedule.centre_crop_steps = 0;
         c.schedule.restart_check_step = 0;
         c.encoding.position = PositionKind::Hash;
+        // From the cameras: as fine as the images resolve the scene (see
+        // `grid_from_cameras`).
+        c.encoding.hash_finest_resolution = 0;
+        c.encoding.hash_log2_table_size = 0;
         c.encoding.direction = DirectionKind::Sh;
         c.occupancy.enabled = true;
         c.network.appearance = 16;

@@ -35,7 +35,7 @@ pub use setup::{colour_layers, depth_colour_range, model_config_for, network_sha
 
 use batch::{DepthPixel, depth_pixels_for};
 use schedule::Timing;
-use setup::{checked_split, fresh_optimizers, workspace_for};
+use setup::{checked_split, fresh_optimizers, sized_model_config, workspace_for};
 use step::OccupancyCut;
 
 /// During training, each held-out view is scored on a grid of at most this many pixels.
@@ -79,6 +79,8 @@ pub struct Trainer {
     /// With `sampling.depth_loss`: each training image's pixels that see a sparse point (in
     /// the split's order; empty without depth supervision or points).
     depth_pixels: Vec<Vec<DepthPixel>>,
+    /// What was chosen from the cameras, and why (a sentence each).
+    sizing: Vec<String>,
 }
 
 impl std::fmt::Debug for Trainer {
@@ -104,10 +106,21 @@ impl Trainer {
         C: TryInto<CheckedConfig>,
         TrainError: From<C::Error>,
     {
-        let config = config.try_into()?.into_inner();
+        let mut config = config.try_into()?.into_inner();
         let source = source.into();
         let split = checked_split(&data, &source)?;
-        let model_config = model_config_for(&config, &data, &split.train)?;
+        let (model_config, sizing) = sized_model_config(&config, &data, &split.train)?;
+        // What was chosen from the cameras is recorded as if given, so that the run's
+        // config.toml, reused, trains the same model.
+        if let nerf_model::PositionEncoding::HashGrid(g) = &model_config.position_encoding {
+            let e = &mut config.encoding;
+            if e.hash_finest_resolution == 0 {
+                e.hash_finest_resolution = g.finest_resolution;
+            }
+            if e.hash_log2_table_size == 0 {
+                e.hash_log2_table_size = g.log2_table_size;
+            }
+        }
         let lanes = if config.compute.lanes > 0 {
             config.compute.lanes
         } else {
@@ -142,6 +155,7 @@ impl Trainer {
             last_cut: None,
             timing: Timing::default(),
             depth_pixels,
+            sizing,
         })
     }
 
@@ -201,6 +215,7 @@ impl Trainer {
             last_cut: None,
             timing: Timing::default(),
             depth_pixels,
+            sizing: Vec::new(),
         })
     }
 
@@ -263,6 +278,12 @@ impl Trainer {
             self.split.test.len(),
             self.state.lanes,
         )
+    }
+
+    /// What a fresh run chose from the cameras (the hash grid's size where the configuration
+    /// left it at 0), a sentence each; empty for a resumed run.
+    pub fn sizing(&self) -> &[String] {
+        &self.sizing
     }
 
     /// The model's scene kind and why: the detection's evidence for a fresh run, and for a

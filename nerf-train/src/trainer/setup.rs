@@ -41,6 +41,30 @@ fn pixel_footprint(data: &Dataset, train_views: &[usize], scale: f64, aabb: &Aab
     }
 }
 
+/// The coarsest finest hash grid resolution [`grid_from_cameras`] picks.
+pub const AUTO_FINEST_MIN: u32 = 512;
+/// The finest it picks.
+pub const AUTO_FINEST_MAX: u32 = 4096;
+/// The table size (log2 entries per level) it picks at [`AUTO_FINEST_MIN`]; one more per
+/// doubling of the finest resolution.
+pub const AUTO_LOG2_TABLE_MIN: u32 = 17;
+
+/// The hash grid a scene requires, where the configuration leaves it to the cameras (0):
+/// two cells of the finest level per training pixel's footprint across the grid
+/// (`pixels_across`: the grid's side over the footprint; a contracted grid spans twice its
+/// foreground), to a power of two in [[`AUTO_FINEST_MIN`], [`AUTO_FINEST_MAX`]], and a table
+/// that doubles with each doubling of it, from 2^[`AUTO_LOG2_TABLE_MIN`] (so that the finer
+/// levels keep about as many entries per cell as at 512). The finest resolution and the log2
+/// table size.
+pub fn grid_from_cameras(pixels_across: f64) -> (u32, u32) {
+    let wanted = (2.0 * pixels_across).clamp(1.0, f64::from(AUTO_FINEST_MAX));
+    let finest = (wanted.ceil() as u32)
+        .next_power_of_two()
+        .clamp(AUTO_FINEST_MIN, AUTO_FINEST_MAX);
+    let doublings = (finest / AUTO_FINEST_MIN).ilog2();
+    (finest, AUTO_LOG2_TABLE_MIN + doublings)
+}
+
 /// The model settings for a configuration on a dataset: bounds and scene scale, the scene
 /// box from the training cameras, encodings, marching.
 ///
@@ -51,6 +75,20 @@ pub fn model_config_for(
     data: &Dataset,
     train_views: &[usize],
 ) -> Result<ModelConfig, TrainError> {
+    Ok(sized_model_config(c, data, train_views)?.0)
+}
+
+/// [`model_config_for`], with a sentence for each setting chosen from the cameras (the hash
+/// grid's finest resolution and table size where the configuration gives 0).
+///
+/// # Errors
+/// As [`model_config_for`].
+pub fn sized_model_config(
+    c: &TrainConfig,
+    data: &Dataset,
+    train_views: &[usize],
+) -> Result<(ModelConfig, Vec<String>), TrainError> {
+    let mut notes = Vec::new();
     let s = &c.sampling;
     let detection = detect_scene(data, train_views, s.scene);
     let near = if s.near > 0.0 { s.near } else { data.near };
@@ -96,17 +134,40 @@ pub fn model_config_for(
         };
     let e = &c.encoding;
     let grid_box = |b: &Aabb| if contracted { CONTRACTED_CUBE } else { *b };
+    let (mut finest, mut log2_table) = (e.hash_finest_resolution, e.hash_log2_table_size);
+    if let (Some(b), true) = (&aabb, hash)
+        && (finest == 0 || log2_table == 0)
+    {
+        let footprint = f64::from(pixel_footprint(data, train_views, scale, b));
+        let side = (0..3)
+            .map(|i| f64::from(b.max[i] - b.min[i]))
+            .fold(0.0, f64::max);
+        let across = if contracted { 2.0 } else { 1.0 } * side / footprint.max(1e-12);
+        let (f, t) = grid_from_cameras(across);
+        let grid = if contracted {
+            "the contracted grid spans twice the foreground box"
+        } else {
+            "the scene box"
+        };
+        if finest == 0 {
+            finest = f;
+        }
+        if log2_table == 0 {
+            log2_table = t;
+        }
+        notes.push(format!(
+            "hash grid: finest resolution {finest}, 2^{log2_table} entries per level, chosen from the cameras: a training pixel covers {footprint:.4} model units at the scene, so {grid} is {across:.0} pixels across and gets two cells per pixel, to a power of two in [{AUTO_FINEST_MIN}, {AUTO_FINEST_MAX}] (--set hash_finest_resolution=... or hash_log2_table_size=... to choose)"
+        ));
+    }
     let position_encoding = match (&aabb, hash) {
         (Some(b), true) => PositionEncoding::HashGrid(HashGridConfig {
             levels: e.hash_levels,
             features: e.hash_features,
-            log2_table_size: e.hash_log2_table_size,
+            log2_table_size: log2_table,
             base_resolution: e.hash_base_resolution,
             finest_resolution: match &perspective {
-                Some(_) => e
-                    .hash_finest_resolution
-                    .max(ndc_finest_resolution(&cameras)),
-                None => e.hash_finest_resolution,
+                Some(_) => finest.max(ndc_finest_resolution(&cameras)),
+                None => finest,
             },
             aabb_min: grid_box(b).min.map(f64::from),
             aabb_max: grid_box(b).max.map(f64::from),
@@ -136,38 +197,43 @@ pub fn model_config_for(
         }),
         _ => None,
     };
-    Ok(ModelConfig {
-        position_encoding,
-        direction_encoding: match e.direction {
-            DirectionKind::Sh => DirectionEncoding::SphericalHarmonics { degree: 4 },
-            DirectionKind::Frequency => DirectionEncoding::Frequency {
-                frequencies: e.direction_frequencies,
-                include_input: e.include_input,
+    Ok((
+        ModelConfig {
+            position_encoding,
+            direction_encoding: match e.direction {
+                DirectionKind::Sh => DirectionEncoding::SphericalHarmonics { degree: 4 },
+                DirectionKind::Frequency => DirectionEncoding::Frequency {
+                    frequencies: e.direction_frequencies,
+                    include_input: e.include_input,
+                },
             },
+            density: c.network.density,
+            near: near as f32,
+            far: far as f32,
+            coarse_samples: s.coarse_samples,
+            fine_samples: if o.enabled { 0 } else { s.fine_samples },
+            background: data.background,
+            pixel_offset: nerf_render::PIXEL_CENTRE,
+            march,
+            scene_scale: scale,
+            scene: detection.kind,
+            // Codes where photos differ: objects (rendered, one exposure) and forward-facing
+            // captures (one short sweep under one light; fern at 3,626 steps: 25.17 dB without,
+            // 24.95 and 24.93 with, over two seeds, and 3-4% faster per step) train without them.
+            appearance: (c.network.appearance > 0
+                && matches!(detection.kind, SceneKind::Unbounded | SceneKind::Walk))
+            .then_some(nerf_model::AppearanceConfig {
+                dim: c.network.appearance,
+                images: train_views.len(),
+            }),
+            pose_refinement: (c.optimizer.pose_learning_rate > 0.0).then_some(
+                PoseRefinementConfig {
+                    images: train_views.len(),
+                },
+            ),
         },
-        density: c.network.density,
-        near: near as f32,
-        far: far as f32,
-        coarse_samples: s.coarse_samples,
-        fine_samples: if o.enabled { 0 } else { s.fine_samples },
-        background: data.background,
-        pixel_offset: nerf_render::PIXEL_CENTRE,
-        march,
-        scene_scale: scale,
-        scene: detection.kind,
-        // Codes where photos differ: objects (rendered, one exposure) and forward-facing
-        // captures (one short sweep under one light; fern at 3,626 steps: 25.17 dB without,
-        // 24.95 and 24.93 with, over two seeds, and 3-4% faster per step) train without them.
-        appearance: (c.network.appearance > 0
-            && matches!(detection.kind, SceneKind::Unbounded | SceneKind::Walk))
-        .then_some(nerf_model::AppearanceConfig {
-            dim: c.network.appearance,
-            images: train_views.len(),
-        }),
-        pose_refinement: (c.optimizer.pose_learning_rate > 0.0).then_some(PoseRefinementConfig {
-            images: train_views.len(),
-        }),
-    })
+        notes,
+    ))
 }
 
 /// The reference camera of LLFF's normalised device coordinates (model units): the average
@@ -377,6 +443,18 @@ mod tests {
 
     /// `fast`'s colour branch follows the scene (two layers for an object, one for photos);
     /// a depth that is set is kept whatever the scene.
+    #[test]
+    fn the_hash_grid_follows_the_pixels_across_the_scene() {
+        // Two cells per pixel, to a power of two, 512 to 4096; the table doubles with it.
+        assert_eq!(grid_from_cameras(0.0), (512, 17));
+        assert_eq!(grid_from_cameras(122.0), (512, 17));
+        assert_eq!(grid_from_cameras(256.0), (512, 17));
+        assert_eq!(grid_from_cameras(257.0), (1024, 18));
+        assert_eq!(grid_from_cameras(978.0), (2048, 19));
+        assert_eq!(grid_from_cameras(1e9), (4096, 20));
+        assert_eq!(grid_from_cameras(f64::NAN).0, 512);
+    }
+
     #[test]
     fn the_colour_layers_follow_the_scene_unless_set() {
         let fast = TrainConfig::fast();
