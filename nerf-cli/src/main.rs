@@ -22,7 +22,7 @@ use clap::{Parser, Subcommand};
 
 /// Neural Radiance Fields on a plain CPU: import camera poses, train, evaluate, render.
 #[derive(Debug, Parser)]
-#[command(name = "nerf", version, about, long_about = None)]
+#[command(name = "nerf", version = env!("NERF_VERSION"), about, long_about = None)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

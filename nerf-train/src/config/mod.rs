@@ -148,8 +148,9 @@ settings! {
         hash_log2_table_size: u32 = "hash_log2_table_size",
         /// Coarsest hash grid resolution.
         hash_base_resolution: u32 = "hash_base_resolution",
-        /// Finest hash grid resolution; 0: from the cameras (two cells per training pixel
-        /// across the scene, a power of two from 512 to 4096). In NDC at least twice the
+        /// Finest hash grid resolution; 0: from the cameras for an object (two cells per
+        /// training pixel across the scene box, a power of two from 512 to 4096; 512 for
+        /// contracted scenes). In NDC at least twice the
         /// images' larger side.
         hash_finest_resolution: u32 = "hash_finest_resolution",
     }

@@ -103,8 +103,9 @@ impl TrainConfig {
     }
 
     /// What the scene requires, on a CPU: instant-ngp's hash grid (16 levels x 2 features,
-    /// from resolution 16 to one sized by the cameras: two cells per training pixel across
-    /// the scene, 512 to 4096, with 2^17 to 2^20 entries per level) over a box from the cameras, a one-layer 64-wide
+    /// from resolution 16 to one sized by the cameras for an object: two cells per training
+    /// pixel across the box, 512 to 4096, with 2^17 to 2^20 entries per level; 512 and 2^17
+    /// for contracted scenes) over a box from the cameras, a one-layer 64-wide
     /// density network and a colour branch of 64-wide layers (two for an object, one for
     /// photos) on degree-4 spherical harmonics, rays marched through a 64^3 occupancy grid at
     /// a step of one pixel's footprint, no fine network, 2048 rays per step at a learning

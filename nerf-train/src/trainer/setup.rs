@@ -49,10 +49,9 @@ pub const AUTO_FINEST_MAX: u32 = 4096;
 /// doubling of the finest resolution.
 pub const AUTO_LOG2_TABLE_MIN: u32 = 17;
 
-/// The hash grid a scene requires, where the configuration leaves it to the cameras (0):
-/// two cells of the finest level per training pixel's footprint across the grid
-/// (`pixels_across`: the grid's side over the footprint; a contracted grid spans twice its
-/// foreground), to a power of two in [[`AUTO_FINEST_MIN`], [`AUTO_FINEST_MAX`]], and a table
+/// The hash grid an object requires, where the configuration leaves it to the cameras (0):
+/// two cells of the finest level per training pixel's footprint across the scene box
+/// (`pixels_across`: the box's longest side over the footprint), to a power of two in [[`AUTO_FINEST_MIN`], [`AUTO_FINEST_MAX`]], and a table
 /// that doubles with each doubling of it, from 2^[`AUTO_LOG2_TABLE_MIN`] (so that the finer
 /// levels keep about as many entries per cell as at 512). The finest resolution and the log2
 /// table size.
@@ -135,20 +134,29 @@ pub fn sized_model_config(
     let e = &c.encoding;
     let grid_box = |b: &Aabb| if contracted { CONTRACTED_CUBE } else { *b };
     let (mut finest, mut log2_table) = (e.hash_finest_resolution, e.hash_log2_table_size);
-    if let (Some(b), true) = (&aabb, hash)
+    if let (Some(_), true, true) = (&aabb, hash, contracted)
+        && (finest == 0 || log2_table == 0)
+    {
+        // Contracted scenes keep the grid they were measured with until their sizing by
+        // the cameras is.
+        if finest == 0 {
+            finest = AUTO_FINEST_MIN;
+        }
+        if log2_table == 0 {
+            log2_table = AUTO_LOG2_TABLE_MIN;
+        }
+        notes.push(format!(
+            "hash grid: finest resolution {finest}, 2^{log2_table} entries per level (contracted scenes keep the preset's grid; --set hash_finest_resolution=... or hash_log2_table_size=... to choose)"
+        ));
+    } else if let (Some(b), true) = (&aabb, hash)
         && (finest == 0 || log2_table == 0)
     {
         let footprint = f64::from(pixel_footprint(data, train_views, scale, b));
         let side = (0..3)
             .map(|i| f64::from(b.max[i] - b.min[i]))
             .fold(0.0, f64::max);
-        let across = if contracted { 2.0 } else { 1.0 } * side / footprint.max(1e-12);
+        let across = side / footprint.max(1e-12);
         let (f, t) = grid_from_cameras(across);
-        let grid = if contracted {
-            "the contracted grid spans twice the foreground box"
-        } else {
-            "the scene box"
-        };
         if finest == 0 {
             finest = f;
         }
@@ -156,7 +164,7 @@ pub fn sized_model_config(
             log2_table = t;
         }
         notes.push(format!(
-            "hash grid: finest resolution {finest}, 2^{log2_table} entries per level, chosen from the cameras: a training pixel covers {footprint:.4} model units at the scene, so {grid} is {across:.0} pixels across and gets two cells per pixel, to a power of two in [{AUTO_FINEST_MIN}, {AUTO_FINEST_MAX}] (--set hash_finest_resolution=... or hash_log2_table_size=... to choose)"
+            "hash grid: finest resolution {finest}, 2^{log2_table} entries per level, chosen from the cameras: a training pixel covers {footprint:.4} model units at the scene, so the scene box is {across:.0} pixels across and gets two cells per pixel, to a power of two in [{AUTO_FINEST_MIN}, {AUTO_FINEST_MAX}] (--set hash_finest_resolution=... or hash_log2_table_size=... to choose)"
         ));
     }
     let position_encoding = match (&aabb, hash) {
