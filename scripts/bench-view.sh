@@ -103,7 +103,7 @@ for part in "${parts[@]}"; do
         trained "$work/clubroom" --data "$data/colmap_clubroom" --minutes 3
         echo "## Frames as a page sees them"
         echo
-        echo "Command: \`scripts/bench-view.sh speed\`. Runs trained for 3 minutes (\`nerf train --data DATA --minutes 3\`, lego with \`--downscale 4\`), served by \`nerf view --run RUN\`; the client (\`cargo run --release -p nerf-view --example view_bench -- URL\`) makes 20 single moves from a camera standing still, then drags for 5 s at 60 moves per second. Previews are a quarter of the frame's size on each side; the still is the full frame, sent when the camera stands still for 120 ms."
+        echo "Command: \`scripts/bench-view.sh speed\`. Runs trained for 3 minutes (\`nerf train --data DATA --minutes 3\`, lego with \`--downscale 4\`), served by \`nerf view --run RUN\`; the client (\`cargo run --release -p nerf-view --example view_bench -- URL\`) makes 20 single moves from a camera standing still, then drags for 5 s at 60 moves per second. Previews are a quarter of the frame's size on each side, or smaller where one would take more than about 80 ms; the still is the full frame, sent when the camera stands still for 120 ms."
         echo
         echo "| run | still (full size) | still render ms, median | preview | preview render ms, median | preview frames/s while dragging | move to its first frame, ms, median |"
         echo "|---|---|---|---|---|---|---|"

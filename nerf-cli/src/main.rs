@@ -64,6 +64,21 @@ enum Command {
     Mesh(export::MeshArgs),
     /// A coloured point cloud (PLY) from the rendered depth of a split's views.
     Points(export::PointsArgs),
+    /// Print the shell completion script for bash, zsh, fish, elvish or PowerShell.
+    Completions {
+        /// The shell.
+        #[arg(value_enum)]
+        shell: clap_complete::Shell,
+    },
+    /// Write the manual pages (nerf.1 and one per command) into a folder.
+    Manpages {
+        /// The folder (made if missing).
+        #[arg(long)]
+        out: std::path::PathBuf,
+    },
+    /// Print this command line reference as Markdown (docs/cli.md).
+    #[command(hide = true)]
+    Reference,
 }
 
 fn main() -> std::process::ExitCode {
@@ -91,6 +106,16 @@ fn main() -> std::process::ExitCode {
         Command::Check(args) => check::run(&args),
         Command::Mesh(args) => export::mesh(&args),
         Command::Points(args) => export::points(&args),
+        Command::Completions { shell } => {
+            let mut cmd = <Cli as clap::CommandFactory>::command();
+            clap_complete::generate(shell, &mut cmd, "nerf", &mut std::io::stdout());
+            Ok(())
+        }
+        Command::Manpages { out } => manpages(&out),
+        Command::Reference => {
+            print!("{}", reference());
+            Ok(())
+        }
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
@@ -115,6 +140,42 @@ fn error_chain(e: &anyhow::Error) -> String {
         }
     }
     out
+}
+
+/// The command line reference in Markdown: every command and option, from clap.
+fn reference() -> String {
+    let options = clap_markdown::MarkdownOptions::new()
+        .title("The nerf command line".into())
+        .show_footer(false)
+        .show_table_of_contents(true);
+    clap_markdown::help_markdown_custom::<Cli>(&options)
+}
+
+/// Writes `nerf.1` and `nerf-COMMAND.1` for every command into `dir`.
+fn manpages(dir: &std::path::Path) -> Result<()> {
+    use anyhow::Context;
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let cmd = <Cli as clap::CommandFactory>::command();
+    let mut pages = vec![("nerf".to_string(), cmd.clone())];
+    for sub in cmd.get_subcommands().filter(|c| !c.is_hide_set()) {
+        let name = format!("nerf-{}", sub.get_name());
+        let page = sub
+            .clone()
+            .display_name(name.clone())
+            .bin_name(format!("nerf {}", sub.get_name()));
+        pages.push((name, page));
+    }
+    for (name, page) in pages {
+        let mut bytes = Vec::new();
+        clap_mangen::Man::new(page)
+            .title(name.to_uppercase())
+            .render(&mut bytes)?;
+        let path = dir.join(format!("{name}.1"));
+        nerf_fs::write_bytes(&path, &bytes)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    println!("wrote the manual pages into {}", dir.display());
+    Ok(())
 }
 
 fn info() -> Result<()> {
@@ -179,4 +240,103 @@ fn scene(args: &SceneArgs) -> Result<()> {
         args.size
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    fn root() -> std::path::PathBuf {
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+    }
+
+    #[test]
+    fn docs_cli_md_is_the_binarys_own_reference() {
+        let path = root().join("docs/cli.md");
+        let file = std::fs::read_to_string(&path).unwrap_or_default();
+        assert!(
+            file == reference(),
+            "{} differs from the command line: regenerate it with `cargo run -p nerf-cli -- reference > docs/cli.md`",
+            path.display()
+        );
+    }
+
+    /// The `nerf ...` command lines in the Markdown text's code blocks.
+    fn commands(text: &str) -> Vec<String> {
+        let (mut out, mut inside, mut pending) = (Vec::new(), false, String::new());
+        for line in text.lines() {
+            if line.trim_start().starts_with("```") {
+                inside = !inside;
+                continue;
+            }
+            if !inside {
+                continue;
+            }
+            let line = line.trim().trim_start_matches("$ ");
+            let line = if pending.is_empty() {
+                line
+            } else {
+                line.trim()
+            };
+            if pending.is_empty() && !line.starts_with("nerf ") {
+                continue;
+            }
+            // A comment after the command ends it.
+            let line = match line.find(" #") {
+                Some(i) => &line[..i],
+                None => line,
+            };
+            match line.strip_suffix('\\') {
+                Some(head) => {
+                    pending.push_str(head);
+                    pending.push(' ');
+                }
+                None => {
+                    pending.push_str(line);
+                    out.push(std::mem::take(&mut pending));
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn every_command_in_the_readme_and_docs_parses() {
+        let mut files = vec![root().join("README.md")];
+        for entry in std::fs::read_dir(root().join("docs")).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "md") && !path.ends_with("cli.md") {
+                files.push(path);
+            }
+        }
+        let mut bad = Vec::new();
+        let mut seen = 0;
+        for file in &files {
+            let text = std::fs::read_to_string(file).unwrap();
+            for command in commands(&text) {
+                seen += 1;
+                // Only what `nerf` reads: up to a pipe, a redirection or the next command.
+                let words: Vec<&str> = command
+                    .split_whitespace()
+                    .take_while(|w| !matches!(*w, "|" | ">" | "2>&1" | "&&" | ";" | "&"))
+                    .map(|w| w.trim_matches(|c| c == '"' || c == '\''))
+                    .collect();
+                if let Err(e) = Cli::try_parse_from(&words) {
+                    use clap::error::ErrorKind::{DisplayHelp, DisplayVersion};
+                    if !matches!(e.kind(), DisplayHelp | DisplayVersion) {
+                        let why = e.to_string().lines().next().unwrap_or("").to_string();
+                        bad.push(format!("{}: {command}\n    {why}", file.display()));
+                    }
+                }
+            }
+        }
+        assert!(seen > 10, "only {seen} commands found");
+        assert!(
+            bad.is_empty(),
+            "{} commands do not parse:\n{}",
+            bad.len(),
+            bad.join("\n")
+        );
+    }
 }

@@ -15,8 +15,12 @@ use crate::scene::Scene;
 
 /// How long the camera must stand still before the full-size frame is rendered.
 const SETTLE: Duration = Duration::from_millis(120);
-/// Previews are this many times smaller on each side.
+/// Previews are at least this many times smaller on each side ...
 const PREVIEW_DIVISOR: u32 = 4;
+/// ... and smaller still where the model renders slowly, so that one takes about this long.
+const PREVIEW_SECONDS: f64 = 0.08;
+/// The smallest a preview gets: this many times smaller on each side.
+const MAX_PREVIEW_DIVISOR: u32 = 32;
 /// A page that does not take a frame within this long is dropped.
 const WRITE_TIMEOUT: Duration = Duration::from_secs(5);
 /// How long a read waits for the next message.
@@ -45,6 +49,8 @@ struct View {
     exact: Option<(usize, Intrinsics)>,
     keyframes: Vec<CameraToWorld>,
     playing: Option<Playback>,
+    /// How much smaller previews are, from the rate the last ones rendered at.
+    preview_divisor: u32,
 }
 
 impl View {
@@ -71,6 +77,7 @@ impl View {
             exact: None,
             keyframes: Vec::new(),
             playing: None,
+            preview_divisor: PREVIEW_DIVISOR,
         }
     }
 
@@ -198,6 +205,7 @@ fn apply(scene: &Scene, view: &mut View, request: Request) -> Option<String> {
             let keyframes = std::mem::take(&mut view.keyframes);
             *view = View {
                 keyframes,
+                preview_divisor: view.preview_divisor,
                 width: view.width,
                 height: view.height,
                 mode: view.mode,
@@ -335,11 +343,11 @@ fn save_path(scene: &Scene, view: &View, seconds: f64) -> String {
 fn send_frame(
     ws: &mut WebSocket<TcpStream>,
     scene: &Scene,
-    view: &View,
+    view: &mut View,
     still: bool,
     seq: u64,
 ) -> bool {
-    let divisor = if still { 1 } else { PREVIEW_DIVISOR };
+    let divisor = if still { 1 } else { view.preview_divisor };
     let k = view.intrinsics(divisor);
     let pose = view.pose(scene);
     let start = Instant::now();
@@ -360,6 +368,15 @@ fn send_frame(
         frame::draw_frustums(&mut img, &pose, &k, &scene.cameras, size);
     }
     let render_ms = start.elapsed().as_secs_f64() * 1e3;
+    // The next preview's size, from the rays per second this frame rendered at.
+    let seconds = render_ms / 1e3;
+    if seconds > 0.0 {
+        let full = view.intrinsics(1);
+        let full = f64::from(full.width) * f64::from(full.height);
+        let budget = f64::from(k.width) * f64::from(k.height) / seconds * PREVIEW_SECONDS;
+        view.preview_divisor = ((full / budget.max(1.0)).sqrt().ceil() as u32)
+            .clamp(PREVIEW_DIVISOR, MAX_PREVIEW_DIVISOR);
+    }
     let (bytes, format) = if still {
         (frame::png(&img), "png")
     } else {
@@ -523,7 +540,7 @@ pub(crate) fn run(stream: TcpStream, peer: SocketAddr, scene: &Scene, stop: &Ato
         if dirty {
             last_frame = Instant::now();
             seq += 1;
-            if !send_frame(&mut ws, scene, &view, false, seq) {
+            if !send_frame(&mut ws, scene, &mut view, false, seq) {
                 log::info!("{peer}: gone");
                 return;
             }
@@ -532,7 +549,7 @@ pub(crate) fn run(stream: TcpStream, peer: SocketAddr, scene: &Scene, stop: &Ato
         } else if still_due && !scene.stills() {
             still_due = false;
         } else if still_due && changed.elapsed() >= SETTLE {
-            if !send_frame(&mut ws, scene, &view, true, seq) {
+            if !send_frame(&mut ws, scene, &mut view, true, seq) {
                 log::info!("{peer}: gone");
                 return;
             }
