@@ -9,7 +9,8 @@
 # to its first frame, and preview frames per second during a 60 Hz drag.
 # slowdown: the same lego 100x100 run of 600 steps without --view, with --view and no page,
 # with a page open and idle, and with a page dragging all the time; twice each, interleaved.
-# Writes docs/view-benchmarks.md (with the machine, the commit and the date) and prints it.
+# Writes docs/view-benchmarks/PART.md (each with its command, the machine, the commit and the
+# date) and prints it.
 source "$(dirname "$0")/common.sh"
 ensure_packages "${BUILD_PACKAGES[@]}"
 ensure_rust
@@ -23,8 +24,7 @@ client="$(pwd)/target/release/examples/view_bench"
 work="${BENCH_WORK:-$(mktemp -d)}"
 parts=("$@")
 [ ${#parts[@]} -gt 0 ] || parts=(speed slowdown)
-mkdir -p docs
-out=docs/view-benchmarks.md
+mkdir -p docs/view-benchmarks
 
 machine() {
     echo "Machine: $(lscpu | sed -n 's/^Model name: *//p' | head -1), $(nproc) cores, $(free -g | awk '/^Mem:/ {print $2}') GiB;" \
@@ -91,19 +91,15 @@ slowdown_run() { # slowdown_run NAME ARGS... ; prints "NAME WALL TRAIN_SECONDS"
         "$name" "$t0" "$t1" "$run/train.json"
 }
 
-{
-echo "# nerf view: speed"
-echo
-machine
-echo
 for part in "${parts[@]}"; do
+    {
     case "$part" in
     speed)
         trained "$work/lego200" --data "$data/lego" --downscale 4 --minutes 3
         trained "$work/clubroom" --data "$data/colmap_clubroom" --minutes 3
-        echo "## Frames as a page sees them"
-        echo
-        echo "Command: \`scripts/bench-view.sh speed\`. Runs trained for 3 minutes (\`nerf train --data DATA --minutes 3\`, lego with \`--downscale 4\`), served by \`nerf view --run RUN\`; the client (\`cargo run --release -p nerf-view --example view_bench -- URL\`) makes 20 single moves from a camera standing still, then drags for 5 s at 60 moves per second. Previews are a quarter of the frame's size on each side, or smaller where one would take more than about 80 ms; the still is the full frame, sent when the camera stands still for 120 ms."
+        echo "# nerf view: frames as a page sees them"
+        echo; machine; echo
+        echo "Command: \`scripts/bench-view.sh speed\`. Runs trained for 3 minutes (\`nerf train --data DATA --minutes 3\`, lego with \`--downscale 4\`), served by \`nerf view --run RUN\`; the client (\`cargo run --release -p nerf-view --example view_bench -- URL\`) makes 20 single moves from a camera standing still, then drags for 5 s at 60 moves per second. Previews are a quarter of the frame's size on each side, or smaller where one would take more than about 150 ms; the still is the full frame, sent when the camera stands still for 120 ms."
         echo
         echo "| run | still (full size) | still render ms, median | preview | preview render ms, median | preview frames/s while dragging | move to its first frame, ms, median |"
         echo "|---|---|---|---|---|---|---|"
@@ -112,8 +108,8 @@ for part in "${parts[@]}"; do
         echo
         ;;
     slowdown)
-        echo "## What \`nerf train --view\` costs the trainer"
-        echo
+        echo "# nerf view: what \`nerf train --view\` costs the trainer"
+        echo; machine; echo
         echo "Command: \`scripts/bench-view.sh slowdown\`. \`nerf train --data lego --downscale 8 --steps 600\` (100x100, the fast preset) four ways, twice each, interleaved; wall seconds of the whole command and the trainer's own seconds; the median of the two, and the change against no --view. With a page open the trainer hands it a copy of the model every 3 s; the page renders on one thread of its own, previews only, at most 10 frames per second."
         echo
         rows=$(for round in 1 2; do for v in plain nopage idle drag; do slowdown_run "$v"; done; done)
@@ -136,7 +132,7 @@ PY
         ;;
     *) echo "unknown part $part (speed slowdown)" >&2; exit 2 ;;
     esac
+    } > "$work/$part.md"
+    cp "$work/$part.md" "docs/view-benchmarks/$part.md"
+    cat "docs/view-benchmarks/$part.md"
 done
-} > "$work/view-benchmarks.md"
-cp "$work/view-benchmarks.md" "$out"
-cat "$out"

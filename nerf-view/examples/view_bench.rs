@@ -46,11 +46,12 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-fn orbit(ws: &mut Socket, dx: f64) {
+/// One drag step; `false` once the server has closed the page.
+fn orbit(ws: &mut Socket, dx: f64) -> bool {
     ws.send(Message::text(format!(
         r#"{{"type":"orbit","dx":{dx},"dy":0}}"#
     )))
-    .unwrap();
+    .is_ok()
 }
 
 fn main() {
@@ -86,8 +87,8 @@ fn main() {
         let end = Instant::now() + Duration::from_secs_f64(hold.parse().unwrap());
         let (mut frames, mut steps) = (0u64, std::collections::BTreeSet::new());
         while Instant::now() < end {
-            if drag {
-                orbit(&mut ws, 0.01);
+            if drag && !orbit(&mut ws, 0.01) {
+                break;
             }
             match ws.read() {
                 Ok(m) => {
@@ -120,7 +121,7 @@ fn main() {
     for i in 0..moves {
         // From a camera standing still (its still sent), one move: the time to its preview.
         let t = Instant::now();
-        orbit(&mut ws, if i % 2 == 0 { 0.05 } else { -0.05 });
+        assert!(orbit(&mut ws, if i % 2 == 0 { 0.05 } else { -0.05 }));
         let p = wait_for(&mut ws, "preview", seq);
         latency.push(t.elapsed().as_secs_f64() * 1e3);
         seq = p["seq"].as_u64().unwrap();
@@ -134,7 +135,7 @@ fn main() {
     let (start, mut previews, mut preview_ms, mut size) =
         (Instant::now(), 0u32, Vec::new(), String::new());
     while start.elapsed().as_secs_f64() < drag {
-        orbit(&mut ws, 0.01);
+        assert!(orbit(&mut ws, 0.01));
         while let Ok(m) = ws.read() {
             if let Some(h) = header(&m)
                 && h["kind"] == "preview"

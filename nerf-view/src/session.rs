@@ -18,7 +18,7 @@ const SETTLE: Duration = Duration::from_millis(120);
 /// Previews are at least this many times smaller on each side ...
 const PREVIEW_DIVISOR: u32 = 4;
 /// ... and smaller still where the model renders slowly, so that one takes about this long.
-const PREVIEW_SECONDS: f64 = 0.08;
+const PREVIEW_SECONDS: f64 = 0.15;
 /// The smallest a preview gets: this many times smaller on each side.
 const MAX_PREVIEW_DIVISOR: u32 = 32;
 /// A page that does not take a frame within this long is dropped.
@@ -49,8 +49,10 @@ struct View {
     exact: Option<(usize, Intrinsics)>,
     keyframes: Vec<CameraToWorld>,
     playing: Option<Playback>,
-    /// How much smaller previews are, from the rate the last ones rendered at.
+    /// How much smaller previews are, from the rate the last frames rendered at.
     preview_divisor: u32,
+    /// Rays per second of the last full-size frame (the renderer's throughput).
+    rays_per_second: Option<f64>,
 }
 
 impl View {
@@ -78,6 +80,7 @@ impl View {
             keyframes: Vec::new(),
             playing: None,
             preview_divisor: PREVIEW_DIVISOR,
+            rays_per_second: None,
         }
     }
 
@@ -206,6 +209,7 @@ fn apply(scene: &Scene, view: &mut View, request: Request) -> Option<String> {
             *view = View {
                 keyframes,
                 preview_divisor: view.preview_divisor,
+                rays_per_second: view.rays_per_second,
                 width: view.width,
                 height: view.height,
                 mode: view.mode,
@@ -339,6 +343,28 @@ fn save_path(scene: &Scene, view: &View, seconds: f64) -> String {
     }
 }
 
+/// The next preview's size from the frame just rendered (`k`, in `seconds`): a full frame
+/// gives the renderer's throughput, a preview its fixed cost per frame beyond it; previews
+/// get as many rays as fit in [`PREVIEW_SECONDS`] after that cost, a quarter of the full
+/// frame's size at most.
+fn size_previews(view: &mut View, k: &Intrinsics, seconds: f64, still: bool) {
+    let rays = f64::from(k.width) * f64::from(k.height);
+    if seconds <= 0.0 || !seconds.is_finite() {
+        return;
+    }
+    if still {
+        view.rays_per_second = Some(rays / seconds);
+        return;
+    }
+    let rate = view.rays_per_second.unwrap_or(rays / seconds);
+    let overhead = (seconds - rays / rate).max(0.0);
+    let budget = (PREVIEW_SECONDS - overhead).max(0.25 * PREVIEW_SECONDS) * rate;
+    let full = view.intrinsics(1);
+    let full = f64::from(full.width) * f64::from(full.height);
+    view.preview_divisor =
+        ((full / budget.max(1.0)).sqrt().ceil() as u32).clamp(PREVIEW_DIVISOR, MAX_PREVIEW_DIVISOR);
+}
+
 /// Renders and sends one frame; `false` when the page is gone.
 fn send_frame(
     ws: &mut WebSocket<TcpStream>,
@@ -368,15 +394,7 @@ fn send_frame(
         frame::draw_frustums(&mut img, &pose, &k, &scene.cameras, size);
     }
     let render_ms = start.elapsed().as_secs_f64() * 1e3;
-    // The next preview's size, from the rays per second this frame rendered at.
-    let seconds = render_ms / 1e3;
-    if seconds > 0.0 {
-        let full = view.intrinsics(1);
-        let full = f64::from(full.width) * f64::from(full.height);
-        let budget = f64::from(k.width) * f64::from(k.height) / seconds * PREVIEW_SECONDS;
-        view.preview_divisor = ((full / budget.max(1.0)).sqrt().ceil() as u32)
-            .clamp(PREVIEW_DIVISOR, MAX_PREVIEW_DIVISOR);
-    }
+    size_previews(view, &k, render_ms / 1e3, still);
     let (bytes, format) = if still {
         (frame::png(&img), "png")
     } else {
