@@ -4,8 +4,10 @@ camera and the next frame differs, choosing a training camera gives its still fr
 PNG for the caller to compare with `nerf render`), keyframes save a camera_path.json that loads
 back and plays in the page, and a screenshot of the page is written.
 
-Usage: python3 scripts/browser_view.py URL OUT_DIR
+Usage: python3 scripts/browser_view.py URL OUT_DIR [--screenshot]
 Writes OUT_DIR/still_camera0.png, OUT_DIR/page.png and prints one JSON line of what it saw.
+With --screenshot it only waits for the first still frame, orbits a little and writes
+OUT_DIR/page.png at 960x640 (the README's picture: `nerf view --run RUN`, then this).
 """
 import base64, json, os, sys, time
 
@@ -16,12 +18,13 @@ from selenium.webdriver.common.by import By
 from selenium.webdriver.support.ui import Select
 
 url, out = sys.argv[1], sys.argv[2]
+screenshot_only = "--screenshot" in sys.argv[3:]
 os.makedirs(out, exist_ok=True)
 options = webdriver.ChromeOptions()
 options.binary_location = "/usr/bin/chromium"
 for flag in ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
              "--disable-background-networking", "--disable-component-update", "--disable-sync",
-             "--disable-dev-shm-usage", "--window-size=640,480"]:
+             "--disable-dev-shm-usage", "--window-size=" + ("960,640" if screenshot_only else "640,480")]:
     options.add_argument(flag)
 driver = webdriver.Chrome(service=Service("/usr/bin/chromedriver"), options=options)
 seen = {}
@@ -49,6 +52,14 @@ try:
     driver.get(url)
     wait("return window.nerfView && window.nerfView.connected", "the socket")
     wait("return window.nerfView.frames.some(f => f.kind === 'still')", "a still frame")
+    if screenshot_only:
+        stage = driver.find_element(By.ID, "stage")
+        ActionChains(driver).move_to_element(stage).click_and_hold().move_by_offset(60, 10).release().perform()
+        time.sleep(0.5)
+        wait("const l = window.nerfView.frames[window.nerfView.frames.length - 1]; return l.kind === 'still'", "the still after the drag")
+        time.sleep(0.3)
+        driver.save_screenshot(os.path.join(out, "page.png"))
+        raise SystemExit(0)
     before = driver.execute_script("return window.nerfView.last.c2w")
     count = driver.execute_script("return window.nerfView.frames.length")
     stage = driver.find_element(By.ID, "stage")
