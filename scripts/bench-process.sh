@@ -5,6 +5,8 @@
 #
 #   scripts/bench-process.sh [PART...]     (parts: statue lego lab360 phone12mp orbit150 train; default all)
 #
+# TRAIN_STEPS (default 2000) sets the train part's steps, ORBIT_STEPS those of its orbit rows.
+#
 # Writes docs/process-benchmarks/PART.md (each with its commands, the machine, the commit and
 # the date) and prints it. Needs ../shared/data (or NERF_DATA), colmap, ffmpeg, python3.
 source "$(dirname "$0")/common.sh"
@@ -164,8 +166,10 @@ for f in d['frames']:
         frames.append({'file_path': os.path.join(sys.argv[2], name), 'transform_matrix': f['transform_matrix']})
 json.dump({'camera_angle_x': d['camera_angle_x'], 'frames': frames}, open(sys.argv[3], 'w'), indent=1)
 PY
+            # ORBIT_STEPS: fewer steps for these two 480x480 runs (the same for both).
+            steps="${ORBIT_STEPS:-$steps}"
             a=$(train "$work/orbit_rec/transforms.json" "$work/run_orbit" --scene object); b=$(train "$work/orbit_gt/transforms.json" "$work/run_orbit_gt" --scene object)
-            echo "| orbit video (150 rendered frames; reference: the true poses) | $a | $b | $(python3 -c "print(f'{$a-$b:+.2f}')") |"
+            echo "| orbit video (150 rendered frames; reference: the true poses), $steps steps | $a | $b | $(python3 -c "print(f'{$a-$b:+.2f}')") |"
           fi
         } | write_part train "training on processed captures"
         ;;
