@@ -78,3 +78,8 @@ pub use trainer::{
     model_config_for, network_shape,
 };
 pub use video::{Motion, PathRequest, VideoPath, video_path};
+
+/// The examples of `docs/library.md`, compiled and run as doctests.
+#[doc = include_str!("../../docs/library.md")]
+#[cfg(doctest)]
+pub struct LibraryGuide;
