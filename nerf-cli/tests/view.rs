@@ -30,6 +30,30 @@ fn browser_available() -> bool {
     found
 }
 
+/// `nerf ARGS...` started with its output piped: the process, the URL it prints, and the rest
+/// of its standard output.
+fn serving(
+    args: &[&str],
+) -> (
+    std::process::Child,
+    String,
+    std::io::Lines<BufReader<std::process::ChildStdout>>,
+) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_nerf"))
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    let url = lines
+        .by_ref()
+        .map_while(Result::ok)
+        .find_map(|l| l.strip_prefix("nerf view: open ").map(String::from))
+        .expect("nerf prints the page's URL");
+    (child, url, lines)
+}
+
 #[test]
 fn the_page_shows_the_scene_moves_and_saves_a_camera_path() {
     if !browser_available() {
@@ -47,18 +71,7 @@ fn the_page_shows_the_scene_moves_and_saves_a_camera_path() {
         "--steps",
         "40",
     ]));
-    let mut view = Command::new(env!("CARGO_BIN_EXE_nerf"))
-        .args(["view", "--run", &s(&run), "--port", "0"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut lines = BufReader::new(view.stdout.take().unwrap()).lines();
-    let url = lines
-        .by_ref()
-        .map_while(Result::ok)
-        .find_map(|l| l.strip_prefix("nerf view: open ").map(String::from))
-        .expect("nerf view prints its URL");
+    let (mut view, url, _lines) = serving(&["view", "--run", &s(&run), "--port", "0"]);
     let out = tmp.path().join("browser");
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/browser_view.py");
     let browser = Command::new("python3")
@@ -144,19 +157,18 @@ fn training_shows_in_the_page_and_ctrl_c_keeps_the_checkpoint() {
     let tmp = tempfile::tempdir().unwrap();
     let scene = scene_at(&tmp.path().join("scene"), 32, 12, 2, 1.0);
     let run = tmp.path().join("run");
-    let mut train = Command::new(env!("CARGO_BIN_EXE_nerf"))
-        .args(["train", "--data", &scene, "--out", &s(&run)])
-        .args(["--steps", "100000", "--view", "--view-port", "0"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut lines = BufReader::new(train.stdout.take().unwrap()).lines();
-    let url = lines
-        .by_ref()
-        .map_while(Result::ok)
-        .find_map(|l| l.strip_prefix("nerf view: open ").map(String::from))
-        .expect("the URL");
+    let (mut train, url, _lines) = serving(&[
+        "train",
+        "--data",
+        &scene,
+        "--out",
+        &s(&run),
+        "--steps",
+        "100000",
+        "--view",
+        "--view-port",
+        "0",
+    ]);
     // http://127.0.0.1:PORT/ -> ws://127.0.0.1:PORT/ws
     let socket = format!("{}ws", url.replacen("http://", "ws://", 1));
     let (mut ws, _) = tungstenite::connect(&socket).unwrap();

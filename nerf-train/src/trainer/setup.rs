@@ -134,37 +134,37 @@ pub fn sized_model_config(
     let e = &c.encoding;
     let grid_box = |b: &Aabb| if contracted { CONTRACTED_CUBE } else { *b };
     let (mut finest, mut log2_table) = (e.hash_finest_resolution, e.hash_log2_table_size);
-    if let (Some(_), true, true) = (&aabb, hash, contracted)
+    if let (Some(b), true) = (&aabb, hash)
         && (finest == 0 || log2_table == 0)
     {
         // Contracted scenes keep the grid they were measured with until their sizing by
         // the cameras is.
+        let (chosen, why) = if contracted {
+            (
+                (AUTO_FINEST_MIN, AUTO_LOG2_TABLE_MIN),
+                "contracted scenes keep the preset's grid".to_string(),
+            )
+        } else {
+            let footprint = f64::from(pixel_footprint(data, train_views, scale, b));
+            let side = (0..3)
+                .map(|i| f64::from(b.max[i] - b.min[i]))
+                .fold(0.0, f64::max);
+            let across = side / footprint.max(1e-12);
+            (
+                grid_from_cameras(across),
+                format!(
+                    "chosen from the cameras: a training pixel covers {footprint:.4} model units at the scene, so the scene box is {across:.0} pixels across and gets two cells per pixel, to a power of two in [{AUTO_FINEST_MIN}, {AUTO_FINEST_MAX}]"
+                ),
+            )
+        };
         if finest == 0 {
-            finest = AUTO_FINEST_MIN;
+            finest = chosen.0;
         }
         if log2_table == 0 {
-            log2_table = AUTO_LOG2_TABLE_MIN;
+            log2_table = chosen.1;
         }
         notes.push(format!(
-            "hash grid: finest resolution {finest}, 2^{log2_table} entries per level (contracted scenes keep the preset's grid; --set hash_finest_resolution=... or hash_log2_table_size=... to choose)"
-        ));
-    } else if let (Some(b), true) = (&aabb, hash)
-        && (finest == 0 || log2_table == 0)
-    {
-        let footprint = f64::from(pixel_footprint(data, train_views, scale, b));
-        let side = (0..3)
-            .map(|i| f64::from(b.max[i] - b.min[i]))
-            .fold(0.0, f64::max);
-        let across = side / footprint.max(1e-12);
-        let (f, t) = grid_from_cameras(across);
-        if finest == 0 {
-            finest = f;
-        }
-        if log2_table == 0 {
-            log2_table = t;
-        }
-        notes.push(format!(
-            "hash grid: finest resolution {finest}, 2^{log2_table} entries per level, chosen from the cameras: a training pixel covers {footprint:.4} model units at the scene, so the scene box is {across:.0} pixels across and gets two cells per pixel, to a power of two in [{AUTO_FINEST_MIN}, {AUTO_FINEST_MAX}] (--set hash_finest_resolution=... or hash_log2_table_size=... to choose)"
+            "hash grid: finest resolution {finest}, 2^{log2_table} entries per level, {why} (--set hash_finest_resolution=... or hash_log2_table_size=... to choose)"
         ));
     }
     let position_encoding = match (&aabb, hash) {
