@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 #[serde(rename_all = "lowercase")]
 #[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum SceneChoice {
-    /// From the cameras ([`detect_scene`]).
+    /// From the cameras: their directions and whether the images have alpha.
     #[default]
     Auto,
     /// A bounded object.

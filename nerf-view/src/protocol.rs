@@ -112,8 +112,21 @@ pub fn parse(text: &str) -> Result<Request, Refused> {
             text.len()
         )));
     }
-    let r: Request =
+    let value: serde_json::Value =
         serde_json::from_str(text).map_err(|e| Refused(format!("not a message: {e}")))?;
+    let fields = value.as_object().map_or(0, serde_json::Map::len);
+    let r: Request =
+        serde_json::from_value(value).map_err(|e| Refused(format!("not a message: {e}")))?;
+    // serde lets unknown fields through on variants without fields: refuse them here.
+    if matches!(
+        r,
+        Request::Reset | Request::Keyframe | Request::ClearKeyframes | Request::LoadPath
+    ) && fields != 1
+    {
+        return Err(Refused(
+            "not a message: unknown fields beside \"type\"".into(),
+        ));
+    }
     match &r {
         Request::Orbit { dx, dy } | Request::Pan { dx, dy } => {
             finite("dx", *dx, -10.0, 10.0)?;
