@@ -24,7 +24,7 @@ parts=("$@")
 
 machine() {
     echo "Machine: $(lscpu | sed -n 's/^Model name: *//p' | head -1), $(nproc) cores, $(free -g | awk '/^Mem:/ {print $2}') GiB;" \
-        "commit $(git rev-parse --short HEAD)$(git diff --quiet || echo ' (with uncommitted changes)'), $(date -u +%Y-%m-%d)." \
+        "commit $(git rev-parse --short HEAD)$(git diff --quiet -- . ':!docs' || echo ' (with uncommitted changes)'), $(date -u +%Y-%m-%d)." \
         "COLMAP: $(colmap -h 2>/dev/null | head -1 | sed 's/ -- .*//'); $(ffmpeg -version | head -1 | cut -d' ' -f1-3)."
 }
 

@@ -28,7 +28,7 @@ mkdir -p docs/view-benchmarks
 
 machine() {
     echo "Machine: $(lscpu | sed -n 's/^Model name: *//p' | head -1), $(nproc) cores, $(free -g | awk '/^Mem:/ {print $2}') GiB;" \
-        "commit $(git rev-parse --short HEAD)$(git diff --quiet || echo ' (with uncommitted changes)'), $(date -u +%Y-%m-%d); load average before: $(cut -d' ' -f1-3 /proc/loadavg)."
+        "commit $(git rev-parse --short HEAD)$(git diff --quiet -- . ':!docs' || echo ' (with uncommitted changes)'), $(date -u +%Y-%m-%d); load average before: $(cut -d' ' -f1-3 /proc/loadavg)."
 }
 
 trained() { # trained RUN ARGS...: a run, reused with BENCH_REUSE=1
