@@ -220,9 +220,7 @@ fn apply(scene: &Scene, view: &mut View, request: Request) -> Option<String> {
         Request::Jump { camera } => {
             view.playing = None;
             let Some(c) = scene.cameras.get(camera) else {
-                return Some(
-                    json!({"type": "error", "message": format!("no camera {camera}")}).to_string(),
-                );
+                return Some(error(format!("no camera {camera}")));
             };
             view.exact = Some((camera, c.intrinsics));
         }
@@ -248,6 +246,7 @@ fn apply(scene: &Scene, view: &mut View, request: Request) -> Option<String> {
     None
 }
 
+/// The text message that tells the page what went wrong.
 fn error(message: impl std::fmt::Display) -> String {
     json!({"type": "error", "message": message.to_string()}).to_string()
 }
@@ -310,8 +309,7 @@ fn play(view: &mut View, seconds: f64) -> String {
 
 fn save_path(scene: &Scene, view: &View, seconds: f64) -> String {
     if view.keyframes.len() < 2 {
-        return json!({"type": "error", "message": "a camera path needs at least 2 keyframes"})
-            .to_string();
+        return error("a camera path needs at least 2 keyframes");
     }
     let mut recorder = nerf_colmap::FlightRecorder::new(true);
     for pose in &view.keyframes {
@@ -337,9 +335,7 @@ fn save_path(scene: &Scene, view: &View, seconds: f64) -> String {
             })
             .to_string()
         }
-        Err(e) => {
-            json!({"type": "error", "message": format!("{}: {e}", path.display())}).to_string()
-        }
+        Err(e) => error(format!("{}: {e}", path.display())),
     }
 }
 
@@ -381,11 +377,7 @@ fn send_frame(
         Ok(r) => r,
         Err(e) => {
             log::warn!("render: {e}");
-            return ws
-                .send(Message::text(
-                    json!({"type": "error", "message": e}).to_string(),
-                ))
-                .is_ok();
+            return ws.send(Message::text(error(e))).is_ok();
         }
     };
     let mut img = frame::picture(&rendered, view.mode);
