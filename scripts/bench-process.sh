@@ -23,9 +23,8 @@ parts=("$@")
 [ ${#parts[@]} -gt 0 ] || parts=(statue lego lab360 phone12mp orbit150 train)
 
 machine() {
-    echo "Machine: $(lscpu | sed -n 's/^Model name: *//p' | head -1), $(nproc) cores, $(free -g | awk '/^Mem:/ {print $2}') GiB;" \
-        "commit $(git rev-parse --short HEAD)$(git diff --quiet -- . ':!docs' || echo ' (with uncommitted changes)'), $(date -u +%Y-%m-%d)." \
-        "COLMAP: $(colmap -h 2>/dev/null | head -1 | sed 's/ -- .*//'); $(ffmpeg -version | head -1 | cut -d' ' -f1-3)."
+    bench_machine
+    echo "COLMAP: $(colmap -h 2>/dev/null | head -1 | sed 's/ -- .*//'); $(ffmpeg -version | head -1 | cut -d' ' -f1-3)."
 }
 
 # row NAME CAPTURE REFERENCE.json: one table row from process.json and the pose comparison.

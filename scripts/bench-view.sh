@@ -26,11 +26,6 @@ parts=("$@")
 [ ${#parts[@]} -gt 0 ] || parts=(speed slowdown)
 mkdir -p docs/view-benchmarks
 
-machine() {
-    echo "Machine: $(lscpu | sed -n 's/^Model name: *//p' | head -1), $(nproc) cores, $(free -g | awk '/^Mem:/ {print $2}') GiB;" \
-        "commit $(git rev-parse --short HEAD)$(git diff --quiet -- . ':!docs' || echo ' (with uncommitted changes)'), $(date -u +%Y-%m-%d); load average before: $(cut -d' ' -f1-3 /proc/loadavg)."
-}
-
 trained() { # trained RUN ARGS...: a run, reused with BENCH_REUSE=1
     local run="$1"; shift
     if [ -z "${BENCH_REUSE:-}" ] || [ ! -f "$run/checkpoint.npz" ]; then
@@ -98,7 +93,7 @@ for part in "${parts[@]}"; do
         trained "$work/lego200" --data "$data/lego" --downscale 4 --minutes 3
         trained "$work/clubroom" --data "$data/colmap_clubroom" --minutes 3
         echo "# nerf view: frames as a page sees them"
-        echo; machine; echo
+        echo; bench_machine; echo
         echo "Command: \`scripts/bench-view.sh speed\`. Runs trained for 3 minutes (\`nerf train --data DATA --minutes 3\`, lego with \`--downscale 4\`), served by \`nerf view --run RUN\`; the client (\`cargo run --release -p nerf-view --example view_bench -- URL\`) makes 20 single moves from a camera standing still, then drags for 5 s at 60 moves per second. Previews are a quarter of the frame's size on each side, or smaller where one would take more than about 150 ms; the still is the full frame, sent when the camera stands still for 120 ms."
         echo
         echo "| run | still (full size) | still render ms, median | preview | preview render ms, median | preview frames/s while dragging | move to its first frame, ms, median |"
@@ -109,7 +104,7 @@ for part in "${parts[@]}"; do
         ;;
     slowdown)
         echo "# nerf view: what \`nerf train --view\` costs the trainer"
-        echo; machine; echo
+        echo; bench_machine; echo
         echo "Command: \`scripts/bench-view.sh slowdown\`. \`nerf train --data lego --downscale 8 --steps 600\` (100x100, the fast preset) four ways, twice each, interleaved; wall seconds of the whole command and the trainer's own seconds; the median of the two, and the change against no --view. With a page open the trainer hands it a copy of the model every 3 s; the page renders on one thread of its own, previews only, at most 10 frames per second."
         echo
         rows=$(for round in 1 2; do for v in plain nopage idle drag; do slowdown_run "$v"; done; done)

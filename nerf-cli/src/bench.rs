@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 
 use anyhow::{Context, Result};
-use nerf_train::BenchRow;
+use nerf_train::{BenchBudget, BenchRow};
 
 #[derive(Debug, clap::Args)]
 pub struct BenchArgs {
@@ -25,6 +25,10 @@ pub struct BenchArgs {
     /// Training budgets in minutes, comma-separated.
     #[arg(long, default_value = "1,2,5,10", value_delimiter = ',')]
     minutes: Vec<f64>,
+    /// Training budgets in steps instead, comma-separated: what each variant buys at equal
+    /// work (for sweeps); the table's minutes are then the training minutes each run took.
+    #[arg(long, value_delimiter = ',', conflicts_with = "minutes")]
+    steps: Vec<u64>,
     /// Downscale factor.
     #[arg(long, default_value_t = 8)]
     downscale: u32,
@@ -64,29 +68,44 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         return merge(args);
     };
     crate::files::create_dir(&args.out)?;
-    let caption = format!(
+    let mut caption = format!(
         "Held-out PSNR/SSIM on the first {} test views of `{}` at downscale {}, seed {}.",
         args.eval_views,
         data.display(),
         args.downscale,
         args.seed
     );
+    if !args.steps.is_empty() {
+        caption.push_str(" Equal steps: minutes are the training minutes each run took.");
+    }
+    let budgets: Vec<BenchBudget> = if args.steps.is_empty() {
+        args.minutes
+            .iter()
+            .map(|&m| BenchBudget::Minutes(m))
+            .collect()
+    } else {
+        args.steps.iter().map(|&s| BenchBudget::Steps(s)).collect()
+    };
     let mut rows = Vec::new();
     for v in nerf_train::bench_variants(&args.presets, args.sweep.as_deref(), &args.set)? {
-        for &m in &args.minutes {
-            let name = format!("{}_{m}min", v.label.replace([' ', '=', '/'], "_"));
+        for &budget in &budgets {
+            let name = format!(
+                "{}_{}",
+                v.label.replace([' ', '=', '/'], "_"),
+                budget.name()
+            );
             let run = args.out.join(&name);
-            eprintln!("bench: {} for {m} min -> {}", v.label, run.display());
+            eprintln!("bench: {} for {budget} -> {}", v.label, run.display());
             let out = run.display().to_string();
-            let train = v.train_args(data, &run, m, args.downscale, args.seed);
+            let train = v.train_args(data, &run, budget, args.downscale, args.seed);
             let (_, peak_train) = child(&train)?;
             let limit = args.eval_views.to_string();
             let (_, peak_eval) = child(&["eval", "--run", &out, "--limit", &limit])?;
             // The children's structured summaries, not their printed lines.
-            let row = BenchRow::read(&v.label, m, &run, peak_train.max(peak_eval))?;
+            let row = BenchRow::read(&v.label, budget, &run, peak_train.max(peak_eval))?;
             eprintln!(
-                "bench: {} {m} min: {} steps, {:.2} dB, SSIM {:.3}",
-                row.label, row.steps, row.psnr, row.ssim
+                "bench: {} {budget}: {} steps in {} min, {:.2} dB, SSIM {:.3}",
+                row.label, row.steps, row.minutes, row.psnr, row.ssim
             );
             rows.push(row);
             let md = nerf_train::bench_markdown(&caption, &rows);

@@ -1,10 +1,11 @@
-//! `nerf bench --merge`: benches run apart (here, two resolutions) merged into one table and
-//! plot, without training; a malformed entry or table is an error naming it.
+//! `nerf bench`: a sweep at equal steps on a small procedural scene; `--merge`: benches run
+//! apart (here, two resolutions) merged into one table and plot, without training; a
+//! malformed entry or table is an error naming it.
 #![allow(clippy::unwrap_used)]
 
 mod common;
 
-use common::{nerf, ok, s};
+use common::{nerf, ok, s, scene_at};
 use nerf_train::{BenchRow, bench_csv};
 
 fn row(minutes: f64, psnr: f64) -> BenchRow {
@@ -19,6 +20,55 @@ fn row(minutes: f64, psnr: f64) -> BenchRow {
         rays_per_s: 40_000.0,
         render_s: 0.1,
     }
+}
+
+#[test]
+fn a_sweep_at_equal_steps_trains_each_value_for_those_steps() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = scene_at(dir.path(), 16, 6, 1, 1.0);
+    let out = dir.path().join("bench");
+    ok(&nerf(&[
+        "bench",
+        "--data",
+        &data,
+        "--presets",
+        "fast",
+        "--sweep",
+        "width=8,16",
+        "--steps",
+        "3",
+        "--downscale",
+        "1",
+        "--eval-views",
+        "1",
+        "--set",
+        "rays_per_step=64",
+        "--set",
+        "eval_every=0",
+        "--out",
+        &s(&out),
+    ]));
+    let text = std::fs::read_to_string(out.join("bench.csv")).unwrap();
+    let rows = nerf_train::read_bench_csv(&text, "bench.csv", "").unwrap();
+    let labels: Vec<&str> = rows.iter().map(|r| r.label.as_str()).collect();
+    assert_eq!(labels, ["fast width=8", "fast width=16"], "{text}");
+    for (row, folder) in rows
+        .iter()
+        .zip(["fast_width_8_3steps", "fast_width_16_3steps"])
+    {
+        assert_eq!(row.steps, 3, "{text}");
+        let train: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(out.join(folder).join("train.json")).unwrap(),
+        )
+        .unwrap();
+        let minutes = train["seconds"].as_f64().unwrap() / 60.0;
+        assert!(
+            (row.minutes - minutes).abs() <= 0.005 + 1e-9,
+            "{row:?} {train}"
+        );
+    }
+    let md = std::fs::read_to_string(out.join("bench.md")).unwrap();
+    assert!(md.contains("Equal steps"), "{md}");
 }
 
 #[test]

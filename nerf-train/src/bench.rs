@@ -81,7 +81,8 @@ pub struct BenchRow {
 }
 
 impl BenchRow {
-    /// The row of the run folder `run` after `nerf train` and `nerf eval`: steps and the
+    /// The row of the run folder `run` after `nerf train` and `nerf eval` for `budget`
+    /// (with a step budget, its minutes are the training minutes the run took): steps and the
     /// held-out numbers from `eval/metrics.json`, rays per second from `train.json`, samples
     /// per ray averaged over `log.csv`.
     ///
@@ -89,7 +90,7 @@ impl BenchRow {
     /// [`TrainError::Data`] naming a summary that is missing or does not read.
     pub fn read(
         label: &str,
-        minutes: f64,
+        budget: BenchBudget,
         run: &Path,
         peak_rss_mib: f64,
     ) -> Result<Self, TrainError> {
@@ -104,6 +105,11 @@ impl BenchRow {
         let number = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN);
         let log = crate::read_log(&run.join("log.csv"));
         let spr = log.iter().map(|r| r.samples_per_ray).sum::<f64>() / log.len() as f64;
+        let minutes = match budget {
+            BenchBudget::Minutes(m) => m,
+            // Rounded as the table shows it: the training minutes this run took.
+            BenchBudget::Steps(_) => (number(&train["seconds"]) / 60.0 * 100.0).round() / 100.0,
+        };
         Ok(Self {
             label: label.to_owned(),
             minutes,
@@ -243,14 +249,51 @@ fn markdown(caption: &str, rows: &[BenchRow], (p, s, r): (usize, usize, usize)) 
     md
 }
 
+/// How long each run of a bench trains.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum BenchBudget {
+    /// Training minutes (the speed/accuracy trade).
+    Minutes(f64),
+    /// Training steps (what a setting buys at equal work; the table's minutes are then the
+    /// training minutes the run took).
+    Steps(u64),
+}
+
+impl BenchBudget {
+    /// The `nerf train` option and its value.
+    fn train_option(self) -> [String; 2] {
+        match self {
+            Self::Minutes(m) => ["--minutes".into(), m.to_string()],
+            Self::Steps(s) => ["--steps".into(), s.to_string()],
+        }
+    }
+
+    /// A short name for the run folder (`2min`, `1500steps`).
+    pub fn name(self) -> String {
+        match self {
+            Self::Minutes(m) => format!("{m}min"),
+            Self::Steps(s) => format!("{s}steps"),
+        }
+    }
+}
+
+impl std::fmt::Display for BenchBudget {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Minutes(m) => write!(f, "{m} min"),
+            Self::Steps(s) => write!(f, "{s} steps"),
+        }
+    }
+}
+
 impl BenchVariant {
     /// The arguments of `nerf train` for this variant: its preset and settings, trained on
-    /// `data` into `out` for `minutes` at `downscale` from `seed`.
+    /// `data` into `out` for `budget` at `downscale` from `seed`.
     pub fn train_args(
         &self,
         data: &Path,
         out: &Path,
-        minutes: f64,
+        budget: BenchBudget,
         downscale: u32,
         seed: u64,
     ) -> Vec<String> {
@@ -262,8 +305,6 @@ impl BenchVariant {
             &out.display().to_string(),
             "--preset",
             self.preset.name(),
-            "--minutes",
-            &minutes.to_string(),
             "--downscale",
             &downscale.to_string(),
             "--seed",
@@ -271,6 +312,7 @@ impl BenchVariant {
         ]
         .map(String::from)
         .to_vec();
+        args.extend(budget.train_option());
         for s in &self.set {
             args.extend(["--set".to_string(), s.clone()]);
         }
@@ -338,6 +380,22 @@ mod tests {
         );
         assert!(bench_variants(&[Preset::Tiny], Some("width"), &set).is_err());
         assert!(bench_variants(&[], Some("width=1"), &set).is_err());
+    }
+
+    #[test]
+    fn a_budget_is_minutes_or_steps_in_the_train_command_and_the_folder_name() {
+        let v = &bench_variants(&[Preset::Fast], None, &["width=32".into()]).unwrap()[0];
+        let args = |b| v.train_args(Path::new("d"), Path::new("o"), b, 4, 1);
+        let minutes = args(BenchBudget::Minutes(2.5));
+        let steps = args(BenchBudget::Steps(1500));
+        let after = |a: &[String], k: &str| a.iter().position(|x| x == k).map(|i| a[i + 1].clone());
+        assert_eq!(after(&minutes, "--minutes").as_deref(), Some("2.5"));
+        assert_eq!(after(&minutes, "--steps"), None);
+        assert_eq!(after(&steps, "--steps").as_deref(), Some("1500"));
+        assert_eq!(after(&steps, "--minutes"), None);
+        assert_eq!(after(&steps, "--set").as_deref(), Some("width=32"));
+        assert_eq!(BenchBudget::Steps(1500).name(), "1500steps");
+        assert_eq!(BenchBudget::Minutes(2.5).name(), "2.5min");
     }
 
     #[test]

@@ -49,8 +49,8 @@ mod trainer;
 mod video;
 
 pub use bench::{
-    BenchRow, BenchVariant, bench_csv, bench_markdown, bench_markdown_as_read, bench_variants,
-    read_bench_csv, run_measuring_memory,
+    BenchBudget, BenchRow, BenchVariant, bench_csv, bench_markdown, bench_markdown_as_read,
+    bench_variants, read_bench_csv, run_measuring_memory,
 };
 pub use capture::{check_capture, view_names};
 pub use config::{

@@ -1,0 +1,83 @@
+#!/usr/bin/env bash
+# What each setting of the fast preset buys and costs: one setting changed at a time, every
+# run trained for the same number of steps.
+#
+#   scripts/bench-capacity.sh [PART...]     (parts: lego200; default all)
+#
+# lego200: lego at 200x200 (`--downscale 4`), CAPACITY_STEPS steps per run (default 2000),
+# held-out PSNR on the first 10 test views. The preset as it is runs twice (seeds 0 and 1:
+# how much two seeds differ), then each swept value once with seed 0 (`nerf bench --steps
+# ... --sweep FIELD=VALUES`). Writes docs/capacity-benchmarks/PART.md (with its command, the
+# machine, the commit and the date) and prints it. BENCH_WORK keeps the runs in a folder.
+source "$(dirname "$0")/common.sh"
+ensure_packages "${BUILD_PACKAGES[@]}"
+ensure_rust
+cd "$(dirname "$0")/.."
+data="${NERF_DATA:-$(pwd)/../shared/data}"
+[ -d "$data/lego" ] || { echo "error: the data folder $data is missing (set NERF_DATA)" >&2; exit 1; }
+cargo build --release -q -p nerf-cli
+nerf="$(pwd)/target/release/nerf"
+work="${BENCH_WORK:-$(mktemp -d)}"
+steps="${CAPACITY_STEPS:-2000}"
+parts=("$@")
+[ ${#parts[@]} -gt 0 ] || parts=(lego200)
+mkdir -p docs/capacity-benchmarks
+
+# The swept settings and their values (the preset's own value is the baseline row).
+sweeps=(
+    hash_log2_table_size=15,19
+    hash_levels=8
+    hash_finest_resolution=1024
+    hash_features=4
+    width=128
+    depth=2
+    colour_depth=1
+    cone=0.0078125
+    rays_per_step=4096
+)
+
+# bench NAME ARGS...: one `nerf bench` at equal steps into $work/NAME.
+bench() {
+    local name="$1"; shift
+    "$nerf" bench --data "$data/lego" --downscale 4 --eval-views 10 --presets fast \
+        --steps "$steps" --out "$work/$name" "$@" > "$work/$name.log" 2>&1 \
+        || { tail "$work/$name.log" >&2; exit 1; }
+}
+
+for part in "${parts[@]}"; do
+    case "$part" in
+    lego200)
+        header="$(bench_machine)"
+        bench seed0 --seed 0
+        bench seed1 --seed 1
+        tables=("$work/seed0/bench.csv" "$work/seed1/bench.csv")
+        for sweep in "${sweeps[@]}"; do
+            bench "${sweep%%=*}" --sweep "$sweep"
+            tables+=("$work/${sweep%%=*}/bench.csv")
+        done
+        {
+            echo "# What each setting of \`fast\` buys: lego 200x200, equal steps"
+            echo
+            echo "$header"
+            echo
+            echo "Command: \`scripts/bench-capacity.sh lego200\`. Each row is \`nerf bench --data lego --downscale 4 --presets fast --steps $steps --eval-views 10 --sweep FIELD=VALUE\` (the preset with one setting changed, seed 0), scored on the first 10 test views; the first two rows are the preset as it is with seeds 0 and 1. Seconds per step are the training seconds over the steps (evaluations, checkpoints and plots not counted); the cost is against the seed-0 row. The two seeds' difference is the noise: a change smaller than it buys nothing measurable."
+            echo
+            python3 - "$steps" "${tables[@]}" <<'PY'
+import csv, sys
+steps, paths = int(sys.argv[1]), sys.argv[2:]
+rows = [r for p in paths for r in csv.DictReader(open(p))]
+base = rows[0]
+def sps(r): return float(r["minutes"]) * 60 / int(r["steps"])
+print("| setting | PSNR (dB) | change (dB) | s/step | cost | samples/ray | peak RSS (MiB) |")
+print("|---|---:|---:|---:|---:|---:|---:|")
+for i, r in enumerate(rows):
+    label = r["preset"].removeprefix("fast").strip() or "the preset, seed %d" % i
+    d = float(r["heldout_psnr"]) - float(base["heldout_psnr"])
+    print(f"| {label} | {float(r['heldout_psnr']):.2f} | {d:+.2f} | {sps(r):.3f} | {sps(r) / sps(base):.2f}x | {float(r['samples_per_ray']):.1f} | {float(r['peak_rss_mib']):.0f} |")
+PY
+        } > "docs/capacity-benchmarks/$part.md"
+        cat "docs/capacity-benchmarks/$part.md"
+        ;;
+    *) echo "error: unknown part $part (lego200)" >&2; exit 1 ;;
+    esac
+done
