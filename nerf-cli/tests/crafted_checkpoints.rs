@@ -1,6 +1,6 @@
 //! Crafted checkpoints: values that would make rendering loop forever, divide by zero or
 //! allocate without bound get a clear error from `nerf eval` naming the file, quickly, with
-//! no panic (issue 14: march step 0, occupancy resolution 0, a hash table of 2^40 entries).
+//! no panic (march step 0, occupancy resolution 0, a hash table of 2^40 entries).
 #![allow(clippy::unwrap_used)]
 
 use std::path::Path;

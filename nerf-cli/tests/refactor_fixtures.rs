@@ -137,7 +137,7 @@ fn checkpoints_of_the_build_before_the_move_load_and_render_its_numbers() {
         for key in ["steps", "preset", "occupancy_grid"] {
             assert_eq!(got[key], want[key], "{name}: {key}");
         }
-        // The metrics to float rounding: colour only where seen (issue 15) leaves out the
+        // The metrics to float rounding: colour only where seen leaves out the
         // colour of samples that weigh under 1e-4 in their pixel.
         for (key, tolerance) in [("mean_psnr", 1e-3), ("mean_ssim", 1e-5)] {
             let (g, w) = (got[key].as_f64().unwrap(), want[key].as_f64().unwrap());

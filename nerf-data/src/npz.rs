@@ -140,7 +140,7 @@ pub fn load_npz_bytes(
 }
 
 impl Dataset {
-    /// Writes the seed blog's tiny NeRF npz: `images` (`N x H x W x 3` float32), `poses`
+    /// Writes the tiny NeRF npz (the original authors' `tiny_nerf_data.npz` layout): `images` (`N x H x W x 3` float32), `poses`
     /// (`N x 4 x 4` float32 camera-to-world) and `focal` (a float32 scalar), which
     /// `numpy.load` reads as such. Written atomically.
     ///

@@ -9,7 +9,7 @@ use nerf_colmap::ColmapError;
 use crate::images::{downscale_alpha, downscale_image};
 use crate::{Dataset, View};
 
-/// Every 8th view held out as `test`, the rest `train` (LLFF's and the seed blog's rule).
+/// Every 8th view held out as `test`, the rest `train` (LLFF's rule).
 pub(crate) fn holdout_splits(n: usize) -> BTreeMap<String, Vec<usize>> {
     let split = TrainTestSplit::every_eighth((0..n).collect());
     BTreeMap::from([
@@ -28,8 +28,7 @@ pub struct TrainTestSplit {
 }
 
 impl TrainTestSplit {
-    /// Every 8th of `views` (from the first) held out, the rest kept for training: LLFF's and
-    /// the seed blog's rule.
+    /// Every 8th of `views` (from the first) held out, the rest kept for training: LLFF's rule.
     pub fn every_eighth(views: Vec<usize>) -> Self {
         let (test, train) = views
             .into_iter()

@@ -1,4 +1,4 @@
-//! Two probes of what issue 16's other hash-grid ideas could buy at most, on the `fast`
+//! Two probes of what other hash-grid layouts could buy at most, on the `fast`
 //! grid (16 levels x 2 features, 2^17 entries, resolutions 16 to 512) and samples laid out
 //! as a training chunk sees them (rays through random points of the box, in order along
 //! each), in one run:

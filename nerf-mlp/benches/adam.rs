@@ -1,7 +1,7 @@
 //! The optimizer's pass over a hash grid's table (in parallel chunks of 2^16 entries): 12.2M
 //! parameters (16 levels of up to 2^19 two-feature entries, lego 800x800's grid) with a
-//! gradient shaped as a late 800x800 step's was measured (`nerf train --resume` on session
-//! 19's run): 19% of the entries non-zero, in half of the 16-entry blocks. Three ways in one
+//! gradient shaped as a late 800x800 step's (measured by `nerf train --resume` on a long
+//! 800x800 run): 19% of the entries non-zero, in half of the 16-entry blocks. Three ways in one
 //! run: `Adam::step_sparse` (blocks of 16, no branch per entry), the entry-by-entry lazy loop
 //! it replaced (kept here as the baseline), and the dense `Adam::step`.
 //!

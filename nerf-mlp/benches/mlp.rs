@@ -1,5 +1,5 @@
 //! The network's forward, and forward + backward, on 65,536 samples: the original 8x256
-//! network with view directions and the seed blog's 2x128, in f32 and f64, next to the plain
+//! network with view directions and the "NeRF from Nothing" tutorial's 2x128, in f32 and f64, next to the plain
 //! GEMM of one 256-wide layer on the same run. Throughput is in FLOPs (two per multiply-add of
 //! the dense layers; forward + backward counts three times the forward), so `Gelem/s` reads
 //! as GFLOP/s; samples/s = FLOP/s / (FLOP per sample, printed at start).

@@ -72,7 +72,7 @@ impl MlpConfig {
         }
     }
 
-    /// The seed blog's small network ("NeRF from Nothing" defaults): 2 x 128, no skip, with
+    /// The "NeRF from Nothing" tutorial's small network: 2 x 128, no skip, with
     /// the view-direction branch (64 wide) when `direction_dim > 0`.
     pub fn small(position_dim: usize, direction_dim: usize) -> Self {
         Self {
@@ -84,7 +84,7 @@ impl MlpConfig {
         }
     }
 
-    /// The seed report's tiny NeRF: three dense layers, two hidden of 256 and the output, no
+    /// A tiny NeRF: three dense layers, two hidden of 256 and the output, no
     /// view directions.
     pub fn tiny(position_dim: usize) -> Self {
         Self {

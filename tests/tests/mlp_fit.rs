@@ -1,6 +1,6 @@
 //! The network learns: a small MLP fits a smooth 2-D function, and with positional encoding
-//! it fits a high-frequency image that the unencoded network cannot (the seed report's
-//! encoded-vs-unencoded finding, with a margin).
+//! it fits a high-frequency image that the unencoded network cannot (with a
+//! margin).
 #![allow(clippy::unwrap_used)]
 
 use ndarray::{Array1, Array2};

@@ -189,8 +189,8 @@ impl TrainConfig {
     }
 
     /// Every setting as a Markdown table: its `section.key`, flat key, whether a resumed run
-    /// may change it, its value in each preset and its documentation, the text of
-    /// `docs/settings.md`.
+    /// may change it, its value in each preset and its documentation, the end of
+    /// `docs/presets-and-config.md`.
     pub fn settings_markdown() -> String {
         let tables: Vec<toml::Table> = Preset::ALL
             .iter()
@@ -205,7 +205,7 @@ impl TrainConfig {
         };
         let names: Vec<String> = Preset::ALL.iter().map(|p| format!("`{p}`")).collect();
         let mut out = String::from(
-            "# Training settings\n\nEvery setting of `nerf train` (`--set section.key=value`, or the flat key; \
+            "## Every setting\n\nEvery setting of `nerf train` (`--set section.key=value`, or the flat key; \
              `RUN/config.toml`), generated from the settings' declarations \
              (`TrainConfig::settings_markdown`). A resumed run may change only those marked \
              resumable.\n\n",

@@ -1,4 +1,4 @@
-//! The presets: `tiny` (the seed blog's), `fast` (what a scene requires, on a CPU) and
+//! The presets: `tiny` (the "NeRF from Nothing" tutorial's), `fast` (what a scene requires, on a CPU) and
 //! `paper` (the original NeRF); `nerf bench` measures their trade of speed for accuracy.
 
 use nerf_render::DensityActivation;
@@ -11,7 +11,7 @@ use crate::{
 };
 
 impl TrainConfig {
-    /// The seed blog's defaults ("NeRF from Nothing"): 2 x 128 networks with view
+    /// The "NeRF from Nothing" tutorial's defaults: 2 x 128 networks with view
     /// directions, L = 10 / 4, 64 + 64 samples, centre crop for the first steps and a
     /// restart when held-out PSNR is still below 10 dB after 100 steps; with 1024 rays per
     /// step (more steps per minute on a CPU) and a learning rate of 5e-3 decaying tenfold
