@@ -78,8 +78,8 @@ WINDOW_PACKAGES=(libx11-6 libxcursor1)
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
 # bench_machine: one line naming the machine, the commit (and whether the build has changes
-# beside docs/), the date and the load average, for the pages the benchmark scripts write.
+# beside docs/ and Markdown files), the date and the load average, for the pages the benchmark scripts write.
 bench_machine() {
     echo "Machine: $(lscpu | sed -n 's/^Model name: *//p' | head -1), $(nproc) cores, $(free -g | awk '/^Mem:/ {print $2}') GiB;" \
-        "commit $(git rev-parse --short HEAD)$(git diff --quiet -- . ':!docs' || echo ' (with uncommitted changes)'), $(date -u +%Y-%m-%d); load average before: $(cut -d' ' -f1-3 /proc/loadavg)."
+        "commit $(git rev-parse --short HEAD)$(git diff --quiet -- . ':!docs' ':!*.md' || echo ' (with uncommitted changes)'), $(date -u +%Y-%m-%d); load average before: $(cut -d' ' -f1-3 /proc/loadavg)."
 }
