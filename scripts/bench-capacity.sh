@@ -2,13 +2,17 @@
 # What each setting of the fast preset buys and costs: one setting changed at a time, every
 # run trained for the same number of steps.
 #
-#   scripts/bench-capacity.sh [PART...]     (parts: lego200; default all)
+#   scripts/bench-capacity.sh [PART...]     (parts: lego200 lego200-10min; default lego200)
 #
 # lego200: lego at 200x200 (`--downscale 4`), CAPACITY_STEPS steps per run (default 2000),
 # held-out PSNR on the first 10 test views. The preset as it is runs twice (seeds 0 and 1:
 # how much two seeds differ), then each swept value once with seed 0 (`nerf bench --steps
 # ... --sweep FIELD=VALUES`). Writes docs/capacity-benchmarks/PART.md (with its command, the
 # machine, the commit and the date) and prints it. BENCH_WORK keeps the runs in a folder.
+# lego200-10min: what looked promising, confirmed at the full budget: the preset's 10-minute
+# run at 200x200 with each value of CAPACITY_CONFIRM (setting=values, the preset's first;
+# default lr_decay_steps=10000,0: the learning rate's tenfold decay every 10,000 steps, or
+# spread over the budget), scored on 25 views.
 source "$(dirname "$0")/common.sh"
 ensure_packages "${BUILD_PACKAGES[@]}"
 ensure_rust
@@ -78,6 +82,23 @@ PY
         } > "docs/capacity-benchmarks/$part.md"
         cat "docs/capacity-benchmarks/$part.md"
         ;;
-    *) echo "error: unknown part $part (lego200)" >&2; exit 1 ;;
+    lego200-10min)
+        header="$(bench_machine)"
+        confirm="${CAPACITY_CONFIRM:-lr_decay_steps=10000,0}"
+        "$nerf" bench --data "$data/lego" --downscale 4 --eval-views 25 --presets fast \
+            --minutes 10 --sweep "$confirm" --out "$work/confirm" > "$work/confirm.log" 2>&1 \
+            || { tail "$work/confirm.log" >&2; exit 1; }
+        {
+            echo "# A setting confirmed at the full budget: lego 200x200, 10 minutes"
+            echo
+            echo "$header"
+            echo
+            echo "Command: \`scripts/bench-capacity.sh lego200-10min\` (CAPACITY_CONFIRM=$confirm): \`nerf bench --data lego --downscale 4 --presets fast --minutes 10 --eval-views 25 --sweep $confirm\`, the preset's value first; seed 0, the first 25 test views."
+            echo
+            sed -n '/^| preset/,$p' "$work/confirm/bench.md"
+        } > "docs/capacity-benchmarks/$part.md"
+        cat "docs/capacity-benchmarks/$part.md"
+        ;;
+    *) echo "error: unknown part $part (lego200 lego200-10min)" >&2; exit 1 ;;
     esac
 done
