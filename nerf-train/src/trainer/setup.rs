@@ -131,6 +131,10 @@ pub fn sized_model_config(
         } else {
             None
         };
+    // NDC's grid is at least twice as fine as the images' larger side, whatever is chosen.
+    let ndc_finest = perspective
+        .as_ref()
+        .map(|_| ndc_finest_resolution(&cameras));
     let e = &c.encoding;
     let grid_box = |b: &Aabb| if contracted { CONTRACTED_CUBE } else { *b };
     let (mut finest, mut log2_table) = (e.hash_finest_resolution, e.hash_log2_table_size);
@@ -163,8 +167,15 @@ pub fn sized_model_config(
         if log2_table == 0 {
             log2_table = chosen.1;
         }
+        let raised = match ndc_finest {
+            Some(n) if n > finest => {
+                format!(", raised to {n} in NDC (at least twice the images' larger side)")
+            }
+            _ => String::new(),
+        };
         notes.push(format!(
-            "hash grid: finest resolution {finest}, 2^{log2_table} entries per level, {why} (--set hash_finest_resolution=... or hash_log2_table_size=... to choose)"
+            "hash grid: finest resolution {}, 2^{log2_table} entries per level, {why}{raised} (--set hash_finest_resolution=... or hash_log2_table_size=... to choose)",
+            ndc_finest.map_or(finest, |n| finest.max(n))
         ));
     }
     let position_encoding = match (&aabb, hash) {
@@ -173,10 +184,7 @@ pub fn sized_model_config(
             features: e.hash_features,
             log2_table_size: log2_table,
             base_resolution: e.hash_base_resolution,
-            finest_resolution: match &perspective {
-                Some(_) => finest.max(ndc_finest_resolution(&cameras)),
-                None => finest,
-            },
+            finest_resolution: ndc_finest.map_or(finest, |n| finest.max(n)),
             aabb_min: grid_box(b).min.map(f64::from),
             aabb_max: grid_box(b).max.map(f64::from),
         }),
@@ -536,6 +544,25 @@ mod tests {
             transparent: false,
             alphas: Vec::new(),
         }
+    }
+
+    /// A forward scene in NDC: wide images raise the grid's finest level above what a
+    /// contracted scene keeps, and the printed note says the number the model uses and why.
+    #[test]
+    fn the_note_names_ndcs_finest_level_where_it_raises_the_grid() {
+        let mut data = forward_rig();
+        for v in &mut data.views {
+            v.intrinsics = Intrinsics::pinhole(300.0, 300.0, 200.0, 30.0, 400, 60);
+        }
+        let all: Vec<usize> = (0..9).collect();
+        let (c, notes) = sized_model_config(&TrainConfig::fast(), &data, &all).unwrap();
+        assert_eq!(c.scene, SceneKind::Forward);
+        assert_eq!(c.position_encoding.finest_resolution(), Some(1024));
+        let note = notes.iter().find(|n| n.starts_with("hash grid:")).unwrap();
+        assert!(
+            note.contains("finest resolution 1024,") && note.contains("raised to 1024 in NDC"),
+            "{note}"
+        );
     }
 
     /// The presets' `forward_map = "ndc"` gives a forward scene the perspective map of the
