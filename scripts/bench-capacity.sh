@@ -16,12 +16,7 @@
 source "$(dirname "$0")/common.sh"
 ensure_packages "${BUILD_PACKAGES[@]}"
 ensure_rust
-cd "$(dirname "$0")/.."
-data="${NERF_DATA:-$(pwd)/../shared/data}"
-[ -d "$data/lego" ] || { echo "error: the data folder $data is missing (set NERF_DATA)" >&2; exit 1; }
-cargo build --release -q -p nerf-cli
-nerf="$(pwd)/target/release/nerf"
-work="${BENCH_WORK:-$(mktemp -d)}"
+bench_setup "lego"
 steps="${CAPACITY_STEPS:-2000}"
 parts=("$@")
 [ ${#parts[@]} -gt 0 ] || parts=(lego200)

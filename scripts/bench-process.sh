@@ -12,12 +12,7 @@
 source "$(dirname "$0")/common.sh"
 ensure_packages "${BUILD_PACKAGES[@]}" colmap ffmpeg
 ensure_rust
-cd "$(dirname "$0")/.."
-data="${NERF_DATA:-$(pwd)/../shared/data}"
-[ -d "$data" ] || { echo "error: the data folder $data is missing (set NERF_DATA)" >&2; exit 1; }
-cargo build --release -q -p nerf-cli
-nerf="$(pwd)/target/release/nerf"
-work="${BENCH_WORK:-$(mktemp -d)}"
+bench_setup ""
 mkdir -p docs/process-benchmarks
 parts=("$@")
 [ ${#parts[@]} -gt 0 ] || parts=(statue lego lab360 phone12mp orbit150 train)

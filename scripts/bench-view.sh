@@ -14,14 +14,9 @@
 source "$(dirname "$0")/common.sh"
 ensure_packages "${BUILD_PACKAGES[@]}"
 ensure_rust
-cd "$(dirname "$0")/.."
-data="${NERF_DATA:-$(pwd)/../shared/data}"
-[ -d "$data/lego" ] || { echo "error: the data folder $data is missing (set NERF_DATA)" >&2; exit 1; }
-cargo build --release -q -p nerf-cli
+bench_setup lego
 cargo build --release -q -p nerf-view --example view_bench
-nerf="$(pwd)/target/release/nerf"
 client="$(pwd)/target/release/examples/view_bench"
-work="${BENCH_WORK:-$(mktemp -d)}"
 parts=("$@")
 [ ${#parts[@]} -gt 0 ] || parts=(speed slowdown)
 mkdir -p docs/view-benchmarks

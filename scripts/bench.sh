@@ -11,11 +11,7 @@
 source "$(dirname "$0")/common.sh"
 ensure_packages "${BUILD_PACKAGES[@]}" "${PLOT_PACKAGES[@]}" time
 ensure_rust
-cd "$(dirname "$0")/.."
-data="${NERF_DATA:-$(pwd)/../shared/data}"
-cargo build --release -q -p nerf-cli
-nerf="$(pwd)/target/release/nerf"
-work="${BENCH_WORK:-$(mktemp -d)}"
+bench_setup ""
 page=docs/benchmarks.md
 all=(demo lego-100 lego-200 lego-800 fern lab360 clubroom statue)
 parts=("$@")

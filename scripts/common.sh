@@ -83,3 +83,14 @@ bench_machine() {
     echo "Machine: $(lscpu | sed -n 's/^Model name: *//p' | head -1), $(nproc) cores, $(free -g | awk '/^Mem:/ {print $2}') GiB;" \
         "commit $(git rev-parse --short HEAD)$(git diff --quiet -- . ':!docs' ':!*.md' || echo ' (with uncommitted changes)'), $(date -u +%Y-%m-%d); load average before: $(cut -d' ' -f1-3 /proc/loadavg)."
 }
+
+# bench_setup FOLDER: for the benchmark scripts, the data folder ($NERF_DATA, else
+# ../shared/data; it must hold FOLDER), the release `nerf` built, and a folder for the runs
+# (BENCH_WORK, else a new one): sets $data, $nerf and $work.
+bench_setup() {
+    data="${NERF_DATA:-$(pwd)/../shared/data}"
+    [ -d "$data/$1" ] || { echo "error: $data/$1 is missing (set NERF_DATA to the data folder)" >&2; exit 1; }
+    cargo build --release -q -p nerf-cli
+    nerf="$(pwd)/target/release/nerf"
+    work="${BENCH_WORK:-$(mktemp -d)}"
+}
