@@ -4,7 +4,7 @@
 #   scripts/bench.sh [PART...]
 #
 # Parts: demo lego-100 lego-200 lego-800 fern lab360 clubroom statue (default: all, about
-# two hours on 2 cores). Each part trains and evaluates with the release `nerf` binary, then
+# two hours on 2 cores); `page` only rewrites the page's head. Each part trains and evaluates with the release `nerf` binary, then
 # replaces its own section of docs/benchmarks.md (marked <!-- part: NAME -->) with its table,
 # the exact command, the machine, the commit and the date; the other sections are kept, so
 # a long sitting can be split into parts. BENCH_WORK keeps the runs in a folder.
@@ -27,7 +27,8 @@ What nerf-rs reaches on a plain CPU, and how fast. Every table below was written
 steps only (\`--minutes\`); loading, evaluations and checkpoints come on top. Held-out views are
 the test split for lego and every 8th photo of a capture (the first 6 of them, so 3 for
 fern and the statue). Machines differ and a shared machine's speed varies from hour to
-hour: compare numbers within one table.
+hour: compare numbers within one table. For scale: the original NeRF reports 32.54 dB on lego
+at 800x800 after about a day on a V100 GPU.
 
 Other pages made the same way: [process-benchmarks/](process-benchmarks/) (\`nerf process\`,
 \`scripts/bench-process.sh\`), [view-benchmarks/](view-benchmarks/) (\`nerf view\`,
@@ -102,6 +103,8 @@ for part in "${parts[@]}"; do
     echo "bench: $part" >&2
     case "$part" in
     demo) demo_part ;;
+    page) # the page's head rewritten, every section kept
+        echo > "$work/empty.md"; section page "$work/empty.md" ;;
     lego-100) bench_part lego-100 "lego 100x100, 2 minutes" lego 8 2 25 tiny,fast ;;
     lego-200) bench_part lego-200 "lego 200x200, 10 minutes" lego 4 10 25 fast ;;
     lego-800) bench_part lego-800 "lego 800x800, 30 minutes" lego 1 30 25 fast ;;
