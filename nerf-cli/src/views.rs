@@ -45,11 +45,11 @@ pub struct ViewArgs {
     /// Downscale factor (default: the training one).
     #[arg(long)]
     pub(crate) downscale: Option<u32>,
-    /// Runs with appearance codes: the code each view (or frame) renders with: nearest, a blend of the
-    /// codes of the 3 training cameras nearest the view (in position and direction; no pixel
-    /// of the view is used); mean, the mean of the training images' codes (one look for all);
-    /// auto, between the two as far as the training cameras' own codes are predicted by their
-    /// neighbours' (leave-one-out; the weight is printed).
+    /// Runs with appearance codes: the code each view (or frame) renders with: nearest, a blend of
+    /// the codes of the 3 training cameras nearest the view (in position and direction; no pixel of
+    /// the view is used); mean, the mean of the training images' codes (one look for all); auto,
+    /// between the two as far as the training cameras' own codes are predicted by their neighbours'
+    /// (leave-one-out; the weight is printed).
     #[arg(long, value_enum, default_value_t = AppearanceArg::Auto)]
     pub(crate) appearance: AppearanceArg,
 }

@@ -140,9 +140,9 @@ pub fn load_npz_bytes(
 }
 
 impl Dataset {
-    /// Writes the tiny NeRF npz (the original authors' `tiny_nerf_data.npz` layout): `images` (`N x H x W x 3` float32), `poses`
-    /// (`N x 4 x 4` float32 camera-to-world) and `focal` (a float32 scalar), which
-    /// `numpy.load` reads as such. Written atomically.
+    /// Writes the tiny NeRF npz (the original authors' `tiny_nerf_data.npz` layout): `images`
+    /// (`N x H x W x 3` float32), `poses` (`N x 4 x 4` float32 camera-to-world) and `focal` (a
+    /// float32 scalar), which `numpy.load` reads as such. Written atomically.
     ///
     /// The focal written is the mean of every view's `fx` and `fy`; returned with the largest
     /// relative deviation from it.

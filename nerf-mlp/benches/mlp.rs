@@ -1,8 +1,8 @@
-//! The network's forward, and forward + backward, on 65,536 samples: the original 8x256
-//! network with view directions and the "NeRF from Nothing" tutorial's 2x128, in f32 and f64, next to the plain
-//! GEMM of one 256-wide layer on the same run. Throughput is in FLOPs (two per multiply-add of
-//! the dense layers; forward + backward counts three times the forward), so `Gelem/s` reads
-//! as GFLOP/s; samples/s = FLOP/s / (FLOP per sample, printed at start).
+//! The network's forward, and forward + backward, on 65,536 samples: the original 8x256 network
+//! with view directions and the "NeRF from Nothing" tutorial's 2x128, in f32 and f64, next to the
+//! plain GEMM of one 256-wide layer on the same run. Throughput is in FLOPs (two per multiply-add
+//! of the dense layers; forward + backward counts three times the forward), so `Gelem/s` reads as
+//! GFLOP/s; samples/s = FLOP/s / (FLOP per sample, printed at start).
 //!
 //! Also printed: the peak heap of one 65,536-sample forward + backward of the 8x256 network
 //! (a counting allocator), and a two-thread variant (rayon over four batch chunks, each on a

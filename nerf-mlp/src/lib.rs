@@ -2,8 +2,8 @@
 //! products under them.
 //!
 //! - [`MlpConfig`] describes a network: the original 8x256 model with its skip and view
-//!   direction branch ([`MlpConfig::original`]), the "NeRF from Nothing" tutorial's 2x128 ([`MlpConfig::small`])
-//!   and a tiny one ([`MlpConfig::tiny`]).
+//!   direction branch ([`MlpConfig::original`]), the "NeRF from Nothing" tutorial's 2x128
+//!   ([`MlpConfig::small`]) and a tiny one ([`MlpConfig::tiny`]).
 //! - [`Mlp`] holds the parameters in one flat buffer; [`Mlp::forward_train`] keeps what
 //!   [`Mlp::backward`] needs; the backward pass is written by hand (no autodiff) and gives the
 //!   gradients of every parameter and of the inputs. Generic over `f32` and `f64`.

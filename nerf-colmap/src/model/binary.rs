@@ -246,8 +246,8 @@ pub fn read_points3d_binary(path: &Path) -> Result<BTreeMap<u64, Point3D>, Colma
     parse_points3d_binary(&read_file(path)?, path)
 }
 
-/// Parses the bytes of a `points3D.bin` file with the checks of [`read_points3d_binary`]; `path` only
-/// names the source in errors.
+/// Parses the bytes of a `points3D.bin` file with the checks of [`read_points3d_binary`]; `path`
+/// only names the source in errors.
 ///
 /// # Errors
 /// As [`read_points3d_binary`].

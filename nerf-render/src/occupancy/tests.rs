@@ -417,9 +417,9 @@ fn grid_with(lo: f32, hi: f32, r: usize, occupied: impl Fn(usize) -> bool) -> Oc
 proptest::proptest! {
     #![proptest_config(proptest::prelude::ProptestConfig::with_cases(200))]
 
-    /// Skipping empty cells and blocks gives exactly the samples of testing every
-    /// step, for grids of random occupancy in a random part, cameras near and far, axis-aligned rays included,
-    /// in rounds or at once.
+    /// Skipping empty cells and blocks gives exactly the samples of testing every step, for grids
+    /// of random occupancy in a random part, cameras near and far, axis-aligned rays included, in
+    /// rounds or at once.
     #[test]
     fn skipping_empty_cells_changes_no_sample(
         seed in 0u64..1_000_000,

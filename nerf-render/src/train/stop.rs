@@ -22,12 +22,12 @@ impl StopBuffers {
     /// every sample (no colour, no gradient). Returns the kept depths and steps of each ray,
     /// with `samples` holding their rows, encoded (the training pass encodes nothing again).
     ///
-    /// The rays are marched in rounds ([`MARCH_ROUND`] samples, then as many again, then
-    /// twice the last, up to 32 times), and a ray that has turned opaque is not marched on,
-    /// so the samples behind a surface are neither marched nor encoded. The samples and their densities are those of marching every ray to its end,
-    /// so the samples kept are the same too (except that a NaN density behind the point where
-    /// a ray turned opaque is not looked at; one before it keeps the whole ray, for the
-    /// training pass to report).
+    /// The rays are marched in rounds ([`MARCH_ROUND`] samples, then as many again, then twice the
+    /// last, up to 32 times), and a ray that has turned opaque is not marched on, so the samples
+    /// behind a surface are neither marched nor encoded. The samples and their densities are those
+    /// of marching every ray to its end, so the samples kept are the same too (except that a NaN
+    /// density behind the point where a ray turned opaque is not looked at; one before it keeps the
+    /// whole ray, for the training pass to report).
     pub(super) fn march_and_cut(
         &mut self,
         field: &Field<'_>,

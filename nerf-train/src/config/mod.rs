@@ -30,7 +30,8 @@ pub enum Preset {
     /// PSNR at every measured budget on a CPU.
     #[default]
     Fast,
-    /// The "NeRF from Nothing" tutorial's 2x128 networks with positional encoding, 64 + 64 samples per ray.
+    /// The "NeRF from Nothing" tutorial's 2x128 networks with positional encoding, 64 + 64 samples
+    /// per ray.
     Tiny,
     /// The original NeRF: two 8x256 networks with a skip, 64 + 128 samples (slow on a CPU).
     Paper,

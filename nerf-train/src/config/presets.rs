@@ -1,5 +1,5 @@
-//! The presets: `tiny` (the "NeRF from Nothing" tutorial's), `fast` (what a scene requires, on a CPU) and
-//! `paper` (the original NeRF); `nerf bench` measures their trade of speed for accuracy.
+//! The presets: `tiny` (the "NeRF from Nothing" tutorial's), `fast` (what a scene requires, on a
+//! CPU) and `paper` (the original NeRF); `nerf bench` measures their trade of speed for accuracy.
 
 use nerf_render::DensityActivation;
 

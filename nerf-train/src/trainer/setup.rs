@@ -49,12 +49,12 @@ pub const AUTO_FINEST_MAX: u32 = 4096;
 /// doubling of the finest resolution.
 pub const AUTO_LOG2_TABLE_MIN: u32 = 17;
 
-/// The hash grid an object requires, where the configuration leaves it to the cameras (0):
-/// two cells of the finest level per training pixel's footprint across the scene box
-/// (`pixels_across`: the box's longest side over the footprint), to a power of two in [[`AUTO_FINEST_MIN`], [`AUTO_FINEST_MAX`]], and a table
-/// that doubles with each doubling of it, from 2^[`AUTO_LOG2_TABLE_MIN`] (so that the finer
-/// levels keep about as many entries per cell as at 512). The finest resolution and the log2
-/// table size.
+/// The hash grid an object requires, where the configuration leaves it to the cameras (0): two
+/// cells of the finest level per training pixel's footprint across the scene box (`pixels_across`:
+/// the box's longest side over the footprint), to a power of two in [[`AUTO_FINEST_MIN`],
+/// [`AUTO_FINEST_MAX`]], and a table that doubles with each doubling of it, from
+/// 2^[`AUTO_LOG2_TABLE_MIN`] (so that the finer levels keep about as many entries per cell as at
+/// 512). The finest resolution and the log2 table size.
 pub fn grid_from_cameras(pixels_across: f64) -> (u32, u32) {
     let wanted = (2.0 * pixels_across).clamp(1.0, f64::from(AUTO_FINEST_MAX));
     let finest = (wanted.ceil() as u32)
@@ -135,6 +135,7 @@ pub fn sized_model_config(
     let ndc_finest = perspective
         .as_ref()
         .map(|_| ndc_finest_resolution(&cameras));
+    let model_finest = |f: u32| ndc_finest.map_or(f, |n| f.max(n));
     let e = &c.encoding;
     let grid_box = |b: &Aabb| if contracted { CONTRACTED_CUBE } else { *b };
     let (mut finest, mut log2_table) = (e.hash_finest_resolution, e.hash_log2_table_size);
@@ -175,7 +176,7 @@ pub fn sized_model_config(
         };
         notes.push(format!(
             "hash grid: finest resolution {}, 2^{log2_table} entries per level, {why}{raised} (--set hash_finest_resolution=... or hash_log2_table_size=... to choose)",
-            ndc_finest.map_or(finest, |n| finest.max(n))
+            model_finest(finest)
         ));
     }
     let position_encoding = match (&aabb, hash) {
@@ -184,7 +185,7 @@ pub fn sized_model_config(
             features: e.hash_features,
             log2_table_size: log2_table,
             base_resolution: e.hash_base_resolution,
-            finest_resolution: ndc_finest.map_or(finest, |n| finest.max(n)),
+            finest_resolution: model_finest(finest),
             aabb_min: grid_box(b).min.map(f64::from),
             aabb_max: grid_box(b).max.map(f64::from),
         }),
