@@ -12,7 +12,7 @@
 # lego200-10min: what looked promising, confirmed at the full budget: the preset's 10-minute
 # run at 200x200 with each value of CAPACITY_CONFIRM (setting=values, the preset's first;
 # default lr_decay_steps=10000,0: the learning rate's tenfold decay every 10,000 steps, or
-# spread over the budget), scored on 25 views.
+# spread over the budget), scored on 25 views; written to PART-SETTING.md.
 source "$(dirname "$0")/common.sh"
 ensure_packages "${BUILD_PACKAGES[@]}"
 ensure_rust
@@ -91,8 +91,8 @@ PY
             echo "Command: \`scripts/bench-capacity.sh lego200-10min\` (CAPACITY_CONFIRM=$confirm): \`nerf bench --data lego --downscale 4 --presets fast --minutes 10 --eval-views 25 --sweep $confirm\`, the preset's value first; seed 0, the first 25 test views."
             echo
             sed -n '/^| preset/,$p' "$work/confirm/bench.md"
-        } > "docs/capacity-benchmarks/$part.md"
-        cat "docs/capacity-benchmarks/$part.md"
+        } > "docs/capacity-benchmarks/$part-${confirm%%=*}.md"
+        cat "docs/capacity-benchmarks/$part-${confirm%%=*}.md"
         ;;
     *) echo "error: unknown part $part (lego200 lego200-10min)" >&2; exit 1 ;;
     esac
