@@ -2,7 +2,7 @@
 # What each setting of the fast preset buys and costs: one setting changed at a time, every
 # run trained for the same number of steps.
 #
-#   scripts/bench-capacity.sh [PART...]     (parts: lego200 lego200-10min; default lego200)
+#   scripts/bench-capacity.sh [PART...]  (parts: lego200 lego200-10min lego800-grid; default lego200)
 #
 # lego200: lego at 200x200 (`--downscale 4`), CAPACITY_STEPS steps per run (default 2000),
 # held-out PSNR on the first 10 test views. The preset as it is runs twice (seeds 0 and 1:
@@ -13,6 +13,9 @@
 # run at 200x200 with each value of CAPACITY_CONFIRM (setting=values, the preset's first;
 # default lr_decay_steps=10000,0: the learning rate's tenfold decay every 10,000 steps, or
 # spread over the budget), scored on 25 views; written to PART-SETTING.md.
+# lego800-grid: lego at 800x800 for 30 minutes with the hash grid every scene had before the
+# grid was chosen from the cameras (finest 512, 2^17 entries), scored on 25 views; the grid
+# the cameras choose (2048, 2^19) is the lego-800 part of docs/benchmarks.md (scripts/bench.sh).
 source "$(dirname "$0")/common.sh"
 ensure_packages "${BUILD_PACKAGES[@]}"
 ensure_rust
@@ -94,6 +97,23 @@ PY
         } > "docs/capacity-benchmarks/$part-${confirm%%=*}.md"
         cat "docs/capacity-benchmarks/$part-${confirm%%=*}.md"
         ;;
-    *) echo "error: unknown part $part (lego200 lego200-10min)" >&2; exit 1 ;;
+    lego800-grid)
+        header="$(bench_machine)"
+        "$nerf" bench --data "$data/lego" --downscale 1 --eval-views 25 --presets fast \
+            --minutes 30 --set hash_finest_resolution=512 --set hash_log2_table_size=17 \
+            --out "$work/grid" > "$work/grid.log" 2>&1 || { tail "$work/grid.log" >&2; exit 1; }
+        {
+            echo "# lego 800x800, 30 minutes, with a fixed grid of 512 and 2^17 entries"
+            echo
+            echo "$header"
+            echo
+            echo "Command: \`scripts/bench-capacity.sh lego800-grid\`: \`nerf bench --data lego --downscale 1 --presets fast --minutes 30 --eval-views 25 --set hash_finest_resolution=512 --set hash_log2_table_size=17\`; seed 0, the first 25 test views. The same run with the grid chosen from the cameras (2048, 2^19) is the lego 800x800 section of [../benchmarks.md](../benchmarks.md)."
+            echo
+            sed -n '/^| preset/,$p' "$work/grid/bench.md"
+            curve "$work/grid" 30
+        } > "docs/capacity-benchmarks/$part.md"
+        cat "docs/capacity-benchmarks/$part.md"
+        ;;
+    *) echo "error: unknown part $part (lego200 lego200-10min lego800-grid)" >&2; exit 1 ;;
     esac
 done

@@ -78,31 +78,6 @@ bench_part() {
     section "$name" "$work/$name.md"
 }
 
-# curve OUT MINUTES: for budgets of 10 minutes or more, the held-out PSNR the run's own
-# evaluation during training logged (log.csv) at 1, 2, 5, 10, 20 and 30 minutes of training
-# steps: one run's curve, not separate runs with those budgets (a budget's last steps anneal
-# the learning rate, so a run stopped early scores somewhat less than its curve shows here).
-curve() {
-    [ "$2" -ge 10 ] || return 0
-    python3 - "$1" "$2" <<'PY'
-import csv, glob, sys
-out, minutes = sys.argv[1], int(sys.argv[2])
-for log in sorted(glob.glob(f"{out}/*/log.csv")):
-    rows = [r for r in csv.DictReader(open(log)) if r["heldout_psnr"]]
-    marks = [m for m in (1, 2, 5, 10, 20, 30) if m <= minutes]
-    cells = []
-    for m in marks:
-        before = [r for r in rows if float(r["seconds"]) <= m * 60]
-        cells.append(f"{float(before[-1]['heldout_psnr']):.2f}" if before else "-")
-    run = log.split("/")[-2]
-    print(f"\nHeld-out PSNR (dB) during training ({run}, the training's own evaluation: 2 held-out views"
-          " on a grid of at most 256x256 of their pixels, logged in log.csv), by minutes of training steps:\n")
-    print("| minutes | " + " | ".join(str(m) for m in marks) + " |")
-    print("| ---: | " + " | ".join("---:" for _ in marks) + " |")
-    print("| PSNR | " + " | ".join(cells) + " |")
-PY
-}
-
 demo_part() {
     local machine; machine="$(bench_machine)"
     local out="$work/demo"
