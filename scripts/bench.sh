@@ -4,8 +4,8 @@
 #   scripts/bench.sh [PART...]
 #
 # Parts: demo lego-100 lego-200 lego-800 fern lab360 clubroom statue (default: all, about
-# two hours on 2 cores); `page` only rewrites the page's head. Each part trains and evaluates with the release `nerf` binary, then
-# replaces its own section of docs/benchmarks.md (marked <!-- part: NAME -->) with its table,
+# two hours on 2 cores); `page` only rewrites the page's head. Each part trains and evaluates
+# with the release `nerf` binary, then replaces its own section of docs/benchmarks.md (marked <!-- part: NAME -->) with its table,
 # the exact command, the machine, the commit and the date; the other sections are kept, so
 # a long sitting can be split into parts. BENCH_WORK keeps the runs in a folder.
 source "$(dirname "$0")/common.sh"

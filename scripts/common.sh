@@ -98,11 +98,11 @@ bench_setup() {
 # curve OUT MINUTES: for budgets of 10 minutes or more, the held-out PSNR the run's own
 # evaluation during training logged (log.csv) at 1, 2, 5, 10, 20 and 30 minutes of training
 # steps: one run's curve, not separate runs with those budgets (a budget's last steps anneal
-# the learning rate, so a run stopped early scores somewhat less than its curve shows here).
+# the learning rate, so a run with a shorter budget scores differently at its end).
 curve() {
     [ "$2" -ge 10 ] || return 0
     python3 - "$1" "$2" <<'PY'
-import csv, glob, sys
+import csv, glob, re, sys
 out, minutes = sys.argv[1], int(sys.argv[2])
 for log in sorted(glob.glob(f"{out}/*/log.csv")):
     rows = [r for r in csv.DictReader(open(log)) if r["heldout_psnr"]]
@@ -112,8 +112,11 @@ for log in sorted(glob.glob(f"{out}/*/log.csv")):
         before = [r for r in rows if float(r["seconds"]) <= m * 60]
         cells.append(f"{float(before[-1]['heldout_psnr']):.2f}" if before else "-")
     run = log.split("/")[-2]
-    print(f"\nHeld-out PSNR (dB) during training ({run}, the training's own evaluation: 2 held-out views"
-          " on a grid of at most 256x256 of their pixels, logged in log.csv), by minutes of training steps:\n")
+    config = open(log.replace("log.csv", "config.toml")).read()
+    views = re.search(r"^eval_views *= *(\d+)", config, re.M).group(1)
+    print(f"\nHeld-out PSNR (dB) during training ({run}: the training's own evaluation of {views} held-out"
+          " views on a grid of at most 256x256 of their pixels, logged in log.csv), by minutes of"
+          " training steps; one run's curve, not runs with those budgets:\n")
     print("| minutes | " + " | ".join(str(m) for m in marks) + " |")
     print("| ---: | " + " | ".join("---:" for _ in marks) + " |")
     print("| PSNR | " + " | ".join(cells) + " |")
