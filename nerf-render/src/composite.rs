@@ -17,7 +17,7 @@ use crate::RenderError;
 /// The last sample's interval, as the original ("infinitely" far).
 pub const LAST_DELTA: f64 = 1e10;
 
-/// How raw network density becomes `sigma >= 0`. Written as `"relu"` or `"softplus"`.
+/// How raw network density becomes `sigma >= 0`. Written as `"relu"`, `"softplus"` or `"exp"`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum DensityActivation {
@@ -25,7 +25,15 @@ pub enum DensityActivation {
     Relu,
     /// `ln(1 + e^raw)`, smooth.
     Softplus,
+    /// `e^raw`, instant-ngp's: a density of thousands (an opaque surface in one short step)
+    /// is a raw output near 8, where softplus needs the raw output itself in the thousands.
+    /// Capped at `e^EXP_CAP` (the derivative is zero above), so it never overflows.
+    Exp,
 }
+
+/// The raw density above which [`DensityActivation::Exp`] stays at `e^EXP_CAP` (3.3e6: opaque
+/// within a thousandth of a model unit).
+pub const EXP_CAP: f64 = 15.0;
 
 impl DensityActivation {
     /// `sigma` of one raw density in `f32` (a query of the field, outside compositing).
@@ -33,6 +41,12 @@ impl DensityActivation {
         match self {
             DensityActivation::Relu => raw.max(0.0),
             DensityActivation::Softplus => raw.max(0.0) + (-raw.abs()).exp().ln_1p(),
+            DensityActivation::Exp => (if raw > EXP_CAP as f32 {
+                EXP_CAP as f32
+            } else {
+                raw
+            })
+            .exp(),
         }
     }
 
@@ -40,6 +54,7 @@ impl DensityActivation {
         match self {
             DensityActivation::Relu => raw.max(0.0),
             DensityActivation::Softplus => raw.max(0.0) + (-raw.abs()).exp().ln_1p(),
+            DensityActivation::Exp => (if raw > EXP_CAP { EXP_CAP } else { raw }).exp(),
         }
     }
 
@@ -47,6 +62,8 @@ impl DensityActivation {
         match self {
             DensityActivation::Relu => f64::from(u8::from(raw > 0.0)),
             DensityActivation::Softplus => 1.0 / (1.0 + (-raw).exp()),
+            DensityActivation::Exp if raw < EXP_CAP => raw.exp(),
+            DensityActivation::Exp => 0.0,
         }
     }
 }
@@ -442,7 +459,11 @@ mod tests {
             direction_norm: 1.7,
             steps: Some(&steps),
         };
-        for act in [DensityActivation::Relu, DensityActivation::Softplus] {
+        for act in [
+            DensityActivation::Relu,
+            DensityActivation::Softplus,
+            DensityActivation::Exp,
+        ] {
             let o = optics(&samples, act, 0).unwrap();
             for stop in [0.5_f32, 1e-2, 1e-4, 1e-9] {
                 let expected = o.transmittance[..40]

@@ -67,6 +67,8 @@ fn backward_matches_finite_differences() {
         (3, DensityActivation::Softplus, -1.0, 0.5, false),
         (4, DensityActivation::Softplus, -1.0, 1.0, true),
         (5, DensityActivation::Relu, 0.05, 0.6, true),
+        (6, DensityActivation::Exp, -3.0, 1.0, false),
+        (7, DensityActivation::Exp, -2.0, 0.5, true),
     ] {
         let mut r = random_ray(seed, 9, low, high);
         if marched {
@@ -254,7 +256,7 @@ proptest! {
         t.sort_by(f32::total_cmp);
         let rgb: Vec<[f32; 3]> = (0..raw.len()).map(|_| [rng.random(), rng.random(), rng.random()]).collect();
         let s = RaySamples { t: &t, raw_density: &raw, rgb: &rgb, direction_norm: norm, steps: None };
-        for act in [DensityActivation::Relu, DensityActivation::Softplus] {
+        for act in [DensityActivation::Relu, DensityActivation::Softplus, DensityActivation::Exp] {
             let c = composite(&s, [1.0; 3], act, 0).unwrap();
             prop_assert!(c.weights.iter().all(|&w| w >= 0.0));
             let sum: f32 = c.weights.iter().sum();

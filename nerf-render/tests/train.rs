@@ -90,7 +90,11 @@ fn field<'a>(mlp: &'a Mlp<f32>, s: &'a Setup) -> Field<'a> {
 /// samples depend on the coarse weights, which the original does not differentiate).
 #[test]
 fn gradient_matches_central_differences() {
-    for activation in [DensityActivation::Softplus, DensityActivation::Relu] {
+    for activation in [
+        DensityActivation::Softplus,
+        DensityActivation::Relu,
+        DensityActivation::Exp,
+    ] {
         let mut s = setup();
         let cfg = config(activation);
         let mut ws = TrainWorkspace::new(2);

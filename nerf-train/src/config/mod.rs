@@ -119,7 +119,7 @@ settings! {
         colour_depth: usize = "colour_depth",
         /// Whether colour depends on the view direction.
         view_directions: bool = "view_directions",
-        /// Raw density to sigma.
+        /// Raw density to sigma: "relu", "softplus" or "exp" (capped at e^15).
         density: DensityActivation = "density",
         /// Length of the per-image appearance codes for photos (0: none; objects never).
         [serde(default)]
