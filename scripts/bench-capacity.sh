@@ -2,13 +2,16 @@
 # What each setting of the fast preset buys and costs: one setting changed at a time, every
 # run trained for the same number of steps.
 #
-#   scripts/bench-capacity.sh [PART...]  (parts: lego200 lego200-10min lego800-grid; default lego200)
+#   scripts/bench-capacity.sh [PART...]  (parts: lego200 fern lego200-10min lego800-grid;
+#   default lego200)
 #
 # lego200: lego at 200x200 (`--downscale 4`), CAPACITY_STEPS steps per run (default 2000),
 # held-out PSNR on the first 10 test views. The preset as it is runs twice (seeds 0 and 1:
 # how much two seeds differ), then each swept value once with seed 0 (`nerf bench --steps
 # ... --sweep FIELD=VALUES`). Writes docs/capacity-benchmarks/PART.md (with its command, the
 # machine, the commit and the date) and prints it. BENCH_WORK keeps the runs in a folder.
+# fern: the same sweep on a real capture, fern (forward-facing, full size), scored on its
+# first 6 held-out photos (every 8th: 3), with the density and pixel settings besides.
 # lego200-10min: what looked promising, confirmed at the full budget: the preset's 10-minute
 # run at 200x200 with each value of CAPACITY_CONFIRM (setting=values, the preset's first;
 # default lr_decay_steps=10000,0: the learning rate's tenfold decay every 10,000 steps, or
@@ -38,31 +41,38 @@ sweeps=(
     rays_per_step=4096
 )
 
-# bench NAME ARGS...: one `nerf bench` at equal steps into $work/NAME.
+# bench NAME ARGS...: one `nerf bench` at equal steps of the part's scene into $work/NAME.
 bench() {
     local name="$1"; shift
-    "$nerf" bench --data "$data/lego" --downscale 4 --eval-views 10 --presets fast \
-        --steps "$steps" --out "$work/$name" "$@" > "$work/$name.log" 2>&1 \
-        || { tail "$work/$name.log" >&2; exit 1; }
+    "$nerf" bench --data "$data/$scene" --downscale "$downscale" --eval-views "$views" \
+        --presets fast --steps "$steps" --out "$work/$part-$name" "$@" \
+        > "$work/$part-$name.log" 2>&1 || { tail "$work/$part-$name.log" >&2; exit 1; }
 }
 
 for part in "${parts[@]}"; do
     case "$part" in
-    lego200)
+    lego200|fern)
         header="$(bench_machine)"
+        if [ "$part" = lego200 ]; then
+            scene=lego downscale=4 views=10 title="lego 200x200" what="the first 10 test views"
+        else
+            scene=llff_fern downscale=1 views=6 title="fern (forward-facing)"
+            what="its held-out photos (every 8th: 3)"
+            sweeps+=(density=exp pixel_jitter=true)
+        fi
         bench seed0 --seed 0
         bench seed1 --seed 1
-        tables=("$work/seed0/bench.csv" "$work/seed1/bench.csv")
+        tables=("$work/$part-seed0/bench.csv" "$work/$part-seed1/bench.csv")
         for sweep in "${sweeps[@]}"; do
             bench "${sweep%%=*}" --sweep "$sweep"
-            tables+=("$work/${sweep%%=*}/bench.csv")
+            tables+=("$work/$part-${sweep%%=*}/bench.csv")
         done
         {
-            echo "# What each setting of \`fast\` buys: lego 200x200, equal steps"
+            echo "# What each setting of \`fast\` buys: $title, equal steps"
             echo
             echo "$header"
             echo
-            echo "Command: \`scripts/bench-capacity.sh lego200\`. Each row is \`nerf bench --data lego --downscale 4 --presets fast --steps $steps --eval-views 10 --sweep FIELD=VALUE\` (the preset with one setting changed, seed 0), scored on the first 10 test views; the first two rows are the preset as it is with seeds 0 and 1. Seconds per step are the training seconds over the steps (evaluations, checkpoints and plots not counted); the cost is against the seed-0 row. The two seeds' difference is the noise: a change smaller than it buys nothing measurable."
+            echo "Command: \`scripts/bench-capacity.sh $part\`. Each row is \`nerf bench --data $scene --downscale $downscale --presets fast --steps $steps --eval-views $views --sweep FIELD=VALUE\` (the preset with one setting changed, seed 0), scored on $what; the first two rows are the preset as it is with seeds 0 and 1. Seconds per step are the training seconds over the steps (evaluations, checkpoints and plots not counted); the cost is against the seed-0 row. The two seeds' difference is the noise: a change smaller than it buys nothing measurable. A row whose value is already the preset's trains the preset's run again (the same PSNR): its cost shows how much the machine's speed drifted during the sweep."
             echo
             python3 - "$steps" "${tables[@]}" <<'PY'
 import csv, sys
@@ -114,6 +124,6 @@ PY
         } > "docs/capacity-benchmarks/$part.md"
         cat "docs/capacity-benchmarks/$part.md"
         ;;
-    *) echo "error: unknown part $part (lego200 lego200-10min lego800-grid)" >&2; exit 1 ;;
+    *) echo "error: unknown part $part (lego200 fern lego200-10min lego800-grid)" >&2; exit 1 ;;
     esac
 done

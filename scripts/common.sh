@@ -93,6 +93,7 @@ bench_setup() {
     cargo build --release -q -p nerf-cli
     nerf="$(pwd)/target/release/nerf"
     work="${BENCH_WORK:-$(mktemp -d)}"
+    mkdir -p "$work"
 }
 
 # curve OUT MINUTES: for budgets of 10 minutes or more, the held-out PSNR the run's own

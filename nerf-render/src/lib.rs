@@ -43,7 +43,7 @@ pub use occupancy::{
     Aabb, CONTRACTED_CUBE, Contraction, MAX_MARCH_SAMPLES, MAX_OCCUPANCY_RESOLUTION,
     MAX_STEPS_PER_DIAGONAL, MarchState, Marcher, OccupancyGrid, PERSPECTIVE_MARGIN, scene_bounds,
 };
-pub use rays::{PIXEL_CENTRE, PIXEL_CORNER, Ray, camera_rays, pixel_ray};
+pub use rays::{PIXEL_CENTRE, PIXEL_CORNER, Ray, camera_rays, pixel_ray, pixel_ray_at};
 pub use renderer::{
     Appearance, AppearanceRows, COLOUR_MIN_WEIGHT, EARLY_STOP_TRANSMITTANCE, Field, RenderConfig,
     RenderedRay, render_rays,

@@ -41,7 +41,13 @@ pub const PIXEL_CORNER: f64 = 0.0;
 /// The ray through pixel column `x`, row `y` (plus `offset`), with the camera's distortion
 /// removed (`Intrinsics::pixel_to_normalized`); `None` where the distortion cannot be inverted.
 pub fn pixel_ray(c2w: &CameraToWorld, k: &Intrinsics, x: u32, y: u32, offset: f64) -> Option<Ray> {
-    let (nx, ny) = k.pixel_to_normalized(f64::from(x) + offset, f64::from(y) + offset)?;
+    pixel_ray_at(c2w, k, f64::from(x) + offset, f64::from(y) + offset)
+}
+
+/// The ray through the point (`u`, `v`) of the image in pixels (pixel `x` spans `x..x + 1`),
+/// with the camera's distortion removed; `None` where the distortion cannot be inverted.
+pub fn pixel_ray_at(c2w: &CameraToWorld, k: &Intrinsics, u: f64, v: f64) -> Option<Ray> {
+    let (nx, ny) = k.pixel_to_normalized(u, v)?;
     // Normalised coordinates are OpenCV's (x right, y down, z forward); the camera frame is
     // OpenGL's (y up, -z forward).
     let d = c2w.direction_to_world(&Vector3::new(nx, -ny, -1.0));

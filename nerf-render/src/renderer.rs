@@ -168,8 +168,9 @@ pub struct RenderConfig {
     pub train_stop_transmittance: f32,
     /// Training (marched rays, with `train_stop_transmittance`'s density-only pass) also
     /// leaves out the samples whose opacity `1 - exp(-sigma dt)` is below this: their
-    /// weights are below it, and with a softplus density so is their density gradient
-    /// (`d sigma / d raw = sigmoid(raw)`, about `sigma` where it is small). 0 keeps them.
+    /// weights are below it, and with a softplus or exp density so is their density
+    /// gradient (`d sigma / d raw` is `sigmoid(raw)`, about `sigma` where it is small, or
+    /// `sigma` itself). 0 keeps them.
     pub train_min_alpha: f32,
     /// Training: the weight of sparse depth supervision ([`crate::depth_loss`], a mean over
     /// the step's rays) for rays whose targets carry a depth ([`crate::Targets::depth`]).

@@ -195,6 +195,12 @@ settings! {
         /// settings from before it: the box).
         [serde(default)]
         forward_map: ForwardMap = "forward_map",
+        /// Training rays pass through a uniformly random point of their pixel instead of its
+        /// centre (instant-ngp's): a pixel's colour is the average over its area. Off in every
+        /// preset: it cost lego 1.8 dB at 200x200 in 10 minutes
+        /// (docs/capacity-benchmarks/lego200-10min-pixel_jitter.md).
+        [serde(default)]
+        pixel_jitter: bool = "pixel_jitter",
     }
 }
 

@@ -56,6 +56,7 @@ impl TrainConfig {
                 random_background: RandomBackground::Auto,
                 // NDC suits forward-facing captures better than the box.
                 forward_map: ForwardMap::Ndc,
+                pixel_jitter: false,
             },
             occupancy: OccupancySettings {
                 enabled: false,

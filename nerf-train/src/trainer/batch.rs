@@ -5,7 +5,7 @@ use std::path::Path;
 
 use nerf_data::Dataset;
 use nerf_model::Model;
-use nerf_render::{Ray, pixel_ray, ray_rng};
+use nerf_render::{Ray, pixel_ray, pixel_ray_at, ray_rng};
 use rand::Rng;
 
 use super::Trainer;
@@ -126,7 +126,7 @@ impl Trainer {
                 let image = seeing[rng.random_range(0..seeing.len())];
                 let pixels = &self.depth_pixels[image];
                 let p = pixels[rng.random_range(0..pixels.len())];
-                if self.push_pixel(&mut batch, image, p.x, p.y) {
+                if self.push_pixel(&mut batch, &mut rng, image, p.x, p.y) {
                     batch.depths.push(p.t);
                 }
             }
@@ -150,7 +150,7 @@ impl Trainer {
             let y = rng.random_range(range(h));
             // A pixel whose distortion cannot be inverted; give up on pathological cameras
             // rather than loop forever.
-            if !self.push_pixel(&mut batch, image, x, y) {
+            if !self.push_pixel(&mut batch, &mut rng, image, x, y) {
                 misses += 1;
                 if misses > 100 * n {
                     break;
@@ -165,11 +165,26 @@ impl Trainer {
 
     /// Adds the ray through pixel (`x`, `y`) of training image `image` (its place in the
     /// split) to `batch`, with its target colour and alpha; false where the pixel has no ray.
-    fn push_pixel(&self, batch: &mut Batch, image: usize, x: u32, y: u32) -> bool {
+    /// With `pixel_jitter` the ray passes through a random point of the pixel (two draws of
+    /// `rng`), else through the model's pixel offset.
+    fn push_pixel(
+        &self,
+        batch: &mut Batch,
+        rng: &mut impl Rng,
+        image: usize,
+        x: u32,
+        y: u32,
+    ) -> bool {
         let view = self.split.train[image];
         let v = &self.data.views[view];
-        let offset = self.model.config().pixel_offset;
-        let Some(ray) = pixel_ray(&self.model.to_model(&v.c2w), &v.intrinsics, x, y, offset) else {
+        let c2w = self.model.to_model(&v.c2w);
+        let ray = if self.state.config.sampling.pixel_jitter {
+            let (u, w) = (rng.random::<f64>(), rng.random::<f64>());
+            pixel_ray_at(&c2w, &v.intrinsics, f64::from(x) + u, f64::from(y) + w)
+        } else {
+            pixel_ray(&c2w, &v.intrinsics, x, y, self.model.config().pixel_offset)
+        };
+        let Some(ray) = ray else {
             return false;
         };
         let ray = match self.model.pose_correction(image) {
@@ -246,6 +261,63 @@ mod tests {
                     .fold(f64::INFINITY, f64::min);
                 assert!(nearest <= 1.5, "{}: {p:?} is {nearest} px off", image.name);
                 assert!(p.t > 0.0 && p.t.is_finite(), "{p:?}");
+            }
+        }
+    }
+
+    /// With `pixel_jitter` every training ray passes through its own pixel, at a random
+    /// point of it (not all at one place); without, through the pixel's centre.
+    #[test]
+    fn jittered_rays_pass_through_their_pixel() {
+        let scene = nerf_scene::SceneConfig {
+            width: 16,
+            height: 12,
+            train_views: 3,
+            test_views: 1,
+            supersample: 1,
+            ..Default::default()
+        };
+        for jitter in [false, true] {
+            let config = TrainConfig::fast()
+                .set(&format!("pixel_jitter={jitter}"))
+                .unwrap()
+                .set("rays_per_step=256")
+                .unwrap();
+            let trainer = Trainer::new(config, nerf_scene::dataset(&scene), "procedural").unwrap();
+            let batch = trainer.batch();
+            assert_eq!(batch.rays.len(), 256);
+            let mut offsets = Vec::new();
+            for (ray, &image) in batch.rays.iter().zip(&batch.images) {
+                let v = &trainer.data.views[trainer.split.train[image as usize]];
+                let c2w = trainer.model.to_model(&v.c2w);
+                // A point of the ray back into the image: the point of the pixel it passes.
+                let p = ray.at(1.0).map(f64::from);
+                let c = c2w
+                    .inverse()
+                    .world_to_camera(&nerf_pose::nalgebra::Point3::new(p[0], p[1], p[2]));
+                let k = &v.intrinsics;
+                let (u, w) = (k.fx * c.x / -c.z + k.cx, k.fy * -c.y / -c.z + k.cy);
+                offsets.push((u - u.floor(), w - w.floor()));
+            }
+            let centred = offsets
+                .iter()
+                .filter(|(u, w)| (u - 0.5).abs() < 1e-4 && (w - 0.5).abs() < 1e-4)
+                .count();
+            if jitter {
+                let spread = |f: fn(&(f64, f64)) -> f64| {
+                    let (lo, hi) = offsets
+                        .iter()
+                        .map(f)
+                        .fold((1.0_f64, 0.0_f64), |(a, b), x| (a.min(x), b.max(x)));
+                    hi - lo
+                };
+                assert!(centred < 3, "{centred} of 256 rays at a pixel centre");
+                assert!(
+                    spread(|o| o.0) > 0.9 && spread(|o| o.1) > 0.9,
+                    "{offsets:?}"
+                );
+            } else {
+                assert_eq!(centred, 256, "{offsets:?}");
             }
         }
     }
