@@ -2,8 +2,8 @@
 # What each setting of the fast preset buys and costs: one setting changed at a time, every
 # run trained for the same number of steps.
 #
-#   scripts/bench-capacity.sh [PART...]  (parts: lego200 fern lego200-10min lego800-grid;
-#   default lego200)
+#   scripts/bench-capacity.sh [PART...]  (parts: lego200 fern lego200-10min lego800-grid
+#   lab360-table; default lego200)
 #
 # lego200: lego at 200x200 (`--downscale 4`), CAPACITY_STEPS steps per run (default 2000),
 # held-out PSNR on the first 10 test views. The preset as it is runs twice (seeds 0 and 1:
@@ -19,6 +19,9 @@
 # lego800-grid: lego at 800x800 for 30 minutes with the hash grid every scene had before the
 # grid was chosen from the cameras (finest 512, 2^17 entries), scored on 25 views; the grid
 # the cameras choose (2048, 2^19) is the lego-800 part of docs/benchmarks.md (scripts/bench.sh).
+# lab360-table: a contracted scene (lab360 at half size, the held-out photos of
+# docs/benchmarks.md) for 10 minutes with the preset's 2^17 entries per level and with 2^19,
+# each with its held-out curve during training.
 source "$(dirname "$0")/common.sh"
 ensure_packages "${BUILD_PACKAGES[@]}"
 ensure_rust
@@ -124,6 +127,23 @@ PY
         } > "docs/capacity-benchmarks/$part.md"
         cat "docs/capacity-benchmarks/$part.md"
         ;;
-    *) echo "error: unknown part $part (lego200 fern lego200-10min lego800-grid)" >&2; exit 1 ;;
+    lab360-table)
+        header="$(bench_machine)"
+        "$nerf" bench --data "$data/colmap_lab360" --downscale 2 --eval-views 6 --presets fast \
+            --minutes 10 --sweep hash_log2_table_size=17,19 --out "$work/table" \
+            > "$work/table.log" 2>&1 || { tail "$work/table.log" >&2; exit 1; }
+        {
+            echo "# lab360 (a contracted scene), 10 minutes, with 2^17 and 2^19 entries per level"
+            echo
+            echo "$header"
+            echo
+            echo "Command: \`scripts/bench-capacity.sh lab360-table\`: \`nerf bench --data colmap_lab360 --downscale 2 --presets fast --minutes 10 --eval-views 6 --sweep hash_log2_table_size=17,19\` (the preset's 2^17 first; the finest level stays the preset's 512); seed 0, the held-out photos of [../benchmarks.md](../benchmarks.md)."
+            echo
+            sed -n '/^| preset/,$p' "$work/table/bench.md"
+            curve "$work/table" 10
+        } > "docs/capacity-benchmarks/$part.md"
+        cat "docs/capacity-benchmarks/$part.md"
+        ;;
+    *) echo "error: unknown part $part (lego200 fern lego200-10min lego800-grid lab360-table)" >&2; exit 1 ;;
     esac
 done
