@@ -280,24 +280,26 @@ mod tests {
         for jitter in [false, true] {
             let config = TrainConfig::fast()
                 .set(&format!("pixel_jitter={jitter}"))
-                .unwrap()
-                .set("rays_per_step=256")
                 .unwrap();
             let trainer = Trainer::new(config, nerf_scene::dataset(&scene), "procedural").unwrap();
-            let batch = trainer.batch();
-            assert_eq!(batch.rays.len(), 256);
+            let mut rng = ray_rng(7, 0);
+            let mut batch = Batch::default();
+            let v = &trainer.data.views[trainer.split.train[1]];
+            let c2w = trainer.model.to_model(&v.c2w);
+            let k = &v.intrinsics;
             let mut offsets = Vec::new();
-            for (ray, &image) in batch.rays.iter().zip(&batch.images) {
-                let v = &trainer.data.views[trainer.split.train[image as usize]];
-                let c2w = trainer.model.to_model(&v.c2w);
+            for (x, y) in (0..k.height).flat_map(|y| (0..k.width).map(move |x| (x, y))) {
+                assert!(trainer.push_pixel(&mut batch, &mut rng, 1, x, y));
+                let ray = batch.rays.last().unwrap();
                 // A point of the ray back into the image: the point of the pixel it passes.
                 let p = ray.at(1.0).map(f64::from);
                 let c = c2w
                     .inverse()
                     .world_to_camera(&nerf_pose::nalgebra::Point3::new(p[0], p[1], p[2]));
-                let k = &v.intrinsics;
                 let (u, w) = (k.fx * c.x / -c.z + k.cx, k.fy * -c.y / -c.z + k.cy);
-                offsets.push((u - u.floor(), w - w.floor()));
+                let at = (u.floor(), w.floor());
+                assert_eq!(at, (f64::from(x), f64::from(y)), "ray through ({u}, {w})");
+                offsets.push((u - at.0, w - at.1));
             }
             let centred = offsets
                 .iter()
@@ -311,13 +313,17 @@ mod tests {
                         .fold((1.0_f64, 0.0_f64), |(a, b), x| (a.min(x), b.max(x)));
                     hi - lo
                 };
-                assert!(centred < 3, "{centred} of 256 rays at a pixel centre");
+                assert!(
+                    centred < 3,
+                    "{centred} of {} rays at a pixel centre",
+                    offsets.len()
+                );
                 assert!(
                     spread(|o| o.0) > 0.9 && spread(|o| o.1) > 0.9,
                     "{offsets:?}"
                 );
             } else {
-                assert_eq!(centred, 256, "{offsets:?}");
+                assert_eq!(centred, offsets.len(), "{offsets:?}");
             }
         }
     }
