@@ -8,7 +8,7 @@
 # lego200: lego at 200x200 (`--downscale 4`), CAPACITY_STEPS steps per run (default 2000),
 # held-out PSNR on the first 10 test views. The preset as it is runs twice (seeds 0 and 1:
 # how much two seeds differ), then each swept value once with seed 0 (`nerf bench --steps
-# ... --sweep FIELD=VALUES`). Writes docs/capacity-benchmarks/PART.md (with its command, the
+# ... --sweep FIELD=VALUES`; sh_degree and occupancy_resolution besides the grid). Writes docs/capacity-benchmarks/PART.md (with its command, the
 # machine, the commit and the date) and prints it. BENCH_WORK keeps the runs in a folder.
 # fern: the same sweep on a real capture, fern (forward-facing, full size), scored on its
 # first 6 held-out photos (every 8th: 3), with the density and pixel settings besides.
@@ -40,7 +40,9 @@ sweeps=(
     width=128
     depth=2
     colour_depth=1
+    sh_degree=2,3
     cone=0.0078125
+    occupancy_resolution=32,128
     rays_per_step=4096
 )
 

@@ -97,7 +97,7 @@ pub enum PositionKind {
 pub enum DirectionKind {
     /// Sines and cosines of `direction_frequencies` octaves.
     Frequency,
-    /// Spherical harmonics of degree 4.
+    /// Real spherical harmonics of `sh_degree` bands.
     Sh,
 }
 
@@ -154,6 +154,10 @@ settings! {
         /// contracted scenes). In NDC at least twice the
         /// images' larger side.
         hash_finest_resolution: u32 = "hash_finest_resolution",
+        /// Bands of the spherical harmonics of view directions (1 to 4: 1, 4, 9 or 16
+        /// values). Settings from before it: 4.
+        [serde(default = "four_sh_bands")]
+        sh_degree: usize = "sh_degree",
     }
 }
 
@@ -206,6 +210,10 @@ settings! {
 
 pub(super) fn one_colour_layer() -> usize {
     1
+}
+
+pub(super) fn four_sh_bands() -> usize {
+    4
 }
 
 pub(super) fn default_depth_rays() -> f32 {

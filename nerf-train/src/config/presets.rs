@@ -40,6 +40,7 @@ impl TrainConfig {
                 hash_log2_table_size: 17,
                 hash_base_resolution: 16,
                 hash_finest_resolution: 512,
+                sh_degree: 4,
             },
             sampling: SamplingSettings {
                 coarse_samples: 64,

@@ -239,6 +239,12 @@ impl TrainConfig {
             e.position_frequencies,
             "0 needs include_input = true (the unencoded model)",
         )?;
+        need(
+            (1..=4).contains(&e.sh_degree),
+            "encoding.sh_degree",
+            e.sh_degree,
+            "need 1 to 4 bands (1, 4, 9 or 16 values)",
+        )?;
         Ok(())
     }
 }

@@ -218,7 +218,9 @@ pub fn sized_model_config(
         ModelConfig {
             position_encoding,
             direction_encoding: match e.direction {
-                DirectionKind::Sh => DirectionEncoding::SphericalHarmonics { degree: 4 },
+                DirectionKind::Sh => DirectionEncoding::SphericalHarmonics {
+                    degree: e.sh_degree,
+                },
                 DirectionKind::Frequency => DirectionEncoding::Frequency {
                     frequencies: e.direction_frequencies,
                     include_input: e.include_input,
