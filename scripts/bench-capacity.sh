@@ -8,8 +8,10 @@
 # lego200: lego at 200x200 (`--downscale 4`), CAPACITY_STEPS steps per run (default 2000),
 # held-out PSNR on the first 10 test views. The preset as it is runs twice (seeds 0 and 1:
 # how much two seeds differ), then each swept value once with seed 0 (`nerf bench --steps
-# ... --sweep FIELD=VALUES`; sh_degree and occupancy_resolution besides the grid). Writes docs/capacity-benchmarks/PART.md (with its command, the
+# ... --sweep FIELD=VALUES`). Writes docs/capacity-benchmarks/PART.md (with its command, the
 # machine, the commit and the date) and prints it. BENCH_WORK keeps the runs in a folder.
+# CAPACITY_SWEEPS (FIELD=VALUES, space-separated) sweeps those instead of the full list and
+# writes PART-FIELD.md, named by the first.
 # fern: the same sweep on a real capture, fern (forward-facing, full size), scored on its
 # first 6 held-out photos (every 8th: 3), with the density and pixel settings besides.
 # lego200-10min: what looked promising, confirmed at the full budget: the preset's 10-minute
@@ -45,6 +47,7 @@ sweeps=(
     occupancy_resolution=32,128
     rays_per_step=4096
 )
+[ -z "${CAPACITY_SWEEPS:-}" ] || read -r -a sweeps <<< "$CAPACITY_SWEEPS"
 
 # bench NAME ARGS...: one `nerf bench` at equal steps of the part's scene into $work/NAME.
 bench() {
@@ -58,12 +61,14 @@ for part in "${parts[@]}"; do
     case "$part" in
     lego200|fern)
         header="$(bench_machine)"
+        page="$part${CAPACITY_SWEEPS:+-${sweeps[0]%%=*}}"
+        command="${CAPACITY_SWEEPS:+CAPACITY_SWEEPS=\"$CAPACITY_SWEEPS\" }scripts/bench-capacity.sh $part"
         if [ "$part" = lego200 ]; then
             scene=lego downscale=4 views=10 title="lego 200x200" what="the first 10 test views"
         else
             scene=llff_fern downscale=1 views=6 title="fern (forward-facing)"
             what="its held-out photos (every 8th: 3)"
-            sweeps+=(density=exp pixel_jitter=true)
+            [ -n "${CAPACITY_SWEEPS:-}" ] || sweeps+=(density=exp pixel_jitter=true)
         fi
         bench seed0 --seed 0
         bench seed1 --seed 1
@@ -77,7 +82,7 @@ for part in "${parts[@]}"; do
             echo
             echo "$header"
             echo
-            echo "Command: \`scripts/bench-capacity.sh $part\`. Each row is \`nerf bench --data $scene --downscale $downscale --presets fast --steps $steps --eval-views $views --sweep FIELD=VALUE\` (the preset with one setting changed, seed 0), scored on $what; the first two rows are the preset as it is with seeds 0 and 1. Seconds per step are the training seconds over the steps (evaluations, checkpoints and plots not counted); the cost is against the seed-0 row. The two seeds' difference is the noise: a change smaller than it buys nothing measurable. A row whose value is already the preset's trains the preset's run again (the same PSNR): its cost shows how much the machine's speed drifted during the sweep."
+            echo "Command: \`$command\`. Each row is \`nerf bench --data $scene --downscale $downscale --presets fast --steps $steps --eval-views $views --sweep FIELD=VALUE\` (the preset with one setting changed, seed 0), scored on $what; the first two rows are the preset as it is with seeds 0 and 1. Seconds per step are the training seconds over the steps (evaluations, checkpoints and plots not counted); the cost is against the seed-0 row. The two seeds' difference is the noise: a change smaller than it buys nothing measurable. A row whose value is already the preset's trains the preset's run again (the same PSNR): its cost shows how much the machine's speed drifted during the sweep."
             echo
             python3 - "$steps" "${tables[@]}" <<'PY'
 import csv, sys
@@ -92,8 +97,8 @@ for i, r in enumerate(rows):
     d = float(r["heldout_psnr"]) - float(base["heldout_psnr"])
     print(f"| {label} | {float(r['heldout_psnr']):.2f} | {d:+.2f} | {sps(r):.3f} | {sps(r) / sps(base):.2f}x | {float(r['samples_per_ray']):.1f} | {float(r['peak_rss_mib']):.0f} |")
 PY
-        } > "docs/capacity-benchmarks/$part.md"
-        cat "docs/capacity-benchmarks/$part.md"
+        } > "docs/capacity-benchmarks/$page.md"
+        cat "docs/capacity-benchmarks/$page.md"
         ;;
     lego200-10min)
         header="$(bench_machine)"
