@@ -2,8 +2,8 @@
 # What each setting of the fast preset buys and costs: one setting changed at a time, every
 # run trained for the same number of steps.
 #
-#   scripts/bench-capacity.sh [PART...]  (parts: lego200 fern lego200-10min lego800-grid
-#   lab360-table; default lego200)
+#   scripts/bench-capacity.sh [PART...]  (parts: lego200 lego800 fern lego200-10min
+#   lego800-grid lab360-table; default lego200)
 #
 # lego200: lego at 200x200 (`--downscale 4`), CAPACITY_STEPS steps per run (default 2000),
 # held-out PSNR on the first 10 test views. The preset as it is runs twice (seeds 0 and 1:
@@ -12,6 +12,7 @@
 # machine, the commit and the date) and prints it. BENCH_WORK keeps the runs in a folder.
 # CAPACITY_SWEEPS (FIELD=VALUES, space-separated) sweeps those instead of the full list and
 # writes PART-FIELD.md, named by the first.
+# lego800: the same sweep at 800x800 (full size), on the first 10 test views.
 # fern: the same sweep on a real capture, fern (forward-facing, full size), scored on its
 # first 6 held-out photos (every 8th: 3), with the density and pixel settings besides.
 # lego200-10min: what looked promising, confirmed at the full budget: the preset's 10-minute
@@ -59,12 +60,14 @@ bench() {
 
 for part in "${parts[@]}"; do
     case "$part" in
-    lego200|fern)
+    lego200|lego800|fern)
         header="$(bench_machine)"
         page="$part${CAPACITY_SWEEPS:+-${sweeps[0]%%=*}}"
         command="${CAPACITY_SWEEPS:+CAPACITY_SWEEPS=\"$CAPACITY_SWEEPS\" }scripts/bench-capacity.sh $part"
         if [ "$part" = lego200 ]; then
             scene=lego downscale=4 views=10 title="lego 200x200" what="the first 10 test views"
+        elif [ "$part" = lego800 ]; then
+            scene=lego downscale=1 views=10 title="lego 800x800" what="the first 10 test views"
         else
             scene=llff_fern downscale=1 views=6 title="fern (forward-facing)"
             what="its held-out photos (every 8th: 3)"
@@ -151,6 +154,6 @@ PY
         } > "docs/capacity-benchmarks/$part.md"
         cat "docs/capacity-benchmarks/$part.md"
         ;;
-    *) echo "error: unknown part $part (lego200 fern lego200-10min lego800-grid lab360-table)" >&2; exit 1 ;;
+    *) echo "error: unknown part $part (lego200 lego800 fern lego200-10min lego800-grid lab360-table)" >&2; exit 1 ;;
     esac
 done

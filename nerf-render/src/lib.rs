@@ -41,7 +41,8 @@ pub use error::RenderError;
 pub use images::{depth_colours, side_by_side};
 pub use occupancy::{
     Aabb, CONTRACTED_CUBE, Contraction, MAX_MARCH_SAMPLES, MAX_OCCUPANCY_RESOLUTION,
-    MAX_STEPS_PER_DIAGONAL, MarchState, Marcher, OccupancyGrid, PERSPECTIVE_MARGIN, scene_bounds,
+    MAX_STEPS_PER_DIAGONAL, MAX_UPDATE_CELLS, MarchState, Marcher, OccupancyGrid,
+    PERSPECTIVE_MARGIN, scene_bounds,
 };
 pub use rays::{PIXEL_CENTRE, PIXEL_CORNER, Ray, camera_rays, pixel_ray, pixel_ray_at};
 pub use renderer::{

@@ -10,6 +10,12 @@ use crate::{Ray, RenderError};
 /// The most cells per side of an occupancy grid (`256^3` cells: 16.8 M, 84 MB).
 pub const MAX_OCCUPANCY_RESOLUTION: usize = 256;
 
+/// The most cells one update re-estimates (`64^3`): a finer grid is updated a slice at a time
+/// ([`OccupancyGrid::update_slices`]), so that its updates cost what a 64^3 grid's do. Whole,
+/// a 128^3 grid's updates every 16 steps doubled the time of a training step of lego at
+/// 200x200.
+pub const MAX_UPDATE_CELLS: usize = 1 << 18;
+
 /// A grid of `res^3` cells over a box: each cell's decayed maximum density, and whether it is
 /// occupied (worth sampling). Its fields are private: a grid is always consistent (as many
 /// cells as `resolution^3`, a bounded resolution, a finite box).
@@ -199,12 +205,40 @@ impl OccupancyGrid {
         }
     }
 
+    /// How many updates visit every cell once: 1 up to [`MAX_UPDATE_CELLS`] cells, and
+    /// more for a larger grid, so that one update re-estimates at most that many cells.
+    pub fn update_slices(&self) -> usize {
+        self.density.len().div_ceil(MAX_UPDATE_CELLS)
+    }
+
+    /// The cells update slice `slice` (modulo [`Self::update_slices`]) re-estimates: every
+    /// `update_slices()`-th cell from it, row-major, so that each slice is spread over the
+    /// whole grid and the slices together hold every cell once.
+    pub fn slice_cells(&self, slice: usize) -> std::iter::StepBy<std::ops::Range<usize>> {
+        let slices = self.update_slices();
+        (slice % slices..self.density.len()).step_by(slices)
+    }
+
     /// One random point per cell (from `rng`), row-major like the cells.
     pub fn sample_points(&self, rng: &mut ChaCha8Rng) -> Vec<[f32; 3]> {
+        self.points_in((0..self.density.len()).step_by(1), rng)
+    }
+
+    /// One random point (from `rng`) in each cell of update slice `slice`
+    /// ([`Self::slice_cells`]), in its order. With one slice: [`Self::sample_points`].
+    pub fn sample_slice(&self, slice: usize, rng: &mut ChaCha8Rng) -> Vec<[f32; 3]> {
+        self.points_in(self.slice_cells(slice), rng)
+    }
+
+    fn points_in(
+        &self,
+        cells: std::iter::StepBy<std::ops::Range<usize>>,
+        rng: &mut ChaCha8Rng,
+    ) -> Vec<[f32; 3]> {
         let r = self.resolution;
         let size: [f32; 3] =
             std::array::from_fn(|i| (self.aabb.max[i] - self.aabb.min[i]) / r as f32);
-        (0..r.pow(3))
+        cells
             .map(|c| {
                 let v = [c % r, (c / r) % r, c / (r * r)];
                 std::array::from_fn(|i| {
@@ -229,6 +263,38 @@ impl OccupancyGrid {
                 self.density.len()
             )));
         }
+        self.fold((0..self.density.len()).step_by(1), densities, decay)
+    }
+
+    /// [`Self::update`] of update slice `slice`'s cells only (densities from
+    /// [`Self::sample_slice`], in its order); the other cells keep their estimates. Every
+    /// cell's flag is decided again, by the mean over all of them.
+    ///
+    /// # Errors
+    /// As [`Self::update`], for the slice's count of cells.
+    pub fn update_slice(
+        &mut self,
+        slice: usize,
+        densities: &[f32],
+        decay: f32,
+    ) -> Result<f32, RenderError> {
+        let cells = self.slice_cells(slice);
+        if densities.len() != cells.len() {
+            return Err(RenderError::Invalid(format!(
+                "{} densities for the {} cells of update slice {slice}",
+                densities.len(),
+                cells.len()
+            )));
+        }
+        self.fold(cells, densities, decay)
+    }
+
+    fn fold(
+        &mut self,
+        cells: std::iter::StepBy<std::ops::Range<usize>>,
+        densities: &[f32],
+        decay: f32,
+    ) -> Result<f32, RenderError> {
         if let Some(i) = densities.iter().position(|d| d.is_nan()) {
             return Err(RenderError::NonFinite {
                 what: "occupancy density",
@@ -237,10 +303,12 @@ impl OccupancyGrid {
                 value: f32::NAN,
             });
         }
-        for (old, &new) in self.density.iter_mut().zip(densities) {
-            let decayed = if old.is_finite() { *old * decay } else { 0.0 };
-            *old = decayed.max(new);
+        for (c, &new) in cells.zip(densities) {
+            let old = self.density[c];
+            let decayed = if old.is_finite() { old * decay } else { 0.0 };
+            self.density[c] = decayed.max(new);
         }
+        // Cells no update has reached yet are still infinite: the cut is then the threshold.
         let mean =
             self.density.iter().map(|&d| f64::from(d)).sum::<f64>() / self.density.len() as f64;
         let cut = self.threshold.min(mean as f32);

@@ -126,8 +126,9 @@ impl Marcher {
         &self.grid
     }
 
-    /// Folds the field's densities at `points` (the grid's [`OccupancyGrid::sample_points`])
-    /// into the grid in the march's measure, and returns the occupied fraction. In NDC a
+    /// Folds the field's densities at `points` (the grid's [`OccupancyGrid::sample_slice`]
+    /// of update slice `slice`) into the grid in the march's measure, and returns the
+    /// occupied fraction. In NDC a
     /// density is scaled by [`Contraction::stretch_of_contracted`]: a march step of the same
     /// contracted length covers that much more of the world far away, so a far wall is
     /// opaque at a density a near one is not. Without it fern's first update emptied its
@@ -142,10 +143,11 @@ impl Marcher {
     /// and -0.33 dB (clubroom), with 15-20% more samples per ray.
     ///
     /// # Errors
-    /// As [`OccupancyGrid::update`]; [`RenderError::Invalid`] when `points` and `densities`
-    /// differ in length.
+    /// As [`OccupancyGrid::update_slice`]; [`RenderError::Invalid`] when `points` and
+    /// `densities` differ in length.
     pub fn update_grid(
         &mut self,
+        slice: usize,
         points: &[[f32; 3]],
         mut densities: Vec<f32>,
         decay: f32,
@@ -162,7 +164,7 @@ impl Marcher {
                 *d *= c.stretch_of_contracted(q);
             }
         }
-        self.grid.update(&densities, decay)
+        self.grid.update_slice(slice, &densities, decay)
     }
 
     /// The grid, to update it.

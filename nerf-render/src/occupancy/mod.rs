@@ -13,7 +13,7 @@ mod march;
 
 pub use bounds::{Aabb, scene_bounds};
 pub use contraction::{CONTRACTED_CUBE, Contraction, PERSPECTIVE_MARGIN};
-pub use grid::{MAX_OCCUPANCY_RESOLUTION, OccupancyGrid};
+pub use grid::{MAX_OCCUPANCY_RESOLUTION, MAX_UPDATE_CELLS, OccupancyGrid};
 pub use march::{MAX_MARCH_SAMPLES, MAX_STEPS_PER_DIAGONAL, MarchState, Marcher};
 
 #[cfg(test)]

@@ -84,6 +84,69 @@ fn marching_skips_empty_cells_and_updates_decay() {
 }
 
 #[test]
+fn a_grid_over_64_cubed_is_updated_in_slices_that_cover_it_once() {
+    let aabb = Aabb::new([-1.0; 3], [1.0; 3]).unwrap();
+    // Up to 64^3 one slice: the whole-grid update, to the bit.
+    let whole = OccupancyGrid::new(aabb, 64, 0.01).unwrap();
+    assert_eq!(whole.update_slices(), 1);
+    let points = whole.sample_points(&mut ChaCha8Rng::seed_from_u64(4));
+    assert_eq!(
+        points,
+        whole.sample_slice(7, &mut ChaCha8Rng::seed_from_u64(4))
+    );
+    let dens: Vec<f32> = points.iter().map(|p| p[0].max(0.0) * 0.1).collect();
+    let (mut a, mut b) = (whole.clone(), whole);
+    a.update(&dens, 0.9).unwrap();
+    b.update_slice(0, &dens, 0.9).unwrap();
+    assert_eq!(a, b);
+    // 96^3 needs four slices; together they hold every cell once.
+    let mut grid = OccupancyGrid::new(aabb, 96, 0.01).unwrap();
+    assert_eq!(grid.update_slices(), 4);
+    assert_eq!(
+        OccupancyGrid::new(aabb, 128, 0.01).unwrap().update_slices(),
+        8
+    );
+    let mut seen = vec![0u8; 96usize.pow(3)];
+    for slice in 0..4 {
+        assert!(grid.slice_cells(slice).len() <= MAX_UPDATE_CELLS);
+        grid.slice_cells(slice).for_each(|c| seen[c] += 1);
+    }
+    assert!(seen.iter().all(|&n| n == 1));
+    assert!(grid.slice_cells(5).eq(grid.slice_cells(1)));
+    // Each point lies in its cell; an update changes its slice's cells only, and the
+    // cells no update has reached stay occupied.
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let points = grid.sample_slice(1, &mut rng);
+    let side = 2.0 / 96.0;
+    for (c, p) in grid.slice_cells(1).zip(&points) {
+        let k = [c % 96, (c / 96) % 96, c / (96 * 96)];
+        for i in 0..3 {
+            let lo = -1.0 + k[i] as f32 * side;
+            assert!(
+                p[i] >= lo - 1e-6 && p[i] <= lo + side + 1e-6,
+                "cell {c}: {p:?}"
+            );
+        }
+    }
+    let before = grid.clone();
+    let zeros = vec![0.0; points.len()];
+    let frac = grid.update_slice(1, &zeros, 0.9).unwrap();
+    assert!((frac - 0.75).abs() < 1e-3, "{frac}");
+    for c in 0..seen.len() {
+        let in_slice = c % 4 == 1;
+        assert_eq!(grid.density()[c] == 0.0, in_slice, "cell {c}");
+        assert_eq!(grid.occupied()[c], !in_slice, "cell {c}");
+        if !in_slice {
+            assert_eq!(grid.density()[c], before.density()[c]);
+        }
+    }
+    assert!(grid.update_slice(2, &zeros[1..], 0.9).is_err());
+    let mut nan = zeros;
+    nan[3] = f32::NAN;
+    assert!(grid.update_slice(1, &nan, 0.9).is_err());
+}
+
+#[test]
 fn ndc_grids_hold_density_per_foreground_length_and_boxes_the_density() {
     let fg = Aabb::new([-1.0; 3], [1.0; 3]).unwrap();
     let grid = OccupancyGrid::new(CONTRACTED_CUBE, 4, 0.01).unwrap();
@@ -94,8 +157,8 @@ fn ndc_grids_hold_density_per_foreground_length_and_boxes_the_density() {
         .map(|q| if q[2] < -1.0 { 0.03 } else { 0.002 })
         .collect();
     let mut ndc = Marcher::contracted(grid.clone(), perspective(), 0.01, 0.02, 64).unwrap();
-    assert!(ndc.update_grid(&points[1..], raw.clone(), 0.5).is_err());
-    ndc.update_grid(&points, raw.clone(), 0.5).unwrap();
+    assert!(ndc.update_grid(0, &points[1..], raw.clone(), 0.5).is_err());
+    ndc.update_grid(0, &points, raw.clone(), 0.5).unwrap();
     // Depth z / near = 4 / (2 - q_z): a step there covers (z / near)^2 times its length
     // at the near plane. The mean is far above the threshold, so the cut is 0.01.
     for (i, q) in points.iter().enumerate() {
@@ -110,7 +173,7 @@ fn ndc_grids_hold_density_per_foreground_length_and_boxes_the_density() {
     }
     // The box contraction compares the density itself: only the nearest layer.
     let mut boxed = Marcher::contracted(grid, Contraction::new(fg), 0.01, 0.02, 64).unwrap();
-    boxed.update_grid(&points, raw, 0.5).unwrap();
+    boxed.update_grid(0, &points, raw, 0.5).unwrap();
     for (q, &o) in points.iter().zip(boxed.grid().occupied()) {
         assert_eq!(o, q[2] < -1.0, "{q:?}");
     }

@@ -182,12 +182,21 @@ impl TrainConfig {
             "need 0 <= near < far (0 = from the data)",
         )?;
         let oc = &self.occupancy;
-        for (key, v) in [
-            ("occupancy.resolution", oc.resolution),
-            ("occupancy.max_samples", oc.max_samples),
-        ] {
-            need(!oc.enabled || v > 0, key, v, "must be at least 1")?;
-        }
+        need(
+            !oc.enabled || oc.max_samples > 0,
+            "occupancy.max_samples",
+            oc.max_samples,
+            "must be at least 1",
+        )?;
+        need(
+            oc.resolution <= nerf_render::MAX_OCCUPANCY_RESOLUTION,
+            "occupancy.resolution",
+            oc.resolution,
+            &format!(
+                "need at most {} cells per side (0: from the cameras)",
+                nerf_render::MAX_OCCUPANCY_RESOLUTION
+            ),
+        )?;
         let f = f64::from;
         need(
             at_least_0(f(p.depth_loss)),

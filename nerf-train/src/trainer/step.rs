@@ -217,7 +217,8 @@ impl Trainer {
     }
 
     /// Re-estimates the occupancy grid from the network's density at one random point per
-    /// cell (seeded by the step), folded in by [`nerf_render::Marcher::update_grid`] in the march's
+    /// cell (seeded by the step) of this update's slice of the grid (all of it up to 64^3
+    /// cells; update `n` visits slice `n`), folded in by [`nerf_render::Marcher::update_grid`] in the march's
     /// measure (in NDC the density times the map's stretch; with the box the plain density).
     fn update_occupancy(&mut self) -> Result<(), TrainError> {
         let Some(marcher) = self.model.marcher() else {
@@ -225,11 +226,13 @@ impl Trainer {
         };
         let mut rng = ray_rng(self.state.seed() ^ 0x0cc0_9a4c, self.state.step);
         let before = marcher.grid().occupancy();
-        let points = marcher.grid().sample_points(&mut rng);
+        let every = self.state.config.occupancy.every.max(1);
+        let slice = usize::try_from(self.state.step / every).unwrap_or(0);
+        let points = marcher.grid().sample_slice(slice, &mut rng);
         let sigma = self.model.field_densities(&points)?;
         let decay = self.state.config.occupancy.decay;
         let updated = match self.model.marcher_mut() {
-            Some(m) => m.update_grid(&points, sigma, decay),
+            Some(m) => m.update_grid(slice, &points, sigma, decay),
             None => return Ok(()),
         };
         let occupancy = updated.map_err(|e| self.diverged(&e.to_string()))?;
