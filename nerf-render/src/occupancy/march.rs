@@ -127,8 +127,8 @@ impl Marcher {
     }
 
     /// Folds the field's densities at `points` (the grid's [`OccupancyGrid::sample_slice`]
-    /// of update slice `slice`) into the grid in the march's measure, and returns the
-    /// occupied fraction. In NDC a
+    /// of update slice `slice`, or with `None` its [`OccupancyGrid::sample_points`]) into
+    /// the grid in the march's measure, and returns the occupied fraction. In NDC a
     /// density is scaled by [`Contraction::stretch_of_contracted`]: a march step of the same
     /// contracted length covers that much more of the world far away, so a far wall is
     /// opaque at a density a near one is not. Without it fern's first update emptied its
@@ -147,7 +147,7 @@ impl Marcher {
     /// `densities` differ in length.
     pub fn update_grid(
         &mut self,
-        slice: usize,
+        slice: Option<usize>,
         points: &[[f32; 3]],
         mut densities: Vec<f32>,
         decay: f32,
@@ -164,7 +164,10 @@ impl Marcher {
                 *d *= c.stretch_of_contracted(q);
             }
         }
-        self.grid.update_slice(slice, &densities, decay)
+        match slice {
+            Some(slice) => self.grid.update_slice(slice, &densities, decay),
+            None => self.grid.update(&densities, decay),
+        }
     }
 
     /// The grid, to update it.

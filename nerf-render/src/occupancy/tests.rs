@@ -157,8 +157,11 @@ fn ndc_grids_hold_density_per_foreground_length_and_boxes_the_density() {
         .map(|q| if q[2] < -1.0 { 0.03 } else { 0.002 })
         .collect();
     let mut ndc = Marcher::contracted(grid.clone(), perspective(), 0.01, 0.02, 64).unwrap();
-    assert!(ndc.update_grid(0, &points[1..], raw.clone(), 0.5).is_err());
-    ndc.update_grid(0, &points, raw.clone(), 0.5).unwrap();
+    assert!(
+        ndc.update_grid(None, &points[1..], raw.clone(), 0.5)
+            .is_err()
+    );
+    ndc.update_grid(Some(0), &points, raw.clone(), 0.5).unwrap();
     // Depth z / near = 4 / (2 - q_z): a step there covers (z / near)^2 times its length
     // at the near plane. The mean is far above the threshold, so the cut is 0.01.
     for (i, q) in points.iter().enumerate() {
@@ -173,7 +176,7 @@ fn ndc_grids_hold_density_per_foreground_length_and_boxes_the_density() {
     }
     // The box contraction compares the density itself: only the nearest layer.
     let mut boxed = Marcher::contracted(grid, Contraction::new(fg), 0.01, 0.02, 64).unwrap();
-    boxed.update_grid(0, &points, raw, 0.5).unwrap();
+    boxed.update_grid(None, &points, raw, 0.5).unwrap();
     for (q, &o) in points.iter().zip(boxed.grid().occupied()) {
         assert_eq!(o, q[2] < -1.0, "{q:?}");
     }

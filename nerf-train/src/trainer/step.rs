@@ -217,8 +217,9 @@ impl Trainer {
     }
 
     /// Re-estimates the occupancy grid from the network's density at one random point per
-    /// cell (seeded by the step) of this update's slice of the grid (all of it up to 64^3
-    /// cells; update `n` visits slice `n`), folded in by [`nerf_render::Marcher::update_grid`] in the march's
+    /// cell (seeded by the step): of every cell for the first [`WHOLE_GRID_STEPS`] steps,
+    /// then of this update's slice of the grid (all of it up to 64^3 cells; update `n`
+    /// visits slice `n`), folded in by [`nerf_render::Marcher::update_grid`] in the march's
     /// measure (in NDC the density times the map's stretch; with the box the plain density).
     fn update_occupancy(&mut self) -> Result<(), TrainError> {
         let Some(marcher) = self.model.marcher() else {
@@ -227,8 +228,12 @@ impl Trainer {
         let mut rng = ray_rng(self.state.seed() ^ 0x0cc0_9a4c, self.state.step);
         let before = marcher.grid().occupancy();
         let every = self.state.config.occupancy.every.max(1);
-        let slice = usize::try_from(self.state.step / every).unwrap_or(0);
-        let points = marcher.grid().sample_slice(slice, &mut rng);
+        let slice = (self.state.step >= WHOLE_GRID_STEPS)
+            .then(|| usize::try_from(self.state.step / every).unwrap_or(0));
+        let points = match slice {
+            Some(slice) => marcher.grid().sample_slice(slice, &mut rng),
+            None => marcher.grid().sample_points(&mut rng),
+        };
         let sigma = self.model.field_densities(&points)?;
         let decay = self.state.config.occupancy.decay;
         let updated = match self.model.marcher_mut() {
@@ -257,6 +262,12 @@ impl Trainer {
         Ok(())
     }
 }
+
+/// The steps over which every update of the occupancy grid re-estimates all of its cells,
+/// as instant-ngp's warm-up does: the field changes fastest then, and a grid updated a slice
+/// at a time from the start still sampled every cell of lego 800x800 at step 200 (58
+/// samples a ray).
+pub const WHOLE_GRID_STEPS: u64 = 256;
 
 #[cfg(test)]
 mod tests {
