@@ -299,9 +299,9 @@ settings! {
     "occupancy" => pub struct OccupancySettings {
         /// March through an occupancy grid (no fine network).
         enabled: bool = "occupancy_grid",
-        /// Cells per side; 0: from the cameras for an object (at most 8 march steps a cell, a
-        /// power of two from 64 to 128; 64 for contracted scenes). Grids over 64^3 are
-        /// re-estimated a slice at a time (64^3 cells an update).
+        /// Cells per side (at most 256). A grid over 64^3 cells is re-estimated a slice of
+        /// 64^3 cells at a time after the first 256 steps, so its updates cost what a 64^3
+        /// grid's do.
         resolution: usize = "occupancy_resolution",
         /// Update the grid every this many steps.
         every: u64 = "occupancy_every",

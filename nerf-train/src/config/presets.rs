@@ -109,9 +109,8 @@ impl TrainConfig {
     /// pixel across the box, 512 to 4096, with 2^17 to 2^20 entries per level; 512 and 2^17
     /// for contracted scenes) over a box from the cameras, a one-layer 64-wide
     /// density network and a colour branch of 64-wide layers (two for an object, one for
-    /// photos) on degree-4 spherical harmonics, rays marched at a step of one pixel's
-    /// footprint through an occupancy grid sized by the cameras for an object (at most 8
-    /// steps a cell, 64^3 to 128^3; 64^3 for contracted scenes), no fine network, 2048 rays per step at a learning
+    /// photos) on degree-4 spherical harmonics, rays marched through a 64^3 occupancy grid at
+    /// a step of one pixel's footprint, no fine network, 2048 rays per step at a learning
     /// rate of 1e-2 (instant-ngp's).
     pub fn fast() -> Self {
         let mut c = Self::tiny();
@@ -144,8 +143,6 @@ impl TrainConfig {
         c.encoding.hash_log2_table_size = 0;
         c.encoding.direction = DirectionKind::Sh;
         c.occupancy.enabled = true;
-        // From the cameras, as the hash grid (see `occupancy_from_cameras`).
-        c.occupancy.resolution = 0;
         c.network.appearance = 16;
         c
     }

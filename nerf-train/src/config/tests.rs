@@ -52,7 +52,7 @@ fn an_occupancy_decay_outside_0_to_1_is_refused() {
 }
 
 #[test]
-fn a_min_alpha_cooldown_or_sh_degree_outside_its_range_is_refused() {
+fn a_min_alpha_cooldown_sh_degree_or_occupancy_resolution_outside_its_range_is_refused() {
     let fast = || Preset::Fast.config();
     assert!(fast().set("min_alpha=1e-3").is_ok());
     assert!(fast().set("cooldown=0.1").is_ok());
@@ -66,6 +66,8 @@ fn a_min_alpha_cooldown_or_sh_degree_outside_its_range_is_refused() {
         ("cooldown", "inf"),
         ("sh_degree", "0"),
         ("sh_degree", "5"),
+        ("occupancy.resolution", "0"),
+        ("occupancy.resolution", "257"),
     ] {
         let e = fast().set(&format!("{key}={bad}")).unwrap_err();
         assert!(e.to_string().contains(key), "{key}={bad}: {e}");

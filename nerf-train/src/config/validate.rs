@@ -189,11 +189,11 @@ impl TrainConfig {
             "must be at least 1",
         )?;
         need(
-            oc.resolution <= nerf_render::MAX_OCCUPANCY_RESOLUTION,
+            !oc.enabled || (1..=nerf_render::MAX_OCCUPANCY_RESOLUTION).contains(&oc.resolution),
             "occupancy.resolution",
             oc.resolution,
             &format!(
-                "need at most {} cells per side (0: from the cameras)",
+                "need 1 to {} cells per side",
                 nerf_render::MAX_OCCUPANCY_RESOLUTION
             ),
         )?;

@@ -121,11 +121,6 @@ impl Trainer {
                 e.hash_log2_table_size = g.log2_table_size;
             }
         }
-        if let Some(m) = &model_config.march
-            && config.occupancy.resolution == 0
-        {
-            config.occupancy.resolution = m.resolution;
-        }
         let lanes = if config.compute.lanes > 0 {
             config.compute.lanes
         } else {

@@ -64,28 +64,6 @@ pub fn grid_from_cameras(pixels_across: f64) -> (u32, u32) {
     (finest, AUTO_LOG2_TABLE_MIN + doublings)
 }
 
-/// The coarsest occupancy grid [`occupancy_from_cameras`] picks (cells per side).
-pub const AUTO_OCCUPANCY_MIN: usize = 64;
-/// The finest it picks: 128^3 cells, updated an eighth at a time
-/// ([`nerf_render::OccupancyGrid::update_slices`]).
-pub const AUTO_OCCUPANCY_MAX: usize = 128;
-/// The most march steps across one cell of the occupancy grid [`occupancy_from_cameras`]
-/// aims for.
-pub const AUTO_STEPS_PER_CELL: f64 = 8.0;
-
-/// The occupancy grid an object requires, where the configuration leaves it to the cameras
-/// (0): at most [`AUTO_STEPS_PER_CELL`] march steps across a cell (`steps_across`: the scene
-/// box's longest side over the march step), to a power of two in [[`AUTO_OCCUPANCY_MIN`],
-/// [`AUTO_OCCUPANCY_MAX`]]. A ray skips empty space a cell at a time and samples every step
-/// of an occupied one: a cell as coarse as the images are fine costs samples in front of
-/// the surface.
-pub fn occupancy_from_cameras(steps_across: f64) -> usize {
-    let wanted = (steps_across / AUTO_STEPS_PER_CELL).clamp(1.0, AUTO_OCCUPANCY_MAX as f64);
-    (wanted.ceil() as usize)
-        .next_power_of_two()
-        .clamp(AUTO_OCCUPANCY_MIN, AUTO_OCCUPANCY_MAX)
-}
-
 /// The model settings for a configuration on a dataset: bounds and scene scale, the scene
 /// box from the training cameras, encodings, marching.
 ///
@@ -216,50 +194,16 @@ pub fn sized_model_config(
             include_input: e.include_input,
         },
     };
-    let march_step = |b: &Aabb| {
-        if o.march_steps > 0 {
-            b.diagonal() / o.march_steps as f32
-        } else {
-            pixel_footprint(data, train_views, scale, b)
-        }
-    };
-    let occupancy_resolution = match &aabb {
-        Some(b) if o.enabled && o.resolution == 0 => {
-            let (chosen, why) = if contracted {
-                (
-                    AUTO_OCCUPANCY_MIN,
-                    "contracted scenes keep the preset's grid".to_string(),
-                )
-            } else {
-                let side = (0..3).map(|i| b.max[i] - b.min[i]).fold(0.0, f32::max);
-                let across = f64::from(side) / f64::from(march_step(b)).max(1e-12);
-                (
-                    occupancy_from_cameras(across),
-                    format!(
-                        "chosen from the cameras: the scene box is {across:.0} march steps across and a cell spans at most {AUTO_STEPS_PER_CELL} of them, to a power of two in [{AUTO_OCCUPANCY_MIN}, {AUTO_OCCUPANCY_MAX}]"
-                    ),
-                )
-            };
-            let cells = chosen.pow(3);
-            let slices = cells.div_ceil(nerf_render::MAX_UPDATE_CELLS);
-            let sliced = if slices > 1 {
-                format!(", each update re-estimating 1/{slices} of its cells")
-            } else {
-                String::new()
-            };
-            notes.push(format!(
-                "occupancy grid: {chosen}^3 cells, {why}{sliced} (--set occupancy.resolution=... to choose)"
-            ));
-            chosen
-        }
-        _ => o.resolution,
-    };
     let march = match &aabb {
         Some(b) if o.enabled => Some(MarchConfig {
             aabb_min: grid_box(b).min,
             aabb_max: grid_box(b).max,
-            resolution: occupancy_resolution,
-            step: march_step(b),
+            resolution: o.resolution,
+            step: if o.march_steps > 0 {
+                b.diagonal() / o.march_steps as f32
+            } else {
+                pixel_footprint(data, train_views, scale, b)
+            },
             max_samples: o.max_samples,
             contraction: contracted.then_some(ContractionConfig {
                 foreground_min: b.min,
@@ -528,18 +472,6 @@ mod tests {
         assert_eq!(grid_from_cameras(978.0), (2048, 19));
         assert_eq!(grid_from_cameras(1e9), (4096, 20));
         assert_eq!(grid_from_cameras(f64::NAN).0, 512);
-    }
-
-    #[test]
-    fn the_occupancy_grid_follows_the_march_steps_across_the_scene() {
-        // At most 8 steps a cell, to a power of two, 64 to 128.
-        assert_eq!(occupancy_from_cameras(0.0), 64);
-        assert_eq!(occupancy_from_cameras(245.0), 64);
-        assert_eq!(occupancy_from_cameras(512.0), 64);
-        assert_eq!(occupancy_from_cameras(513.0), 128);
-        assert_eq!(occupancy_from_cameras(978.0), 128);
-        assert_eq!(occupancy_from_cameras(1e9), 128);
-        assert_eq!(occupancy_from_cameras(f64::NAN), 64);
     }
 
     #[test]

@@ -264,9 +264,9 @@ impl Trainer {
 }
 
 /// The steps over which every update of the occupancy grid re-estimates all of its cells,
-/// as instant-ngp's warm-up does: the field changes fastest then, and a grid updated a slice
-/// at a time from the start still sampled every cell of lego 800x800 at step 200 (58
-/// samples a ray).
+/// as instant-ngp's warm-up does: the field changes fastest then. Updated a slice at a time
+/// from the start, lego 800x800's 128^3 grid marched 58 and 61 samples a ray at step 200
+/// (two seeds), against 51 with whole updates.
 pub const WHOLE_GRID_STEPS: u64 = 256;
 
 #[cfg(test)]
